@@ -1,0 +1,1 @@
+"""The digital twin: scope, phantoms, tip camera, task checks. Imports nothing of ours."""

@@ -1,0 +1,114 @@
+"""Tip camera: 480x480 RGB with a point light at the lens.
+
+Route to the frame (the fastest honest one found on a 2-core CPU machine): PyBullet's
+EGL renderer (Mesa llvmpipe, no segmentation mask) rasterises the textured lumen and
+the depth buffer. The lumen mesh carries constant +z vertex normals and the renderer's
+directional light points along +z, so the rasteriser returns unshaded albedo. The
+endoscope's own light is then computed per pixel from the depth buffer: positions,
+normals from their gradients, irradiance power * cos(theta) / r^2 plus a wet-mucosa
+specular term, then gamma. Where EGL is missing, TinyRenderer gives the same albedo,
+only slower."""
+
+from __future__ import annotations
+
+import math
+import pkgutil
+
+import cv2
+import numpy as np
+import pybullet as pb
+
+from twin.config import CameraConfig
+
+
+class TipCamera:
+    def __init__(self, client: int, cfg: CameraConfig, use_egl: bool = True):
+        self.client = client
+        self.cfg = cfg
+        self.renderer = pb.ER_TINY_RENDERER
+        if use_egl:
+            loader = pkgutil.get_loader("eglRenderer")
+            if loader is not None and pb.loadPlugin(loader.get_filename(), "_eglRendererPlugin",
+                                                    physicsClientId=client) >= 0:
+                self.renderer = pb.ER_BULLET_HARDWARE_OPENGL
+        w, h = cfg.width_px, cfg.height_px
+        self.proj = pb.computeProjectionMatrixFOV(cfg.fov_deg, w / h, cfg.near_mm * 1e-3, cfg.far_mm * 1e-3)
+        self.focal_px = 0.5 * h / math.tan(math.radians(cfg.fov_deg) / 2)
+        j, i = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+        self._rx = (j + 0.5 - w / 2) / self.focal_px        # ray direction per unit depth
+        self._ry = (i + 0.5 - h / 2) / self.focal_px
+        self._q = 1.0 + self._rx**2 + self._ry**2            # |ray|^2 per unit depth
+        self._maps = self._distortion_maps() if cfg.distortion_k1 else None
+
+    @property
+    def renderer_name(self) -> str:
+        return "egl" if self.renderer == pb.ER_BULLET_HARDWARE_OPENGL else "tiny"
+
+    def _distortion_maps(self):
+        """Barrel distortion r_d = r_u (1 + k1 r_u^2), inverted per output pixel."""
+        w, h = self.cfg.width_px, self.cfg.height_px
+        j, i = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+        x, y = (j - w / 2) / (w / 2), (i - h / 2) / (h / 2)
+        rd = np.sqrt(x * x + y * y)
+        ru = rd.copy()
+        for _ in range(8):   # Newton on r_u (1 + k1 r_u^2) = r_d
+            k = self.cfg.distortion_k1
+            ru -= (ru * (1 + k * ru * ru) - rd) / (1 + 3 * k * ru * ru)
+        scale = np.where(rd > 1e-6, ru / np.maximum(rd, 1e-6), 1.0)
+        return ((x * scale) * (w / 2) + w / 2).astype(np.float32), ((y * scale) * (h / 2) + h / 2).astype(np.float32)
+
+    def render(self, eye: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """eye [3] m; rot [3,3] camera axes in world (columns: right, down, forward).
+        Returns RGB uint8 [H, W, 3] and depth along the optical axis [H, W] in metres
+        (inf where the ray escapes the lumen)."""
+        cfg = self.cfg
+        fwd, down = rot[:, 2], rot[:, 1]
+        view = pb.computeViewMatrix(eye.tolist(), (eye + fwd).tolist(), (-down).tolist())
+        _, _, rgba, zbuf, _ = pb.getCameraImage(
+            cfg.width_px, cfg.height_px, view, self.proj, renderer=self.renderer,
+            flags=pb.ER_NO_SEGMENTATION_MASK, lightDirection=[0, 0, 1], shadow=0,
+            physicsClientId=self.client)
+        albedo = np.asarray(rgba, dtype=np.uint8).reshape(cfg.height_px, cfg.width_px, 4)[..., :3]
+        zbuf = np.asarray(zbuf, dtype=np.float32).reshape(cfg.height_px, cfg.width_px)
+        near, far = cfg.near_mm * 1e-3, cfg.far_mm * 1e-3
+        z = far * near / (far - (far - near) * zbuf)
+        miss = zbuf >= 0.99999
+        rgb = self.shade(albedo, z, miss)
+        z = np.where(miss, np.inf, z)
+        if self._maps is not None:
+            rgb = cv2.remap(rgb, *self._maps, cv2.INTER_LINEAR, borderValue=0)
+            z = cv2.remap(z, *self._maps, cv2.INTER_NEAREST, borderValue=np.inf)
+        return rgb, z
+
+    def shade(self, albedo: np.ndarray, z: np.ndarray, miss: np.ndarray) -> np.ndarray:
+        """Point light at the lens, from the depth map alone.
+
+        With P = z (u, v, 1) for normalised image coordinates (u, v), the surface normal
+        is n ~ (-z_u, -z_v, z/f + u z_u + v z_v) (z_u, z_v: per-pixel depth derivatives)
+        and n . P = z^2 / f, so cos(theta) = z / (f |n| sqrt(1 + u^2 + v^2)). Float32
+        and OpenCV kernels throughout: this runs every control step."""
+        cfg = self.cfg
+        z = z.astype(np.float32, copy=False)
+        zu = cv2.Sobel(z, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)
+        zv = cv2.Sobel(z, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)
+        w = z * np.float32(1.0 / self.focal_px) + zu * self._rx + zv * self._ry
+        cos = z / (np.float32(self.focal_px) * np.sqrt((zu * zu + zv * zv + w * w) * self._q) + 1e-20)
+        np.minimum(cos, 1.0, out=cos)
+        falloff = np.float32(cfg.light_power) / (z * z * self._q)
+        irradiance = falloff * cos + np.float32(cfg.ambient)
+        # the sensor's soft knee compresses near-wall glare but keeps the hue
+        k = np.float32(cfg.exposure)
+        irradiance = (1.0 - np.exp(-k * irradiance)) * np.float32(1.0 / (1.0 - np.exp(-cfg.exposure)))
+        # The texture is display-referred (sRGB), so lighting it and re-encoding is
+        # albedo * E^(1/gamma) exactly; the wet-mucosa highlight is added on top.
+        gain = cv2.pow(irradiance, 1.0 / cfg.gamma)
+        cos2 = cos * cos
+        highlight = np.float32(255.0 * cfg.specular) * np.minimum(falloff, 1.0) * (cos2 * cos2) ** np.float32(cfg.shininess / 4)
+        gain[miss] = 0.0
+        highlight[miss] = 0.0
+        planes = [cv2.add(cv2.multiply(ch, gain, dtype=cv2.CV_32F), highlight) for ch in cv2.split(albedo)]
+        return cv2.convertScaleAbs(cv2.merge(planes))
+
+def policy_frame(rgb: np.ndarray, size: int = 224) -> np.ndarray:
+    """The policy's input: an area resize of the 480x480 frame."""
+    return cv2.resize(rgb, (size, size), interpolation=cv2.INTER_AREA)

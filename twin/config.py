@@ -1,0 +1,154 @@
+"""Every physical constant of the twin, in one place, with units.
+
+Defaults describe a 5 mm flexible bronchoscope-class endoscope (the platform of the
+paper drives one scope through colon, lung and stomach phantoms and a porcine
+trachea). Internally the simulation works in SI units (m, rad, N, s); fields carry
+their unit in the name so nothing is converted by guesswork.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class ScopeConfig:
+    """Insertion tube, bending section and the four motors.
+
+    Motors: M1/M2 are the paired axial friction rollers of the feeding unit (they turn in
+    opposite senses, so M2 = -M1), M3 drives left/right bending, M4 up/down bending.
+    An action `[a_fwd, a_ud, a_lr]` is a motor-unit increment per 20 Hz control step;
+    `a_fwd < 0` advances (paper eq. sign convention).
+    """
+
+    outer_diameter_mm: float = 5.0          # insertion tube and bending section OD
+    passive_link_length_mm: float = 16.0    # rigid links of the insertion tube
+    bending_links: int = 8                  # links of the distal bending section
+    bending_link_length_mm: float = 5.0     # 8 x 5 mm = 40 mm bending section
+    tip_length_mm: float = 8.0              # rigid distal tip carrying camera and light
+    working_length_mm: float = 600.0        # longest tube the twin will simulate
+    link_mass_g: float = 2.0                # per passive link (tube ~0.125 g/mm)
+    # Rotational inertia of every link, inflated ~1000x over a 2 g, 16 mm capsule: the
+    # solver converges on a long chain only when neighbouring inertias are not tiny. The
+    # tube then turns a little sluggishly, which at 20 Hz control is invisible.
+    link_inertia_kg_m2: float = 4.0e-5
+    # Passive joints inside the body: explicit linear springs towards straight, so the
+    # insertion tube's bending stiffness is EI = k * link length (8e-4 N m^2 by default,
+    # a flexible bronchoscope shaft). Dissipation is joint friction, solved implicitly
+    # by PyBullet (explicit viscous damping is unstable on a long chain at this step).
+    passive_stiffness_nm_per_rad: float = 0.05
+    passive_friction_nm: float = 0.002
+    passive_joint_limit_deg: float = 25.0   # per joint, per axis (minimum bend radius)
+    # Outside the body the feeding unit's guide tube holds the shaft straight.
+    guide_torque_nm: float = 1.0
+    # Bending section: tendon-driven, each joint gets 1/bending_links of the command
+    # (constant curvature).
+    bending_joint_gain: float = 0.3
+    bending_joint_max_torque_nm: float = 0.05
+    bend_limit_ud_deg: float = 180.0        # +-, total over the bending section
+    bend_limit_lr_deg: float = 160.0
+    # Feeding unit.
+    feeder_max_force_n: float = 1.5         # roller slip force: beyond it the tube stalls
+    feeder_max_speed_mm_s: float = 80.0
+    # Motor calibration and limits.
+    mm_per_unit: float = 0.05               # axial travel per M1 unit
+    deg_per_unit: float = 0.02              # total bend per M3/M4 unit
+    max_step_units: tuple[float, float, float] = (60.0, 150.0, 150.0)  # |a| per step
+
+    @property
+    def radius_m(self) -> float:
+        return self.outer_diameter_mm / 2000.0
+
+
+@dataclass(frozen=True)
+class WallConfig:
+    """Tissue-like walls: compliant (Kelvin-Voigt) contact on the static lumen mesh.
+
+    A push of F newtons settles at an indentation of F / stiffness metres; the damping
+    keeps the wall from ringing. 1000 N/m gives 0.5 mm at 0.5 N, a silicone phantom
+    wall on its support; the indentation must stay below the tube radius at the
+    feeder's slip force, or a link would pass the (single-surface) wall."""
+
+    stiffness_n_per_m: float = 1000.0
+    damping_n_s_per_m: float = 8.0
+    friction: float = 0.15                  # lubricated mucosa
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Tip camera and tip light. The light is a point source at the lens: irradiance
+    falls off as 1/r^2, so the far lumen is dark and the near wall bright."""
+
+    width_px: int = 480
+    height_px: int = 480
+    fov_deg: float = 120.0                  # wide-angle endoscope optics
+    near_mm: float = 1.0
+    far_mm: float = 400.0
+    light_power: float = 1.0e-4             # irradiance 1.0 at sqrt(power) m = 10 mm
+    ambient: float = 0.015                  # scattered light, fraction of full scale
+    specular: float = 0.35                  # wet-mucosa highlight strength
+    shininess: float = 40.0
+    gamma: float = 2.2
+    exposure: float = 2.5                   # knee of the display curve (higher = softer)
+    distortion_k1: float = 0.0              # barrel distortion (e.g. -0.25); 0 = pinhole
+    policy_size_px: int = 224               # the policy input is a resize of the frame
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    control_hz: float = 20.0
+    substeps: int = 8                       # 160 Hz physics: 0.5 mm per substep at top speed
+    solver_iterations: int = 10
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / (self.control_hz * self.substeps)
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """Task checks (paper closed-loop protocol)."""
+
+    stuck_window_steps: int = 40            # 2 s
+    stuck_min_progress_mm: float = 2.0      # path progress needed in that window
+    stuck_min_command_units: float = 200.0  # axial command issued in that window
+    axial_deadband_units: float = 2.0       # |a_fwd| below this is a hold
+
+
+@dataclass(frozen=True)
+class TwinConfig:
+    scope: ScopeConfig = field(default_factory=ScopeConfig)
+    wall: WallConfig = field(default_factory=WallConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    task: TaskConfig = field(default_factory=TaskConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "TwinConfig":
+        def build(klass, values):
+            names = {f.name for f in dataclasses.fields(klass)}
+            unknown = set(values) - names
+            if unknown:
+                raise ValueError(f"unknown {klass.__name__} keys: {sorted(unknown)}")
+            kwargs = {}
+            for f in dataclasses.fields(klass):
+                if f.name in values:
+                    v = values[f.name]
+                    kwargs[f.name] = tuple(v) if isinstance(v, list) else v
+            return klass(**kwargs)
+
+        parts = {"scope": ScopeConfig, "wall": WallConfig, "camera": CameraConfig,
+                 "physics": PhysicsConfig, "task": TaskConfig}
+        unknown = set(d) - set(parts)
+        if unknown:
+            raise ValueError(f"unknown TwinConfig keys: {sorted(unknown)}")
+        return cls(**{k: build(parts[k], d.get(k, {})) for k in parts})

@@ -1,0 +1,96 @@
+"""Scripted expert: a driver with privileged access to the centerline.
+
+Advancing, it steers the tip towards a look-ahead point on the path to the target and
+pushes while the tip points down the lumen; retracting, it pulls back while steering
+towards the same look-ahead point, which keeps the lumen centred in the view. When
+the tip makes no progress it backs off and re-aims (what an endoscopist does at a
+flexure). It is the demonstrator for headless recording."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from twin.centerline import Centerline
+from twin.config import ScopeConfig
+from twin.tasks import Mode
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    advance_units: float = 50.0       # |a_fwd| per step when aligned (2.5 mm/step)
+    retract_units: float = 50.0
+    steer_gain: float = 0.45          # fraction of the aiming error corrected per step
+    lookahead_min_mm: float = 12.0
+    lookahead_radius_factor: float = 1.0
+    slow_angle_deg: float = 35.0      # beyond this misalignment the advance slows down
+    backoff_steps: int = 12
+    backoff_units: float = 40.0
+    stuck_steps: int = 25
+    stuck_progress_mm: float = 2.0
+    max_bend_deg: float = 100.0       # the expert never asks for more (no retroflexion)
+    retract_max_bend_deg: float = 40.0  # a strongly bent tip hooks on folds when pulled
+    contact_backoff_n: float = 0.6    # tip pressing harder than this: ease off
+
+
+class Expert:
+    def __init__(self, path: Centerline, scope: ScopeConfig, cfg: ExpertConfig | None = None):
+        self.path = path
+        self.scope = scope
+        self.cfg = cfg or ExpertConfig()
+        self._history: list[float] = []
+        self._backoff = 0
+
+    def reset(self) -> None:
+        self._history.clear()
+        self._backoff = 0
+
+    def act(self, tip_pos_m: np.ndarray, tip_rot: np.ndarray, mode: Mode, bend_deg=(0.0, 0.0),
+            tip_force_n: float = 0.0) -> np.ndarray:
+        """tip_rot: camera axes in world [3, 3] (columns right, down, forward);
+        bend_deg: the current (ud, lr) bend; tip_force_n: contact force on the tip."""
+        c, sc = self.cfg, self.scope
+        s, _ = self.path.project(tip_pos_m)
+        radius = self.path.radius_at(s)
+        la = max(c.lookahead_min_mm * 1e-3, c.lookahead_radius_factor * radius)
+        aim = self.path.point_at(s + la)
+        if s + la > self.path.length:    # past the end: keep aiming along the last tangent
+            aim = self.path.points[-1] + self.path.tangent_at(self.path.length) * (s + la - self.path.length)
+        v = tip_rot.T @ (aim - tip_pos_m)                    # aim point in the camera frame
+        err = np.degrees([math.atan2(-v[1], v[2]), math.atan2(v[0], v[2])])   # (+up, +right)
+        bend = np.asarray(bend_deg, dtype=np.float64)
+        retract = mode == Mode.RETRACT
+        max_bend = c.retract_max_bend_deg if retract else c.max_bend_deg
+        stuck = self._stuck(s, retract)
+        if stuck:
+            self._backoff = c.backoff_steps
+        target = np.clip(bend + c.steer_gain * err, -max_bend, max_bend)
+        if retract and self._backoff > 0:
+            target = 0.5 * bend                              # straighten to free a hooked tip
+        lim = np.asarray(sc.max_step_units[1:])
+        a_ud, a_lr = np.clip((target - bend) / sc.deg_per_unit, -lim, lim)
+        if retract:
+            self._backoff = max(0, self._backoff - 1)
+            return np.array([c.retract_units, a_ud, a_lr])
+        if self._backoff > 0:
+            self._backoff -= 1
+            return np.array([c.backoff_units, a_ud, a_lr])
+        if tip_force_n > c.contact_backoff_n:
+            return np.array([0.3 * c.backoff_units, a_ud, a_lr])
+        misalign = float(np.hypot(*err))
+        speed = c.advance_units * float(np.clip(1.0 - (misalign - c.slow_angle_deg) / 45.0, 0.25, 1.0))
+        return np.array([-speed, a_ud, a_lr])
+
+    def _stuck(self, s: float, retract: bool) -> bool:
+        """No progress along the path over the last `stuck_steps` steps."""
+        c = self.cfg
+        self._history.append(s)
+        if self._backoff > 0 or len(self._history) <= c.stuck_steps:
+            return False
+        progress = (self._history[-c.stuck_steps] - s if retract else s - self._history[-c.stuck_steps]) * 1e3
+        if progress < c.stuck_progress_mm:
+            self._history.clear()
+            return True
+        return False

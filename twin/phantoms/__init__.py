@@ -1,0 +1,6 @@
+"""Lumen phantoms: colon (seen domain), lung and stomach (unseen), or a user's mesh."""
+
+from twin.phantoms.model import Branch, Phantom, Region
+from twin.phantoms.registry import NAMES, build_phantom, load_custom
+
+__all__ = ["Branch", "Phantom", "Region", "NAMES", "build_phantom", "load_custom"]

@@ -1,0 +1,160 @@
+"""The endoscope as a PyBullet multibody.
+
+Base: the feeding unit, fixed outside the entry, with one prismatic joint (the axial
+drive M1/M2) whose carriage pushes the tube. Tube: rigid capsule links joined by
+universal joints (two revolute axes, x then y) held straight by PyBullet's implicit
+PD joint motors with a torque cap, so the tube keeps its shape in free space and bends
+where the wall pushes it. Bending section: `bending_links` universal joints that share
+the commanded up/down (x) and left/right (y) bend equally (constant curvature). A rigid
+tip carries the camera.
+
+Link frames: +z along the tube towards the tip, +x to the image right, +y to the image
+bottom. A positive rotation about x turns +z towards -y, so a_ud > 0 bends the tip up
+in the image; a positive rotation about y turns +z towards +x, so a_lr > 0 bends right."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+
+from twin.config import ScopeConfig
+
+
+@dataclass(frozen=True)
+class ScopeLayout:
+    n_passive: int
+    feeder: int                      # joint index of the prismatic axial drive
+    passive_joints: tuple[int, ...]  # revolute joints of the insertion tube
+    bend_x: tuple[int, ...]          # up/down joints of the bending section
+    bend_y: tuple[int, ...]          # left/right joints
+    segment_links: tuple[int, ...]   # links with a collision capsule, proximal to distal
+    tip_link: int
+    tube_length_m: float             # carriage to tip face
+    segment_start_m: tuple[float, ...]   # arc length from the carriage to each segment's start
+
+
+def rotation_to(direction: np.ndarray) -> np.ndarray:
+    """A quaternion (xyzw) turning +z onto `direction`, keeping +y as close to world -z
+    as possible, so that 'down' in the image is down on the bench."""
+    z = direction / np.linalg.norm(direction)
+    down = np.array([0.0, 0.0, -1.0])
+    if abs(np.dot(z, down)) > 0.95:
+        down = np.array([0.0, 1.0, 0.0])
+    y = down - np.dot(down, z) * z
+    y /= np.linalg.norm(y)
+    x = np.cross(y, z)
+    m = np.stack([x, y, z], 1)
+    return quat_from_matrix(m)
+
+
+def quat_from_matrix(m: np.ndarray) -> np.ndarray:
+    t = np.trace(m)
+    if t > 0:
+        s = math.sqrt(t + 1.0) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    else:
+        i = int(np.argmax(np.diag(m)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = math.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k]) * 2
+        q = [0.0, 0.0, 0.0, 0.0]
+        q[i] = 0.25 * s
+        q[j] = (m[j, i] + m[i, j]) / s
+        q[k] = (m[k, i] + m[i, k]) / s
+        q[3] = (m[k, j] - m[j, k]) / s
+    return np.array(q)
+
+
+def build_scope(client: int, cfg: ScopeConfig, base_pos: np.ndarray, base_quat: np.ndarray,
+                tube_length_m: float) -> tuple[int, ScopeLayout]:
+    """Create the multibody with enough passive links for `tube_length_m` of tube."""
+    r = cfg.radius_m
+    L, Lb, Lt = cfg.passive_link_length_mm * 1e-3, cfg.bending_link_length_mm * 1e-3, cfg.tip_length_mm * 1e-3
+    n_passive = max(1, math.ceil((tube_length_m - cfg.bending_links * Lb - Lt) / L))
+
+    def capsule(length):
+        return pb.createCollisionShape(pb.GEOM_CAPSULE, radius=r, height=max(1e-4, length - 2 * r),
+                                       collisionFramePosition=[0, 0, length / 2], physicsClientId=client)
+
+    cap_p, cap_b, cap_t = capsule(L), capsule(Lb), capsule(Lt)
+    m = cfg.link_mass_g * 1e-3
+    masses, cols, pos, parents, types, axes, com = [], [], [], [], [], [], []
+
+    def add(mass, col, offset, jtype, axis, com_z):
+        masses.append(mass); cols.append(col); pos.append([0, 0, offset]); parents.append(len(masses) - 1)
+        types.append(jtype); axes.append(axis); com.append([0, 0, com_z])
+        return len(masses) - 1
+
+    feeder = add(m, -1, 0.0, pb.JOINT_PRISMATIC, [0, 0, 1], 0.0)
+    passive, bx, by, segs = [], [], [], []
+    prev_len = 0.0
+    for i in range(n_passive + cfg.bending_links):
+        bending = i >= n_passive
+        length = Lb if bending else L
+        jx = add(0.05 * m, -1, prev_len, pb.JOINT_REVOLUTE, [1, 0, 0], 0.0)
+        jy = add(m * length / L, cap_b if bending else cap_p, 0.0, pb.JOINT_REVOLUTE, [0, 1, 0], length / 2)
+        (bx if bending else passive).append(jx)
+        (by if bending else passive).append(jy)
+        segs.append(jy)
+        prev_len = length
+    tip = add(0.5 * m, cap_t, prev_len, pb.JOINT_FIXED, [0, 0, 1], Lt / 2)
+    segs.append(tip)
+    body = pb.createMultiBody(
+        baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=-1,
+        basePosition=base_pos.tolist(), baseOrientation=base_quat.tolist(),
+        linkMasses=masses, linkCollisionShapeIndices=cols, linkVisualShapeIndices=[-1] * len(masses),
+        linkPositions=pos, linkOrientations=[[0, 0, 0, 1]] * len(masses),
+        linkInertialFramePositions=com, linkInertialFrameOrientations=[[0, 0, 0, 1]] * len(masses),
+        linkParentIndices=parents, linkJointTypes=types, linkJointAxis=axes, physicsClientId=client)
+    lim = math.radians(cfg.passive_joint_limit_deg)
+    for j in passive:
+        pb.changeDynamics(body, j, jointLowerLimit=-lim, jointUpperLimit=lim, physicsClientId=client)
+    inertia = [cfg.link_inertia_kg_m2] * 3
+    for j in range(len(masses)):
+        pb.changeDynamics(body, j, linearDamping=0.0, angularDamping=0.0, physicsClientId=client)
+        # a separate call: PyBullet drops localInertiaDiagonal when damping is set with it
+        pb.changeDynamics(body, j, lateralFriction=1.0, localInertiaDiagonal=inertia, physicsClientId=client)
+    starts = [i * L for i in range(n_passive)] + [n_passive * L + j * Lb for j in range(cfg.bending_links)]
+    starts.append(n_passive * L + cfg.bending_links * Lb)
+    layout = ScopeLayout(n_passive, feeder, tuple(passive), tuple(bx), tuple(by), tuple(segs), tip,
+                         n_passive * L + cfg.bending_links * Lb + Lt, tuple(starts))
+    return body, layout
+
+
+def drive(client: int, body: int, lay: ScopeLayout, cfg: ScopeConfig, depth_m: float,
+          bend_ud_rad: float, bend_lr_rad: float) -> None:
+    """Motor targets: feeder depth and the constant-curvature share of each bend."""
+    pb.setJointMotorControl2(body, lay.feeder, pb.POSITION_CONTROL, targetPosition=depth_m,
+                             force=cfg.feeder_max_force_n, maxVelocity=cfg.feeder_max_speed_mm_s * 1e-3,
+                             positionGain=0.5, velocityGain=1.0, physicsClientId=client)
+    n = len(lay.bend_x)
+    pb.setJointMotorControlArray(body, list(lay.bend_x) + list(lay.bend_y), pb.POSITION_CONTROL,
+                                 targetPositions=[bend_ud_rad / n] * n + [bend_lr_rad / n] * n,
+                                 forces=[cfg.bending_joint_max_torque_nm] * (2 * n),
+                                 positionGains=[cfg.bending_joint_gain] * (2 * n),
+                                 velocityGains=[1.0] * (2 * n), physicsClientId=client)
+
+
+def spring_torques(client: int, body: int, joints: list[int], cfg: ScopeConfig) -> None:
+    """Passive tube joints inside the body: tau = -k q, applied explicitly."""
+    if not joints:
+        return
+    states = pb.getJointStates(body, joints, physicsClientId=client)
+    q = np.fromiter((s[0] for s in states), float, len(joints))
+    tau = -cfg.passive_stiffness_nm_per_rad * q
+    pb.setJointMotorControlArray(body, joints, pb.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=client)
+
+
+def guide(client: int, body: int, joints: list[int], inside: bool, cfg: ScopeConfig) -> None:
+    """Switch passive joints between the guide (held straight by a stiff motor) and the
+    body (the motor is only joint friction; springs are applied by `spring_torques`)."""
+    n = len(joints)
+    if inside:
+        pb.setJointMotorControlArray(body, joints, pb.VELOCITY_CONTROL, targetVelocities=[0.0] * n,
+                                     forces=[cfg.passive_friction_nm] * n, physicsClientId=client)
+    else:
+        pb.setJointMotorControlArray(body, joints, pb.POSITION_CONTROL, targetPositions=[0.0] * n,
+                                     forces=[cfg.guide_torque_nm] * n, positionGains=[0.1] * n,
+                                     velocityGains=[1.0] * n, physicsClientId=client)

@@ -1,0 +1,310 @@
+"""`Twin`: the scope in a phantom, stepped at the 20 Hz control rate.
+
+    twin = Twin("colon")
+    obs = twin.reset(seed=3)
+    obs = twin.step([-40, 0, 10])        # advance 2 mm, bend right 0.2 deg
+
+Data flows one way: action -> motors -> physics -> observation. The action is a
+motor-unit increment `[a_fwd, a_ud, a_lr]` per control step; a_fwd < 0 advances."""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as pb
+
+from twin.camera import TipCamera
+from twin.config import TwinConfig
+from twin.errors import ActionError
+from twin.phantoms import Phantom, build_phantom, load_custom
+from twin import scope as scope_mod
+
+
+@dataclass
+class Observation:
+    """What one control step returns. Positions in metres, angles in degrees."""
+
+    step: int
+    time_s: float
+    rgb: np.ndarray | None           # [480, 480, 3] uint8, None when rendering is off
+    tip_pos_m: np.ndarray            # [3] camera position (tip face centre)
+    tip_quat_xyzw: np.ndarray        # [4] camera frame (x right, y down, z forward)
+    depth_mm: float                  # achieved insertion of the feeder (0 at reset pose)
+    bend_deg: np.ndarray             # [2] achieved (ud, lr), summed over the bending joints
+    motors: np.ndarray               # [4] M1..M4 targets, motor units
+    action: np.ndarray               # [3] executed action after clipping, motor units
+    clipped: bool                    # the requested action was beyond a motor limit
+    contact_force_n: float           # total normal force scope <-> wall, mean over substeps
+    tip_contact_force_n: float       # the part of it on the bending section and tip
+    wall_indent_mm: float            # deepest wall indentation this step
+    target: int                      # index of the active target region
+
+    @property
+    def tip_dir(self) -> np.ndarray:
+        return np.array(pb.getMatrixFromQuaternion(self.tip_quat_xyzw.tolist())).reshape(3, 3)[:, 2]
+
+
+@dataclass
+class TwinState:
+    """Everything needed to continue bit-identically: the physics world (Bullet
+    serialisation, contacts included) and the controller's own state."""
+
+    bullet: bytes
+    motors: np.ndarray
+    step: int
+    target: int
+    clip_count: int
+    collide: list = field(default_factory=list)
+
+
+class Twin:
+    def __init__(self, phantom: Phantom | str = "colon", config: TwinConfig | None = None, *,
+                 render: bool = True, phantom_seed: int = 0, phantom_params: dict | None = None,
+                 use_egl: bool = True):
+        self.cfg = config or TwinConfig()
+        self.phantom = phantom if isinstance(phantom, Phantom) else build_phantom(phantom, phantom_seed, phantom_params)
+        self.render_enabled = render
+        c = self.client = pb.connect(pb.DIRECT)
+        ph = self.cfg.physics
+        pb.setGravity(0, 0, 0, physicsClientId=c)   # the lumen and an overtube carry the tube's weight
+        pb.setTimeStep(ph.dt, physicsClientId=c)
+        pb.setPhysicsEngineParameter(numSolverIterations=ph.solver_iterations, deterministicOverlappingPairs=1,
+                                     physicsClientId=c)
+        # the renderer plugin must be loaded before any visual shape exists
+        self.camera = TipCamera(c, self.cfg.camera, use_egl=use_egl) if render else None
+        self.wall = self._load_lumen()
+        sc = self.cfg.scope
+        paths = [self.phantom.path_to(k) for k in range(len(self.phantom.targets))]
+        self.start_s = self.phantom.branches[0].centerline.project(self.phantom.start.center)[0]
+        need = max(p.length for p in paths) + 0.02
+        tube = min(sc.working_length_mm * 1e-3, need)
+        self.entry = self.phantom.entry_point
+        self.axis = self.phantom.entry_direction
+        self.base_quat = scope_mod.rotation_to(self.axis)
+        # the carriage starts so that the tip face sits at the start region's centre
+        self.body, self.layout = scope_mod.build_scope(c, sc, self.entry, self.base_quat, tube)
+        self.base_pos = self.entry + self.axis * (self.start_s - self.layout.tube_length_m)
+        pb.resetBasePositionAndOrientation(self.body, self.base_pos.tolist(), self.base_quat.tolist(),
+                                           physicsClientId=c)
+        self.depth_range_m = (-(self.start_s - 0.008), self.layout.tube_length_m - self.start_s - 0.004)
+        self.paths = paths
+        self._collide = [True] * len(self.layout.segment_links)
+        self._springs: list[int] = []
+        self.motors = np.zeros(4)
+        self.step_count = 0
+        self.target = 0
+        self.clip_count = 0
+        self.reset(seed=0)
+
+    # -- set-up ----------------------------------------------------------------------------
+    def _load_lumen(self) -> int:
+        c, w = self.client, self.cfg.wall
+        mesh = str(self.phantom.mesh_path)
+        col = pb.createCollisionShape(pb.GEOM_MESH, fileName=mesh, flags=pb.GEOM_FORCE_CONCAVE_TRIMESH,
+                                      physicsClientId=c)
+        vis = pb.createVisualShape(pb.GEOM_MESH, fileName=mesh, rgbaColor=[1, 1, 1, 1], physicsClientId=c)
+        body = pb.createMultiBody(0, col, vis, physicsClientId=c)
+        if self.phantom.texture_path is not None:
+            tex = pb.loadTexture(str(self.phantom.texture_path), physicsClientId=c)
+            pb.changeVisualShape(body, -1, textureUniqueId=tex, physicsClientId=c)
+        # compliant (Kelvin-Voigt) contact: the wall yields F / stiffness under a push F
+        pb.changeDynamics(body, -1, contactStiffness=w.stiffness_n_per_m, contactDamping=w.damping_n_s_per_m,
+                          lateralFriction=w.friction, physicsClientId=c)
+        return body
+
+    # -- motors ------------------------------------------------------------------------------
+    @property
+    def depth_m(self) -> float:
+        return -self.motors[0] * self.cfg.scope.mm_per_unit * 1e-3
+
+    def _bend_rad(self, motors: np.ndarray) -> tuple[float, float]:
+        k = math.radians(self.cfg.scope.deg_per_unit)
+        return motors[3] * k, motors[2] * k      # (ud from M4, lr from M3)
+
+    def _apply_action(self, action) -> tuple[np.ndarray, bool]:
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (3,):
+            raise ActionError(f"action must have 3 values [a_fwd, a_ud, a_lr], got {a.size}")
+        if not np.all(np.isfinite(a)):
+            raise ActionError(f"action contains NaN or inf: {a.tolist()}")
+        sc = self.cfg.scope
+        lim = np.asarray(sc.max_step_units)
+        clipped = bool(np.any(np.abs(a) > lim))
+        a = np.clip(a, -lim, lim)
+        m = self.motors.copy()
+        # M1 counts insertion as negative units, like a_fwd; M2 is its counter-rotating twin
+        lo_u = -self.depth_range_m[1] * 1e3 / sc.mm_per_unit
+        hi_u = -self.depth_range_m[0] * 1e3 / sc.mm_per_unit
+        ud_lim, lr_lim = sc.bend_limit_ud_deg / sc.deg_per_unit, sc.bend_limit_lr_deg / sc.deg_per_unit
+        new = np.array([np.clip(m[0] + a[0], lo_u, hi_u), 0.0,
+                        np.clip(m[2] + a[2], -lr_lim, lr_lim), np.clip(m[3] + a[1], -ud_lim, ud_lim)])
+        new[1] = -new[0]
+        executed = np.array([new[0] - m[0], new[3] - m[3], new[2] - m[2]])
+        clipped |= bool(np.any(np.abs(executed - a) > 1e-9))
+        return new, clipped, executed
+
+    # -- public API ----------------------------------------------------------------------------
+    def reset(self, seed: int | None = None, options: dict | None = None) -> Observation:
+        """Tip back in the start region. `seed` draws the target (lung: any distal branch)
+        and a small random start (depth +-3 mm, bend +-10 deg); `options` may fix
+        `target`, `depth_mm`, `bend_deg` = (ud, lr)."""
+        opts = dict(options or {})
+        rng = np.random.default_rng(seed)
+        sc = self.cfg.scope
+        self.target = int(opts.get("target", rng.integers(len(self.phantom.targets))))
+        depth_mm = float(opts.get("depth_mm", rng.uniform(-3.0, 3.0)))
+        ud, lr = opts.get("bend_deg", rng.uniform(-10.0, 10.0, 2))
+        self.motors = np.array([-depth_mm / sc.mm_per_unit, depth_mm / sc.mm_per_unit,
+                                lr / sc.deg_per_unit, ud / sc.deg_per_unit])
+        c, b, lay = self.client, self.body, self.layout
+        for j in range(pb.getNumJoints(b, physicsClientId=c)):
+            pb.resetJointState(b, j, 0.0, 0.0, physicsClientId=c)
+        pb.resetJointState(b, lay.feeder, self.depth_m, 0.0, physicsClientId=c)
+        u, l = self._bend_rad(self.motors)
+        n = len(lay.bend_x)
+        for jx, jy in zip(lay.bend_x, lay.bend_y):
+            pb.resetJointState(b, jx, u / n, 0.0, physicsClientId=c)
+            pb.resetJointState(b, jy, l / n, 0.0, physicsClientId=c)
+        scope_mod.drive(c, b, lay, sc, self.depth_m, u, l)
+        self.step_count = 0
+        self.clip_count = 0
+        self._update_entry_filter(force=True)
+        return self._observe(np.zeros(3), False, (0.0, 0.0, 0.0))
+
+    def step(self, action, render: bool | None = None) -> Observation:
+        new, clipped, executed = self._apply_action(action)
+        self.clip_count += int(clipped)
+        c, sc, n_sub = self.client, self.cfg.scope, self.cfg.physics.substeps
+        old = self.motors
+        self._update_entry_filter()
+        force = tip_force = indent = 0.0
+        tip_links = set(self.layout.segment_links[-(sc.bending_links + 1):])
+        for k in range(1, n_sub + 1):
+            m = old + (new - old) * (k / n_sub)        # motor drivers ramp over the step
+            u, l = self._bend_rad(m)
+            scope_mod.drive(c, self.body, self.layout, sc, -m[0] * sc.mm_per_unit * 1e-3, u, l)
+            scope_mod.spring_torques(c, self.body, self._springs, sc)
+            pb.stepSimulation(physicsClientId=c)
+            for cp in pb.getContactPoints(self.body, self.wall, physicsClientId=c):
+                force += cp[9]
+                indent = max(indent, -cp[8])
+                if cp[3] in tip_links:
+                    tip_force += cp[9]
+        self.motors = new
+        self.step_count += 1
+        return self._observe(executed, clipped, (force / n_sub, tip_force / n_sub, indent),
+                             render=self.render_enabled if render is None else render)
+
+    def snapshot(self) -> TwinState:
+        fd, path = tempfile.mkstemp(suffix=".bullet")
+        os.close(fd)
+        try:
+            pb.saveBullet(path, physicsClientId=self.client)
+            with open(path, "rb") as f:
+                data = f.read()
+        finally:
+            os.unlink(path)
+        return TwinState(data, self.motors.copy(), self.step_count, self.target, self.clip_count,
+                         list(self._collide))
+
+    def restore(self, state: TwinState) -> Observation:
+        fd, path = tempfile.mkstemp(suffix=".bullet")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(state.bullet)
+            pb.restoreState(fileName=path, physicsClientId=self.client)
+        finally:
+            os.unlink(path)
+        self.motors = state.motors.copy()
+        self.step_count, self.target, self.clip_count = state.step, state.target, state.clip_count
+        for i, on in enumerate(state.collide):
+            self._set_collide(i, on)
+        u, l = self._bend_rad(self.motors)
+        scope_mod.drive(self.client, self.body, self.layout, self.cfg.scope, self.depth_m, u, l)
+        return self._observe(np.zeros(3), False, (0.0, 0.0, 0.0))
+
+    def close(self) -> None:
+        if self.client is not None:
+            pb.disconnect(physicsClientId=self.client)
+            self.client = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # -- helpers shared by reset, step and restore -----------------------------------------
+    def tip_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Camera position [3] and camera axes [3, 3] (columns right, down, forward)."""
+        st = pb.getLinkState(self.body, self.layout.tip_link, computeForwardKinematics=True,
+                             physicsClientId=self.client)
+        rot = np.array(pb.getMatrixFromQuaternion(st[5])).reshape(3, 3)
+        # the lens sits at the centre of the rounded distal cap, one radius behind the
+        # cap's apex, so a wall indented by less than a radius never covers it
+        sc = self.cfg.scope
+        pos = np.array(st[4]) + rot[:, 2] * (sc.tip_length_mm * 1e-3 - sc.radius_m)
+        return pos, rot
+
+    def link_positions(self) -> np.ndarray:
+        """Joint-end positions of every tube segment, proximal to distal, plus the tip [N+1, 3]."""
+        states = pb.getLinkStates(self.body, list(self.layout.segment_links), computeForwardKinematics=True,
+                                  physicsClientId=self.client)
+        pts = [np.array(s[4]) for s in states]
+        tip, _ = self.tip_pose()
+        return np.vstack(pts + [tip])
+
+    def _set_collide(self, i: int, on: bool) -> None:
+        """Segment i is inside the body (touches the wall, bends passively) or still in
+        the feeding unit's guide (passes the closed mesh end, held straight)."""
+        if self._collide[i] != on:
+            lay = self.layout
+            pb.setCollisionFilterPair(self.body, self.wall, lay.segment_links[i], -1, int(on),
+                                      physicsClientId=self.client)
+            self._collide[i] = on
+            if i < lay.n_passive:
+                scope_mod.guide(self.client, self.body, list(lay.passive_joints[2 * i:2 * i + 2]), on, self.cfg.scope)
+                self._springs = [j for k, seg_on in enumerate(self._collide[:lay.n_passive]) if seg_on
+                                 for j in lay.passive_joints[2 * k:2 * k + 2]]
+
+    def _update_entry_filter(self, force: bool = False) -> None:
+        """Segments still proximal of the entry are outside the body, in the feeding unit's
+        guide: they pass the closed end of the (watertight) lumen mesh without touching
+        it and are held straight, so the push reaches the part inside. The guide keeps
+        the shaft straight up to the entry, so which segments are outside follows from
+        the feeder's achieved depth alone."""
+        depth = pb.getJointState(self.body, self.layout.feeder, physicsClientId=self.client)[0]
+        outside_m = self.layout.tube_length_m - self.start_s - depth
+        for i, start in enumerate(self.layout.segment_start_m):
+            on = bool(start > outside_m + 0.002)
+            if force:
+                self._collide[i] = not on
+            self._set_collide(i, on)
+
+    def _observe(self, executed, clipped, contact, render: bool = True) -> Observation:
+        c, lay = self.client, self.layout
+        pos, rot = self.tip_pose()
+        quat = scope_mod.quat_from_matrix(rot)
+        rgb = self.camera.render(pos, rot)[0] if (render and self.camera is not None) else None
+        js = pb.getJointStates(self.body, [lay.feeder] + list(lay.bend_x) + list(lay.bend_y), physicsClientId=c)
+        n = len(lay.bend_x)
+        q = np.array([s[0] for s in js])
+        return Observation(
+            step=self.step_count, time_s=self.step_count / self.cfg.physics.control_hz, rgb=rgb,
+            tip_pos_m=pos, tip_quat_xyzw=quat, depth_mm=float(q[0] * 1e3),
+            bend_deg=np.degrees([q[1:1 + n].sum(), q[1 + n:].sum()]), motors=self.motors.copy(),
+            action=np.asarray(executed, dtype=np.float64), clipped=clipped,
+            contact_force_n=float(contact[0]), tip_contact_force_n=float(contact[1]),
+            wall_indent_mm=float(contact[2] * 1e3), target=self.target)
+
+
+def make_twin(phantom: str, *, mesh: str | None = None, centerline: str | None = None, units: str = "mm",
+              **kw) -> Twin:
+    """A twin on a named phantom, or on a user's mesh + centerline when `mesh` is given."""
+    if mesh is not None:
+        return Twin(load_custom(mesh, centerline, units=units), **kw)
+    return Twin(phantom, **kw)

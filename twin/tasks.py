@@ -1,0 +1,64 @@
+"""Task checks of the closed-loop protocol: navigation success (tip in a target
+region), retraction success (tip back in the start region), stuck detection and the
+count of wrong-direction axial steps."""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from twin.config import TaskConfig
+from twin.phantoms import Phantom
+
+
+class Mode(str, Enum):
+    ADVANCE = "advance"     # forward navigation: a_fwd < 0 expected
+    RETRACT = "retract"     # urgent retraction: a_fwd > 0 expected
+
+
+@dataclass(frozen=True)
+class TaskStatus:
+    path_s_mm: float            # tip's arc length along the path to the active target
+    off_center_mm: float        # tip distance from that centerline
+    at_target: bool
+    at_start: bool
+    stuck: bool
+    wrong_direction_steps: int
+
+
+def axial_class(a_fwd: float, deadband: float) -> str:
+    """'advance', 'retract' or 'hold' for one axial command (a_fwd < 0 advances)."""
+    if a_fwd < -deadband:
+        return "advance"
+    if a_fwd > deadband:
+        return "retract"
+    return "hold"
+
+
+class TaskMonitor:
+    """Feed it every observation of an episode, with the mode in force at that step."""
+
+    def __init__(self, phantom: Phantom, target: int, cfg: TaskConfig | None = None):
+        self.phantom = phantom
+        self.cfg = cfg or TaskConfig()
+        self.target = target
+        self.path = phantom.path_to(target)
+        self.wrong_direction_steps = 0
+        self._window: deque[tuple[float, float]] = deque(maxlen=self.cfg.stuck_window_steps)
+
+    def update(self, tip_pos_m: np.ndarray, a_fwd: float, mode: Mode) -> TaskStatus:
+        s, off = self.path.project(np.asarray(tip_pos_m))
+        cls = axial_class(a_fwd, self.cfg.axial_deadband_units)
+        if (mode == Mode.ADVANCE and cls == "retract") or (mode == Mode.RETRACT and cls == "advance"):
+            self.wrong_direction_steps += 1
+        self._window.append((s, abs(a_fwd)))
+        stuck = False
+        if len(self._window) == self._window.maxlen:
+            progress = abs(self._window[-1][0] - self._window[0][0]) * 1e3
+            commanded = sum(a for _, a in self._window)
+            stuck = commanded >= self.cfg.stuck_min_command_units and progress < self.cfg.stuck_min_progress_mm
+        return TaskStatus(s * 1e3, off * 1e3, self.phantom.targets[self.target].contains(tip_pos_m),
+                          self.phantom.start.contains(tip_pos_m), stuck, self.wrong_direction_steps)
