@@ -16,7 +16,7 @@ import pkgutil
 
 import cv2
 import numpy as np
-import pybullet as pb
+from twin.quiet import pybullet as pb
 
 from twin.config import CameraConfig
 
@@ -28,8 +28,9 @@ class TipCamera:
         self.renderer = pb.ER_TINY_RENDERER
         if use_egl:
             loader = pkgutil.get_loader("eglRenderer")
-            if loader is not None and pb.loadPlugin(loader.get_filename(), "_eglRendererPlugin",
-                                                    physicsClientId=client) >= 0:
+            plugin = -1 if loader is None else pb.loadPlugin(loader.get_filename(), "_eglRendererPlugin",
+                                                             physicsClientId=client)
+            if plugin >= 0:
                 self.renderer = pb.ER_BULLET_HARDWARE_OPENGL
         w, h = cfg.width_px, cfg.height_px
         self.proj = pb.computeProjectionMatrixFOV(cfg.fov_deg, w / h, cfg.near_mm * 1e-3, cfg.far_mm * 1e-3)

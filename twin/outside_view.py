@@ -64,3 +64,14 @@ class OutsideView:
         cv2.polylines(img, [p], False, (235, 235, 235), 3, cv2.LINE_AA)
         cv2.circle(img, tuple(int(v) for v in p[-1]), 5, (0, 140, 255), -1, cv2.LINE_AA)
         return img
+
+
+def side_by_side(tip_rgb: np.ndarray, outside_bgr: np.ndarray, lines: list[str]) -> np.ndarray:
+    """Tip view (RGB) beside the outside view, with a caption strip; returns BGR."""
+    h = tip_rgb.shape[0]
+    out = outside_bgr if outside_bgr.shape[0] == h else cv2.resize(outside_bgr, (h, h))
+    img = np.hstack([tip_rgb[..., ::-1], out])
+    strip = np.full((18 * len(lines) + 8, img.shape[1], 3), 16, np.uint8)
+    for i, text in enumerate(lines):
+        cv2.putText(strip, text, (8, 18 + 18 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.48, (230, 230, 230), 1, cv2.LINE_AA)
+    return np.vstack([img, strip])

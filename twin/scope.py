@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as pb
+from twin.quiet import pybullet as pb
 
 from twin.config import ScopeConfig
 

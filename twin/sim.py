@@ -15,7 +15,7 @@ import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
-import pybullet as pb
+from twin.quiet import c_output_silenced, pybullet as pb
 
 from twin.camera import TipCamera
 from twin.config import TwinConfig
@@ -68,6 +68,12 @@ class Twin:
         self.cfg = config or TwinConfig()
         self.phantom = phantom if isinstance(phantom, Phantom) else build_phantom(phantom, phantom_seed, phantom_params)
         self.render_enabled = render
+        self.client = None
+        with c_output_silenced():      # PyBullet and Mesa print banners while setting up
+            self._build(use_egl)
+        self.reset(seed=0)
+
+    def _build(self, use_egl: bool) -> None:
         c = self.client = pb.connect(pb.DIRECT)
         ph = self.cfg.physics
         pb.setGravity(0, 0, 0, physicsClientId=c)   # the lumen and an overtube carry the tube's weight
@@ -75,7 +81,7 @@ class Twin:
         pb.setPhysicsEngineParameter(numSolverIterations=ph.solver_iterations, deterministicOverlappingPairs=1,
                                      physicsClientId=c)
         # the renderer plugin must be loaded before any visual shape exists
-        self.camera = TipCamera(c, self.cfg.camera, use_egl=use_egl) if render else None
+        self.camera = TipCamera(c, self.cfg.camera, use_egl=use_egl) if self.render_enabled else None
         self.wall = self._load_lumen()
         sc = self.cfg.scope
         paths = [self.phantom.path_to(k) for k in range(len(self.phantom.targets))]
@@ -98,7 +104,6 @@ class Twin:
         self.step_count = 0
         self.target = 0
         self.clip_count = 0
-        self.reset(seed=0)
 
     # -- set-up ----------------------------------------------------------------------------
     def _load_lumen(self) -> int:
@@ -166,6 +171,11 @@ class Twin:
         pb.resetJointState(b, lay.feeder, self.depth_m, 0.0, physicsClientId=c)
         u, l = self._bend_rad(self.motors)
         n = len(lay.bend_x)
+        with c_output_silenced():     # Mesa prints a banner on the first frames after a reset
+            return self._reset_joints(u, l, n)
+
+    def _reset_joints(self, u: float, l: float, n: int) -> Observation:
+        c, b, lay, sc = self.client, self.body, self.layout, self.cfg.scope
         for jx, jy in zip(lay.bend_x, lay.bend_y):
             pb.resetJointState(b, jx, u / n, 0.0, physicsClientId=c)
             pb.resetJointState(b, jy, l / n, 0.0, physicsClientId=c)
@@ -227,9 +237,43 @@ class Twin:
         scope_mod.drive(self.client, self.body, self.layout, self.cfg.scope, self.depth_m, u, l)
         return self._observe(np.zeros(3), False, (0.0, 0.0, 0.0))
 
+    def probe_wall(self, force_n: float, seconds: float = 1.0) -> float:
+        """Wall indentation in mm under a steady push of `force_n` newtons: a probe sphere
+        of the tube's radius is pressed outwards on the wall beside the start region and
+        left to settle. The twin's own state is untouched."""
+        c, r = self.client, self.cfg.scope.radius_m
+        saved = self.snapshot()
+        root = self.phantom.branches[0].centerline
+        s = self.start_s + 0.01
+        centre, t = root.point_at(s), root.tangent_at(s)
+        side = np.cross(t, [0.0, 0.0, 1.0] if abs(t[2]) < 0.9 else [1.0, 0.0, 0.0])
+        side /= np.linalg.norm(side)
+        hit = pb.rayTest(centre.tolist(), (centre + side * 0.2).tolist(), physicsClientId=c)[0]
+        # start just touching the wall (a probe thrown at it would tunnel through)
+        start = np.array(hit[3]) - side * (r + 2e-4) if hit[0] == self.wall else centre
+        shape = pb.createCollisionShape(pb.GEOM_SPHERE, radius=r, physicsClientId=c)
+        # heavy enough that one substep of the push moves it far less than its radius
+        probe = pb.createMultiBody(0.2, shape, -1, start.tolist(), physicsClientId=c)
+        pb.changeDynamics(probe, -1, linearDamping=0.9, angularDamping=0.9, physicsClientId=c)
+        pb.setCollisionFilterPair(probe, self.body, -1, -1, 0, physicsClientId=c)
+        for link in range(pb.getNumJoints(self.body, physicsClientId=c)):
+            pb.setCollisionFilterPair(probe, self.body, -1, link, 0, physicsClientId=c)
+        indent = []
+        for k in range(int(seconds / self.cfg.physics.dt)):
+            pb.applyExternalForce(probe, -1, (side * force_n).tolist(), start.tolist(), pb.WORLD_FRAME,
+                                  physicsClientId=c)
+            pb.stepSimulation(physicsClientId=c)
+            cps = pb.getContactPoints(probe, self.wall, physicsClientId=c)
+            indent.append(max((-cp[8] for cp in cps), default=0.0))
+        pb.removeBody(probe, physicsClientId=c)
+        self.restore(saved)
+        tail = indent[len(indent) // 2:]       # settled half
+        return float(np.mean(tail) * 1e3)
+
     def close(self) -> None:
         if self.client is not None:
-            pb.disconnect(physicsClientId=self.client)
+            with c_output_silenced():
+                pb.disconnect(physicsClientId=self.client)
             self.client = None
 
     def __enter__(self):

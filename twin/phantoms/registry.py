@@ -141,7 +141,8 @@ def _read_centerline(path: Path, scale: float):
                 pts = np.asarray(b["points"], dtype=np.float64) * scale
                 r = np.broadcast_to(np.asarray(b.get("radius", 0.0), dtype=np.float64) * scale, (len(pts),))
                 branches.append((b.get("name", f"branch{i}"), Centerline(pts, r), b.get("parent")))
-            return branches, float(d.get("start_s", 20.0)) * scale, [tuple(t) for t in d.get("targets", [])]
+            targets = [(int(b), float(s_) * scale) for b, s_ in d.get("targets", [])]
+            return branches, float(d.get("start_s", 20.0)) * scale, targets
         rows = np.loadtxt(path, delimiter="," if path.suffix.lower() == ".csv" else None, ndmin=2)
     except (ValueError, KeyError, TypeError, json.JSONDecodeError) as e:
         raise CenterlineError(f"centerline file {path.name}: cannot parse ({e})") from None

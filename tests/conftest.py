@@ -1,0 +1,17 @@
+import os
+import tempfile
+
+import pytest
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+# one phantom cache for the whole run (and for the subprocesses tests start)
+os.environ.setdefault("ENDOLIFT_TWIN_CACHE", os.path.join(tempfile.gettempdir(), "endolift-twin-test-cache"))
+
+
+@pytest.fixture(scope="session")
+def colon_twin():
+    from twin.sim import Twin
+
+    twin = Twin("colon")
+    yield twin
+    twin.close()

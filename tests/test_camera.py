@@ -1,0 +1,62 @@
+"""The tip view looks like endoscopy: a dark lumen centre and bright near walls from the
+light at the tip; 480x480 frames and a 224x224 policy input."""
+
+import numpy as np
+import pytest
+
+from twin.camera import policy_frame
+from twin.config import CameraConfig, TwinConfig
+from twin.sim import Twin
+
+
+@pytest.fixture(scope="module")
+def lung_twin():
+    tw = Twin("lung")
+    yield tw
+    tw.close()
+
+
+def _centre_and_ring(rgb):
+    g = rgb.astype(np.float64).mean(-1)
+    h, w = g.shape
+    yy, xx = np.mgrid[:h, :w]
+    r = np.hypot(yy - h / 2, xx - w / 2)
+    return g[r < 0.08 * w].mean(), g[(r > 0.3 * w) & (r < 0.45 * w)].mean()
+
+
+def test_looking_down_the_trachea_the_centre_is_dark_and_the_walls_bright(lung_twin):
+    obs = lung_twin.reset(seed=0, options={"depth_mm": 0.0, "bend_deg": (0.0, 0.0)})
+    assert obs.rgb.shape == (480, 480, 3) and obs.rgb.dtype == np.uint8
+    centre, ring = _centre_and_ring(obs.rgb)
+    assert centre < 0.5 * ring
+    assert ring > 60
+
+
+def test_light_falls_off_with_distance(lung_twin):
+    """The same wall seen from further away is darker (1/r^2 from the tip light)."""
+    tw = lung_twin
+    tw.reset(seed=0, options={"depth_mm": 0.0, "bend_deg": (0.0, 0.0)})
+    pos, rot = tw.tip_pose()
+    near = tw.camera.render(pos + rot[:, 2] * 0.03, rot)
+    far = tw.camera.render(pos, rot)
+    # compare pixels whose depth doubled or more
+    rgb_n, z_n = near
+    rgb_f, z_f = far
+    ok = np.isfinite(z_n) & np.isfinite(z_f)
+    assert rgb_n[ok].mean() > rgb_f[ok].mean()
+
+
+def test_policy_input_is_a_resize_of_the_frame(lung_twin):
+    obs = lung_twin.reset(seed=1)
+    small = policy_frame(obs.rgb)
+    assert small.shape == (224, 224, 3)
+    assert abs(float(small.mean()) - float(obs.rgb.mean())) < 2.0
+
+
+def test_lens_distortion_is_optional_and_changes_the_frame():
+    cfg = TwinConfig(camera=CameraConfig(distortion_k1=-0.25))
+    with Twin("lung", cfg) as a, Twin("lung") as b:
+        fa = a.reset(seed=0).rgb
+        fb = b.reset(seed=0).rgb
+    assert fa.shape == fb.shape == (480, 480, 3)
+    assert not np.array_equal(fa, fb)

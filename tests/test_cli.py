@@ -1,0 +1,55 @@
+"""The CLI: snapshot writes the picture, bench prints JSON, bad input is one line."""
+
+import json
+import subprocess
+import sys
+
+import cv2
+
+from endolift.cli import main
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "endolift.cli", *args], capture_output=True, text=True)
+
+
+def test_snapshot_writes_tip_view_beside_outside_view(tmp_path):
+    out = tmp_path / "snap.png"
+    assert main(["snapshot", "--phantom", "lung", "--out", str(out), "--fraction", "0.4"]) == 0
+    img = cv2.imread(str(out))
+    assert img.shape[1] == 960 and img.shape[0] > 480
+    tip, outside = img[:480, :480], img[:480, 480:]
+    assert tip.mean() > 30 and outside.mean() > 20
+
+
+def test_bench_twin_prints_one_json_object():
+    r = _cli("bench", "twin", "--phantom", "lung", "--steps", "40", "--frames", "5", "--json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    for key in ("control_hz_render480", "control_hz_physics", "render_ms_480"):
+        assert d[key] > 0
+    assert d["control_hz_physics"] > d["control_hz_render480"]
+
+
+def test_expert_command_writes_summary(tmp_path):
+    r = _cli("expert", "--phantom", "lung", "--out", str(tmp_path), "--no-video", "--json", "--quiet")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["success"] is True
+    assert json.loads((tmp_path / "summary.json").read_text())["steps_back"] == d["steps_back"]
+
+
+def test_unknown_phantom_is_one_line_without_traceback(tmp_path):
+    r = _cli("snapshot", "--phantom", "pancreas", "--out", str(tmp_path / "x.png"))
+    assert r.returncode == 2
+    assert r.stderr.strip() == "error: unknown phantom 'pancreas' (choose one of: colon, lung, stomach)"
+    assert "Traceback" not in r.stderr
+
+
+def test_missing_mesh_is_one_line(tmp_path):
+    (tmp_path / "c.csv").write_text("0,0,0\n0,0,10\n")
+    r = _cli("snapshot", "--mesh", str(tmp_path / "none.stl"), "--centerline", str(tmp_path / "c.csv"),
+             "--out", str(tmp_path / "x.png"))
+    assert r.returncode == 2
+    assert r.stderr.strip().startswith("error: mesh file not found")
+    assert len(r.stderr.strip().splitlines()) == 1

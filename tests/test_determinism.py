@@ -1,0 +1,69 @@
+"""Same seed + same actions -> bit-identical tip poses, across fresh processes and
+across a snapshot/restore (the Gymnasium env_checker idea, for the twin)."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+from twin.expert import Expert
+from twin.tasks import Mode
+
+SCRIPT = r"""
+import json, sys
+from twin.sim import Twin
+from twin.expert import Expert
+from twin.tasks import Mode
+tw = Twin(sys.argv[1], render=False)
+obs = tw.reset(seed=7)
+ex = Expert(tw.paths[tw.target], tw.cfg.scope)
+poses = []
+for k in range(80):
+    pos, rot = tw.tip_pose()
+    obs = tw.step(ex.act(pos, rot, Mode.ADVANCE, obs.bend_deg, obs.tip_contact_force_n))
+    poses.append([float(v).hex() for v in list(obs.tip_pos_m) + list(obs.tip_quat_xyzw)])
+print(json.dumps(poses))
+"""
+
+
+def _run(phantom):
+    out = subprocess.run([sys.executable, "-c", SCRIPT, phantom], capture_output=True, text=True, check=True,
+                         env=dict(os.environ))
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_two_fresh_processes_give_bit_identical_tip_poses():
+    a, b = _run("colon"), _run("colon")
+    assert len(a) == 80
+    assert a == b
+    # and the episode really moved: the tip advanced more than 5 cm
+    p0 = np.array([float.fromhex(v) for v in a[0][:3]])
+    p1 = np.array([float.fromhex(v) for v in a[-1][:3]])
+    assert np.linalg.norm(p1 - p0) > 0.05
+
+
+def test_snapshot_restore_continues_bit_identically(colon_twin):
+    tw = colon_twin
+    obs = tw.reset(seed=3)
+    ex = Expert(tw.paths[tw.target], tw.cfg.scope)
+
+    def drive(n):
+        nonlocal obs
+        poses = []
+        for _ in range(n):
+            pos, rot = tw.tip_pose()
+            obs = tw.step(ex.act(pos, rot, Mode.ADVANCE, obs.bend_deg, obs.tip_contact_force_n), render=False)
+            poses.append(np.concatenate([obs.tip_pos_m, obs.tip_quat_xyzw, obs.motors]))
+        return np.array(poses)
+
+    drive(60)                         # into the first flexure, with wall contact
+    state = tw.snapshot()
+    ex_hist = (list(ex._history), ex._backoff)
+    first = drive(40)
+    tw.restore(state)
+    ex._history[:], ex._backoff = ex_hist[0], ex_hist[1]
+    second = drive(40)
+    assert np.array_equal(first, second)
+    assert tw.step_count == state.step + 40

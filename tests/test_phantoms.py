@@ -1,0 +1,135 @@
+"""Procedural phantoms: reproducible from (seed, params), watertight, with centerlines,
+start and target regions; a user's mesh + centerline loads the same way; bad files
+are refused with a one-line error."""
+
+import json
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from twin.errors import CenterlineError, MeshError, TwinError, UnknownPhantomError
+from twin.phantoms import build_phantom, load_custom
+from twin.sim import Twin
+
+
+@pytest.mark.parametrize("name", ["colon", "lung", "stomach"])
+def test_phantom_is_watertight_with_regions_inside_the_lumen(name):
+    ph = build_phantom(name)
+    # OBJ readers split vertices along texture seams; weld them before checking
+    mesh = o3d.io.read_triangle_mesh(str(ph.mesh_path)).remove_duplicated_vertices()
+    assert mesh.is_edge_manifold(allow_boundary_edges=False) and mesh.is_vertex_manifold()
+    assert 5_000 < len(mesh.triangles) <= 30_000
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    pts = np.vstack([ph.start.center] + [t.center for t in ph.targets]).astype(np.float32)
+    assert np.all(scene.compute_signed_distance(o3d.core.Tensor(pts)).numpy() < 0)
+    for k in range(len(ph.targets)):
+        path = ph.path_to(k)
+        assert path.length > 0.15
+        assert ph.targets[k].contains(path.point_at(path.project(ph.targets[k].center)[0]))
+
+
+def test_lung_has_three_generations_and_tapering_branches():
+    ph = build_phantom("lung")
+    assert len(ph.targets) >= 8                   # 2^3 distal endpoints
+    depth = {0: 0}
+    for i, b in enumerate(ph.branches[1:], 1):
+        depth[i] = depth[b.parent] + 1
+        assert b.centerline.radius.mean() < ph.branches[b.parent].centerline.radius.mean()
+    assert max(depth.values()) >= 3
+
+
+def test_same_seed_same_phantom_other_seed_other_phantom(tmp_path, monkeypatch):
+    monkeypatch.setenv("ENDOLIFT_TWIN_CACHE", str(tmp_path))
+    a = build_phantom("colon", seed=5)
+    b = build_phantom("colon", seed=5)       # from the cache
+    c = build_phantom("colon", seed=6)
+    assert a.mesh_path == b.mesh_path
+    assert np.array_equal(a.branches[0].centerline.points, b.branches[0].centerline.points)
+    assert not np.allclose(a.branches[0].centerline.points, c.branches[0].centerline.points)
+    # the cached entry is byte-identical to a fresh build
+    monkeypatch.setenv("ENDOLIFT_TWIN_CACHE", str(tmp_path / "fresh"))
+    d = build_phantom("colon", seed=5)
+    assert d.mesh_path.read_bytes() == a.mesh_path.read_bytes()
+
+
+def test_phantom_params_change_geometry_and_unknown_params_are_refused():
+    wide = build_phantom("colon", params={"radius_mm": 16.0})
+    assert wide.branches[0].centerline.radius.max() > build_phantom("colon").branches[0].centerline.radius.max()
+    with pytest.raises(TwinError, match="unknown parameter"):
+        build_phantom("colon", params={"radius": 3})
+
+
+def test_unknown_phantom_name():
+    with pytest.raises(UnknownPhantomError, match="unknown phantom 'pancreas'"):
+        build_phantom("pancreas")
+
+
+def _export_user_files(tmp_path, fmt="stl"):
+    """A CT-like export of the colon: the mesh in mm plus a CSV centerline."""
+    ph = build_phantom("colon")
+    mesh = o3d.io.read_triangle_mesh(str(ph.mesh_path))
+    mesh.scale(1000.0, center=(0, 0, 0))
+    mesh.compute_triangle_normals()
+    mesh_file = tmp_path / f"scan.{fmt}"
+    o3d.io.write_triangle_mesh(str(mesh_file), mesh)
+    cl = ph.branches[0].centerline
+    csv = tmp_path / "centerline.csv"
+    np.savetxt(csv, np.column_stack([cl.points * 1000.0, cl.radius * 1000.0])[::4], delimiter=",")
+    return mesh_file, csv, ph
+
+
+def test_user_mesh_and_centerline_load_and_drive(tmp_path, monkeypatch):
+    monkeypatch.setenv("ENDOLIFT_TWIN_CACHE", str(tmp_path / "cache"))
+    mesh_file, csv, ref = _export_user_files(tmp_path)
+    ph = load_custom(mesh_file, csv, units="mm")
+    assert ph.name == "custom" and len(ph.targets) == 1
+    assert ph.branches[0].centerline.length == pytest.approx(ref.branches[0].centerline.length, rel=0.02)
+    with Twin(ph, render=True) as tw:
+        obs = tw.reset(seed=0)
+        for _ in range(10):
+            obs = tw.step([-50.0, 0.0, 0.0])
+        assert obs.depth_mm > 20 and obs.rgb.mean() > 10
+
+
+def test_json_centerline_with_branches(tmp_path, monkeypatch):
+    monkeypatch.setenv("ENDOLIFT_TWIN_CACHE", str(tmp_path / "cache"))
+    mesh_file, _, ref = _export_user_files(tmp_path, "ply")
+    cl = ref.branches[0].centerline
+    spec = {"branches": [{"name": "colon", "points": (cl.points[::10] * 1000).tolist(), "parent": None}],
+            "start_s": 30.0, "targets": [[0, 380.0]]}
+    (tmp_path / "cl.json").write_text(json.dumps(spec))
+    ph = load_custom(mesh_file, tmp_path / "cl.json")
+    assert ph.targets[0].center == pytest.approx(cl.point_at(0.38), abs=2e-3)
+    assert 0.005 < ph.branches[0].centerline.radius.mean() < 0.02     # measured from the wall
+
+
+def test_missing_mesh_file(tmp_path):
+    with pytest.raises(MeshError, match="mesh file not found"):
+        load_custom(tmp_path / "nope.stl", tmp_path / "cl.csv")
+
+
+def test_non_watertight_mesh_is_refused(tmp_path):
+    # an open cylinder: no end caps
+    mesh = o3d.geometry.TriangleMesh.create_cylinder(radius=10.0, height=100.0, resolution=24, split=4)
+    tris = np.asarray(mesh.triangles)
+    verts = np.asarray(mesh.vertices)
+    keep = [i for i, t in enumerate(tris) if not np.all(np.abs(np.abs(verts[t, 2]) - 50.0) < 1e-6)
+            and not (np.any(np.linalg.norm(verts[t, :2], axis=1) < 1e-6))]
+    mesh.triangles = o3d.utility.Vector3iVector(tris[keep])
+    f = tmp_path / "open.obj"
+    o3d.io.write_triangle_mesh(str(f), mesh)
+    (tmp_path / "cl.csv").write_text("0,0,-40\n0,0,40\n")
+    with pytest.raises(MeshError, match="not watertight"):
+        load_custom(f, tmp_path / "cl.csv")
+
+
+def test_centerline_outside_the_mesh_is_refused(tmp_path, monkeypatch):
+    monkeypatch.setenv("ENDOLIFT_TWIN_CACHE", str(tmp_path / "cache"))
+    mesh_file, csv, _ = _export_user_files(tmp_path)
+    rows = np.loadtxt(csv, delimiter=",")
+    rows[len(rows) // 2, :3] += [0.0, 0.0, 80.0]          # one point 8 cm off the lumen
+    np.savetxt(csv, rows, delimiter=",")
+    with pytest.raises(CenterlineError, match=r"centerline point \d+ .* lies outside the mesh"):
+        load_custom(mesh_file, csv)

@@ -1,0 +1,48 @@
+"""Task checks: success regions, stuck detection and wrong-direction counting."""
+
+import numpy as np
+
+from twin.config import TaskConfig
+from twin.phantoms import build_phantom
+from twin.tasks import Mode, TaskMonitor, axial_class
+
+
+def test_axial_classes_follow_the_sign_convention():
+    assert axial_class(-10.0, 2.0) == "advance"
+    assert axial_class(10.0, 2.0) == "retract"
+    assert axial_class(1.0, 2.0) == "hold"
+
+
+def test_wrong_direction_steps_are_counted_per_mode():
+    ph = build_phantom("colon")
+    mon = TaskMonitor(ph, 0)
+    p = ph.start.center
+    for a in (-20, -20, 15, 0, 30):
+        mon.update(p, a, Mode.ADVANCE)
+    assert mon.wrong_direction_steps == 2
+    mon.update(p, -20, Mode.RETRACT)
+    assert mon.wrong_direction_steps == 3
+
+
+def test_stuck_is_flagged_when_pushing_without_progress():
+    ph = build_phantom("colon")
+    cfg = TaskConfig(stuck_window_steps=10)
+    mon = TaskMonitor(ph, 0, cfg)
+    path = ph.path_to(0)
+    p = path.point_at(0.1)
+    status = [mon.update(p, -50.0, Mode.ADVANCE) for _ in range(10)]
+    assert not status[0].stuck and status[-1].stuck
+    mon2 = TaskMonitor(ph, 0, cfg)
+    moving = [mon2.update(path.point_at(0.1 + 0.002 * k), -50.0, Mode.ADVANCE) for k in range(10)]
+    assert not any(s.stuck for s in moving)
+
+
+def test_success_regions():
+    ph = build_phantom("lung")
+    for k, t in enumerate(ph.targets):
+        mon = TaskMonitor(ph, k)
+        assert mon.update(t.center, 0.0, Mode.ADVANCE).at_target
+        assert not mon.update(ph.start.center, 0.0, Mode.RETRACT).at_target
+        assert mon.update(ph.start.center, 0.0, Mode.RETRACT).at_start
+    # reaching another branch's end is not success for this target
+    assert not TaskMonitor(ph, 0).update(ph.targets[-1].center, 0.0, Mode.ADVANCE).at_target

@@ -1,0 +1,159 @@
+"""The twin's subcommands: `snapshot`, `expert` and `bench twin`. Each is a
+`main(args)` a test can call; the loops live in library modules."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from twin.episode import run_expert_episode
+from twin.outside_view import OutsideView, side_by_side
+from twin.sim import Twin, make_twin
+from twin.tasks import Mode
+
+
+def add_phantom_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--phantom", default="colon", help="colon, lung or stomach (default colon)")
+    p.add_argument("--phantom-seed", type=int, default=0, help="seed of the procedural phantom")
+    p.add_argument("--mesh", help="your own lumen mesh (OBJ/STL/PLY) instead of a procedural phantom")
+    p.add_argument("--centerline", help="centerline file for --mesh (CSV x,y,z[,r] or JSON)")
+    p.add_argument("--units", default="mm", choices=["mm", "m"], help="units of --mesh and --centerline")
+
+
+def _twin(args, render: bool = True) -> Twin:
+    if args.mesh and not args.centerline:
+        raise SystemExit("error: --mesh needs --centerline")
+    return make_twin(args.phantom, mesh=args.mesh, centerline=args.centerline, units=args.units,
+                     render=render, phantom_seed=args.phantom_seed)
+
+
+def _caption(twin: Twin, obs, mode: Mode, status) -> list[str]:
+    return [f"{twin.phantom.name}  t={obs.time_s:5.2f}s  step {obs.step}  mode {mode.value}  "
+            f"path {status.path_s_mm:5.0f}/{twin.paths[twin.target].length * 1e3:.0f} mm",
+            f"M1..M4 {' '.join(f'{m:7.0f}' for m in obs.motors)}  bend ud/lr {obs.bend_deg[0]:5.1f}/"
+            f"{obs.bend_deg[1]:5.1f} deg  contact {obs.contact_force_n:4.2f} N"]
+
+
+# -- snapshot ------------------------------------------------------------------------------
+def snapshot_main(args) -> int:
+    """Drive the expert part of the way in, then save tip view | outside view."""
+    with _twin(args) as twin:
+        outside = OutsideView(twin.phantom)
+        last = {}
+
+        def keep(obs, mode, status):
+            last.update(obs=obs, mode=mode, status=status)
+            if status.path_s_mm >= args.fraction * twin.paths[twin.target].length * 1e3:
+                raise StopIteration
+
+        try:
+            run_expert_episode(twin, args.seed, max_steps=args.max_steps, retract=False, on_step=keep)
+        except StopIteration:
+            pass
+        obs = twin.step([0.0, 0.0, 0.0], render=True)    # a still frame where it stopped
+        img = side_by_side(obs.rgb, outside.draw(twin.link_positions()),
+                           _caption(twin, obs, last["mode"], last["status"]))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(out), img):
+        raise SystemExit(f"error: could not write {out}")
+    print(out)
+    return 0
+
+
+# -- expert run (the headless job of this stage) -------------------------------------------
+def expert_main(args) -> int:
+    """The expert advances to the target and retracts to the start; writes a video of
+    tip view | outside view and a JSON summary."""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with _twin(args) as twin:
+        outside = OutsideView(twin.phantom)
+        video = cv2.VideoWriter(str(out / "expert.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 20.0, (960, 524))
+        bar = tqdm(total=args.max_steps, desc=f"expert in {twin.phantom.name}", unit="step", disable=args.quiet)
+
+        def record(obs, mode, status):
+            bar.update(1)
+            if obs.rgb is not None:
+                video.write(side_by_side(obs.rgb, outside.draw(twin.link_positions()), _caption(twin, obs, mode, status)))
+
+        try:
+            result = run_expert_episode(twin, args.seed, max_steps=args.max_steps, on_step=record,
+                                        render=not args.no_video)
+        finally:
+            bar.close()
+            video.release()
+    summary = {"phantom": twin.phantom.name, "seed": args.seed, **result.to_dict(),
+               "video": str(out / "expert.mp4") if not args.no_video else None}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(json.dumps(summary, indent=None if args.json else 2))
+    return 0 if result.success else 1
+
+
+# -- bench twin ----------------------------------------------------------------------------
+def bench_twin_main(args) -> int:
+    """Control rate with a 480x480 frame per step, without rendering, and the cost of
+    one frame, on an expert-driven episode."""
+    def timed(render: bool) -> tuple[float, Twin]:
+        twin = _twin(args, render=True)
+        steps = {"n": 0}
+
+        def count(*_):
+            steps["n"] += 1
+        t0 = time.perf_counter()
+        run_expert_episode(twin, args.seed, max_steps=args.steps, retract=True, on_step=count, render=render)
+        return steps["n"] / (time.perf_counter() - t0), twin
+
+    hz_phys, twin = timed(False)
+    twin.close()
+    hz_render, twin = timed(True)
+    pos, rot = twin.tip_pose()
+    times = []
+    for _ in range(args.frames):
+        t0 = time.perf_counter()
+        twin.camera.render(pos, rot)
+        times.append((time.perf_counter() - t0) * 1e3)
+    result = {"phantom": twin.phantom.name, "steps": args.steps,
+              "control_hz_render480": round(hz_render, 2), "control_hz_physics": round(hz_phys, 2),
+              "render_ms_480": round(statistics.median(times), 2), "renderer": twin.camera.renderer_name,
+              "physics_hz": round(1.0 / twin.cfg.physics.dt, 1), "realtime": hz_render >= twin.cfg.physics.control_hz}
+    twin.close()
+    print(json.dumps(result) if args.json else json.dumps(result, indent=2))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("snapshot", help="tip view beside an outside view of the scope in a phantom (PNG)")
+    add_phantom_args(p)
+    p.add_argument("--out", required=True, help="PNG file to write")
+    p.add_argument("--seed", type=int, default=0, help="episode seed (start pose, target)")
+    p.add_argument("--fraction", type=float, default=0.5, help="how far along the path to stop (0..1)")
+    p.add_argument("--max-steps", type=int, default=1500)
+    p.set_defaults(func=snapshot_main)
+
+    p = sub.add_parser("expert", help="headless expert run: advance to the target and retract (video + JSON)")
+    add_phantom_args(p)
+    p.add_argument("--out", required=True, help="folder for expert.mp4 and summary.json")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-steps", type=int, default=1500)
+    p.add_argument("--no-video", action="store_true", help="physics only, no frames")
+    p.add_argument("--headless", action="store_true", help="accepted for symmetry; this command never opens a window")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON line")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=expert_main)
+
+    p = bench_sub.add_parser("twin", help="control rate with and without 480x480 rendering, frame cost")
+    add_phantom_args(p)
+    p.add_argument("--steps", type=int, default=300, help="expert steps per measurement")
+    p.add_argument("--frames", type=int, default=30, help="frames for render_ms_480")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=bench_twin_main)
