@@ -32,18 +32,25 @@ def test_looking_down_the_trachea_the_centre_is_dark_and_the_walls_bright(lung_t
     assert ring > 60
 
 
-def test_light_falls_off_with_distance(lung_twin):
-    """The same wall seen from further away is darker (1/r^2 from the tip light)."""
-    tw = lung_twin
-    tw.reset(seed=0, options={"depth_mm": 0.0, "bend_deg": (0.0, 0.0)})
-    pos, rot = tw.tip_pose()
-    near = tw.camera.render(pos + rot[:, 2] * 0.03, rot)
-    far = tw.camera.render(pos, rot)
-    # compare pixels whose depth doubled or more
-    rgb_n, z_n = near
-    rgb_f, z_f = far
-    ok = np.isfinite(z_n) & np.isfinite(z_f)
-    assert rgb_n[ok].mean() > rgb_f[ok].mean()
+def test_light_falls_off_with_distance_and_incidence(lung_twin):
+    """The tip light on a flat grey wall facing the lens: the wall gets darker as it
+    moves away (1/r^2), and a wall tilted away from the light is darker than one facing
+    it at the same distance (cos theta)."""
+    cam = lung_twin.camera
+    h, w = cam.cfg.height_px, cam.cfg.width_px
+    albedo = np.full((h, w, 3), 200, np.uint8)
+    miss = np.zeros((h, w), bool)
+    centre = []
+    for d in (0.01, 0.02, 0.04, 0.08):
+        rgb = cam.shade(albedo, np.full((h, w), d, np.float32), miss)
+        centre.append(float(rgb[h // 2 - 5:h // 2 + 5, w // 2 - 5:w // 2 + 5].mean()))
+    assert all(b < a for a, b in zip(centre, centre[1:]))
+    # a plane through the same centre point, tilted 60 degrees about the vertical axis
+    u = (np.arange(w, dtype=np.float32) + 0.5 - w / 2) / cam.focal_px
+    z_tilt = 0.02 / (1.0 - np.tan(np.radians(60.0)) * u)
+    z_tilt = np.where(z_tilt > 0, z_tilt, 1.0).astype(np.float32)
+    tilted = cam.shade(albedo, np.broadcast_to(z_tilt, (h, w)).copy(), miss)
+    assert float(tilted[h // 2 - 5:h // 2 + 5, w // 2 - 5:w // 2 + 5].mean()) < centre[1] - 10
 
 
 def test_policy_input_is_a_resize_of_the_frame(lung_twin):

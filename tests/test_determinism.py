@@ -1,6 +1,7 @@
 """Same seed + same actions -> bit-identical tip poses, across fresh processes and
 across a snapshot/restore (the Gymnasium env_checker idea, for the twin)."""
 
+import copy
 import json
 import os
 import subprocess
@@ -18,11 +19,10 @@ from twin.expert import Expert
 from twin.tasks import Mode
 tw = Twin(sys.argv[1], render=False)
 obs = tw.reset(seed=7)
-ex = Expert(tw.paths[tw.target], tw.cfg.scope)
+ex = Expert(tw.paths[tw.target], tw.cfg.scope, tw.start_s)
 poses = []
 for k in range(80):
-    pos, rot = tw.tip_pose()
-    obs = tw.step(ex.act(pos, rot, Mode.ADVANCE, obs.bend_deg, obs.tip_contact_force_n))
+    obs = tw.step(ex.act(obs, Mode.ADVANCE))
     poses.append([float(v).hex() for v in list(obs.tip_pos_m) + list(obs.tip_quat_xyzw)])
 print(json.dumps(poses))
 """
@@ -47,23 +47,21 @@ def test_two_fresh_processes_give_bit_identical_tip_poses():
 def test_snapshot_restore_continues_bit_identically(colon_twin):
     tw = colon_twin
     obs = tw.reset(seed=3)
-    ex = Expert(tw.paths[tw.target], tw.cfg.scope)
+    ex = Expert(tw.paths[tw.target], tw.cfg.scope, tw.start_s)
 
     def drive(n):
         nonlocal obs
         poses = []
         for _ in range(n):
-            pos, rot = tw.tip_pose()
-            obs = tw.step(ex.act(pos, rot, Mode.ADVANCE, obs.bend_deg, obs.tip_contact_force_n), render=False)
+            obs = tw.step(ex.act(obs, Mode.ADVANCE), render=False)
             poses.append(np.concatenate([obs.tip_pos_m, obs.tip_quat_xyzw, obs.motors]))
         return np.array(poses)
 
     drive(60)                         # into the first flexure, with wall contact
-    state = tw.snapshot()
-    ex_hist = (list(ex._history), ex._backoff)
+    state, saved_expert, saved_obs = tw.snapshot(), copy.deepcopy(ex), obs
     first = drive(40)
     tw.restore(state)
-    ex._history[:], ex._backoff = ex_hist[0], ex_hist[1]
+    ex, obs = saved_expert, saved_obs
     second = drive(40)
     assert np.array_equal(first, second)
     assert tw.step_count == state.step + 40

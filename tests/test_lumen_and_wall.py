@@ -12,16 +12,15 @@ def test_tube_follows_the_curved_colon_without_leaving_the_lumen(colon_twin):
     tw = colon_twin
     obs = tw.reset(seed=0)
     path = tw.paths[tw.target]
-    ex = Expert(path, tw.cfg.scope)
+    ex = Expert(path, tw.cfg.scope, tw.start_s)
     worst_out, max_s, bent = 0.0, 0.0, 0.0
     for k in range(220):
-        pos, rot = tw.tip_pose()
-        obs = tw.step(ex.act(pos, rot, Mode.ADVANCE, obs.bend_deg, obs.tip_contact_force_n), render=False)
+        obs = tw.step(ex.act(obs, Mode.ADVANCE), render=False)
         if k % 5 == 0:
-            for p, inside in zip(tw.link_positions(), tw._collide + [True]):
-                if not inside:
-                    continue
+            for p in tw.link_positions():
                 s, d = path.project(p)
+                if s <= 0.0:          # still in the feeding unit's guide, outside the body
+                    continue
                 # every inserted link stays inside the wall (base radius plus indentation)
                 worst_out = max(worst_out, d - path.radius_at(s))
         max_s = max(max_s, path.project(obs.tip_pos_m)[0])

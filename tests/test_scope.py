@@ -35,10 +35,9 @@ def stomach_body_state():
 
     tw = Twin("stomach", render=False)
     obs = tw.reset(seed=0)
-    ex = Expert(tw.paths[tw.target], tw.cfg.scope)
+    ex = Expert(tw.paths[tw.target], tw.cfg.scope, tw.start_s)
     while tw.paths[tw.target].project(obs.tip_pos_m)[0] < 0.16:
-        pos, rot = tw.tip_pose()
-        obs = tw.step(ex.act(pos, rot, Mode.ADVANCE, obs.bend_deg, obs.tip_contact_force_n))
+        obs = tw.step(ex.act(obs, Mode.ADVANCE))
     sc = tw.cfg.scope
     for _ in range(40):   # straighten
         obs = tw.step([0.0, *np.clip(-obs.bend_deg / sc.deg_per_unit, -150, 150)])

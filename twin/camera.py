@@ -90,25 +90,29 @@ class TipCamera:
         and OpenCV kernels throughout: this runs every control step."""
         cfg = self.cfg
         z = z.astype(np.float32, copy=False)
-        zu = cv2.Sobel(z, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)
-        zv = cv2.Sobel(z, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)
+        # depth smoothed over a few pixels first: the wall shades smoothly instead of
+        # showing the mesh's facets when the tip is close
+        zs = cv2.GaussianBlur(z, (0, 0), cfg.normal_smoothing_px)
+        zu = cv2.Sobel(zs, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)
+        zv = cv2.Sobel(zs, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)
         w = z * np.float32(1.0 / self.focal_px) + zu * self._rx + zv * self._ry
-        cos = z / (np.float32(self.focal_px) * np.sqrt((zu * zu + zv * zv + w * w) * self._q) + 1e-20)
+        cos = z / (np.float32(self.focal_px) * cv2.sqrt((zu * zu + zv * zv + w * w) * self._q) + 1e-20)
         np.minimum(cos, 1.0, out=cos)
         falloff = np.float32(cfg.light_power) / (z * z * self._q)
         irradiance = falloff * cos + np.float32(cfg.ambient)
         # the sensor's soft knee compresses near-wall glare but keeps the hue
-        k = np.float32(cfg.exposure)
-        irradiance = (1.0 - np.exp(-k * irradiance)) * np.float32(1.0 / (1.0 - np.exp(-cfg.exposure)))
+        irradiance = (1.0 - cv2.exp(irradiance * np.float32(-cfg.exposure))) * np.float32(1.0 / (1.0 - np.exp(-cfg.exposure)))
         # The texture is display-referred (sRGB), so lighting it and re-encoding is
-        # albedo * E^(1/gamma) exactly; the wet-mucosa highlight is added on top.
-        gain = cv2.pow(irradiance, 1.0 / cfg.gamma)
-        cos2 = cos * cos
-        highlight = np.float32(255.0 * cfg.specular) * np.minimum(falloff, 1.0) * (cos2 * cos2) ** np.float32(cfg.shininess / 4)
-        gain[miss] = 0.0
-        highlight[miss] = 0.0
-        planes = [cv2.add(cv2.multiply(ch, gain, dtype=cv2.CV_32F), highlight) for ch in cv2.split(albedo)]
-        return cv2.convertScaleAbs(cv2.merge(planes))
+        # albedo * E^(1/gamma) exactly; the wet-mucosa highlight is added on top. Both
+        # are quantised to 8 bits, like the output, for OpenCV's saturating uint8 maths.
+        gain = cv2.convertScaleAbs(cv2.pow(irradiance, 1.0 / cfg.gamma), alpha=255.0)
+        highlight = cv2.convertScaleAbs(np.minimum(falloff, 1.0) * cv2.pow(cos, cfg.shininess),
+                                        alpha=255.0 * cfg.specular)
+        gain[miss] = 0
+        highlight[miss] = 0
+        lit = cv2.multiply(albedo, cv2.merge([gain, gain, gain]), scale=1.0 / 255.0)
+        return cv2.add(lit, cv2.merge([highlight, highlight, highlight]))
+
 
 def policy_frame(rgb: np.ndarray, size: int = 224) -> np.ndarray:
     """The policy's input: an area resize of the 480x480 frame."""

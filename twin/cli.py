@@ -80,10 +80,15 @@ def expert_main(args) -> int:
         video = cv2.VideoWriter(str(out / "expert.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 20.0, (960, 524))
         bar = tqdm(total=args.max_steps, desc=f"expert in {twin.phantom.name}", unit="step", disable=args.quiet)
 
+        sheet: list[np.ndarray] = []
+
         def record(obs, mode, status):
             bar.update(1)
             if obs.rgb is not None:
-                video.write(side_by_side(obs.rgb, outside.draw(twin.link_positions()), _caption(twin, obs, mode, status)))
+                frame = side_by_side(obs.rgb, outside.draw(twin.link_positions()), _caption(twin, obs, mode, status))
+                video.write(frame)
+                if obs.step % args.sheet_every == 0:
+                    sheet.append(cv2.resize(frame, (480, 262), interpolation=cv2.INTER_AREA))
 
         try:
             result = run_expert_episode(twin, args.seed, max_steps=args.max_steps, on_step=record,
@@ -91,6 +96,11 @@ def expert_main(args) -> int:
         finally:
             bar.close()
             video.release()
+            if sheet:   # a contact sheet of the run, for readers without a video player
+                cols = 3
+                sheet += [np.zeros_like(sheet[0])] * (-len(sheet) % cols)
+                rows = [np.hstack(sheet[i:i + cols]) for i in range(0, len(sheet), cols)]
+                cv2.imwrite(str(out / "expert_sheet.jpg"), np.vstack(rows), [cv2.IMWRITE_JPEG_QUALITY, 85])
     summary = {"phantom": twin.phantom.name, "seed": args.seed, **result.to_dict(),
                "video": str(out / "expert.mp4") if not args.no_video else None}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -145,6 +155,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-steps", type=int, default=1500)
     p.add_argument("--no-video", action="store_true", help="physics only, no frames")
+    p.add_argument("--sheet-every", type=int, default=60, help="steps between contact-sheet frames")
     p.add_argument("--headless", action="store_true", help="accepted for symmetry; this command never opens a window")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

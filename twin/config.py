@@ -42,8 +42,9 @@ class ScopeConfig:
     passive_stiffness_nm_per_rad: float = 0.05
     passive_friction_nm: float = 0.002
     passive_joint_limit_deg: float = 25.0   # per joint, per axis (minimum bend radius)
-    # Outside the body the feeding unit's guide tube holds the shaft straight.
-    guide_torque_nm: float = 1.0
+    # Outside the body the feeding unit's guide holds the shaft straight: 30x stiffer
+    # joints, still springs, so a link leaving the body is straightened gently.
+    guide_stiffness_nm_per_rad: float = 1.5    # the explicit-spring stability limit is ~2.5
     # Bending section: tendon-driven, each joint gets 1/bending_links of the command
     # (constant curvature).
     bending_joint_gain: float = 0.3
@@ -51,8 +52,7 @@ class ScopeConfig:
     bend_limit_ud_deg: float = 180.0        # +-, total over the bending section
     bend_limit_lr_deg: float = 160.0
     # Feeding unit.
-    feeder_max_force_n: float = 1.5         # roller slip force: beyond it the tube stalls
-    feeder_max_speed_mm_s: float = 80.0
+    feeder_max_force_n: float = 2.5         # roller slip force: beyond it the tube stalls
     # Motor calibration and limits.
     mm_per_unit: float = 0.05               # axial travel per M1 unit
     deg_per_unit: float = 0.02              # total bend per M3/M4 unit
@@ -68,12 +68,13 @@ class WallConfig:
     """Tissue-like walls: compliant (Kelvin-Voigt) contact on the static lumen mesh.
 
     A push of F newtons settles at an indentation of F / stiffness metres; the damping
-    keeps the wall from ringing. 1000 N/m gives 0.5 mm at 0.5 N, a silicone phantom
-    wall on its support; the indentation must stay below the tube radius at the
-    feeder's slip force, or a link would pass the (single-surface) wall."""
+    keeps the wall from ringing. 3000 N/m gives 0.17 mm at 0.5 N, a silicone phantom
+    wall on its support. The indentation must stay well below the tube radius even
+    where a buckling shaft concentrates the push on one contact, or a link would pass
+    the (single-surface) wall."""
 
-    stiffness_n_per_m: float = 1000.0
-    damping_n_s_per_m: float = 8.0
+    stiffness_n_per_m: float = 3000.0
+    damping_n_s_per_m: float = 20.0
     friction: float = 0.15                  # lubricated mucosa
 
 
@@ -93,6 +94,7 @@ class CameraConfig:
     shininess: float = 40.0
     gamma: float = 2.2
     exposure: float = 2.5                   # knee of the display curve (higher = softer)
+    normal_smoothing_px: float = 2.0        # blur of the depth derivatives behind the shading
     distortion_k1: float = 0.0              # barrel distortion (e.g. -0.25); 0 = pinhole
     policy_size_px: int = 224               # the policy input is a resize of the frame
 

@@ -41,13 +41,12 @@ def run_expert_episode(twin: Twin, seed: int, max_steps: int = 1500, retract: bo
                        on_step: StepHook | None = None, render: bool = False,
                        expert_cfg: ExpertConfig | None = None) -> EpisodeResult:
     obs = twin.reset(seed=seed)
-    expert = Expert(twin.paths[twin.target], twin.cfg.scope, expert_cfg)
+    expert = Expert(twin.paths[twin.target], twin.cfg.scope, twin.start_s, expert_cfg)
     monitor = TaskMonitor(twin.phantom, twin.target, twin.cfg.task)
     mode, fwd, back, max_force = Mode.ADVANCE, 0, 0, 0.0
     reached = returned = False
     for _ in range(max_steps):
-        pos, rot = twin.tip_pose()
-        obs = twin.step(expert.act(pos, rot, mode, obs.bend_deg, obs.tip_contact_force_n), render=render)
+        obs = twin.step(expert.act(obs, mode), render=render)
         status = monitor.update(obs.tip_pos_m, obs.action[0], mode)
         max_force = max(max_force, obs.contact_force_n)
         if on_step is not None:

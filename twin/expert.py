@@ -2,9 +2,11 @@
 
 Advancing, it steers the tip towards a look-ahead point on the path to the target and
 pushes while the tip points down the lumen; retracting, it pulls back while steering
-towards the same look-ahead point, which keeps the lumen centred in the view. When
-the tip makes no progress it backs off and re-aims (what an endoscopist does at a
-flexure). It is the demonstrator for headless recording."""
+towards the same look-ahead point, which keeps the lumen centred in the view. What an
+endoscopist does at a flexure it does too: when the tip makes no progress it backs off
+and re-aims, and when the shaft has formed a loop (far more tube inserted than the tip
+has travelled) it pulls back until the loop is reduced. It is the demonstrator for
+headless recording."""
 
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ import numpy as np
 
 from twin.centerline import Centerline
 from twin.config import ScopeConfig
+from twin.sim import Observation
 from twin.tasks import Mode
 
 
@@ -31,27 +34,32 @@ class ExpertConfig:
     stuck_steps: int = 25
     stuck_progress_mm: float = 2.0
     max_bend_deg: float = 100.0       # the expert never asks for more (no retroflexion)
+    loop_slack_mm: float = 45.0       # inserted tube minus tip travel that counts as a loop
+    loop_reduced_mm: float = 15.0     # pull back until the slack is this small
     retract_max_bend_deg: float = 40.0  # a strongly bent tip hooks on folds when pulled
     contact_backoff_n: float = 0.6    # tip pressing harder than this: ease off
 
 
 class Expert:
-    def __init__(self, path: Centerline, scope: ScopeConfig, cfg: ExpertConfig | None = None):
+    def __init__(self, path: Centerline, scope: ScopeConfig, start_s_m: float, cfg: ExpertConfig | None = None):
+        """start_s_m: arc length of the tip at zero insertion depth."""
         self.path = path
         self.scope = scope
+        self.start_s_mm = start_s_m * 1e3
         self.cfg = cfg or ExpertConfig()
         self._history: list[float] = []
         self._backoff = 0
+        self._reducing = False
 
     def reset(self) -> None:
         self._history.clear()
         self._backoff = 0
+        self._reducing = False
 
-    def act(self, tip_pos_m: np.ndarray, tip_rot: np.ndarray, mode: Mode, bend_deg=(0.0, 0.0),
-            tip_force_n: float = 0.0) -> np.ndarray:
-        """tip_rot: camera axes in world [3, 3] (columns right, down, forward);
-        bend_deg: the current (ud, lr) bend; tip_force_n: contact force on the tip."""
+    def act(self, obs: Observation, mode: Mode) -> np.ndarray:
+        """The next action [a_fwd, a_ud, a_lr] in motor units for this observation."""
         c, sc = self.cfg, self.scope
+        tip_pos_m, tip_rot = obs.tip_pos_m, obs.tip_rot
         s, _ = self.path.project(tip_pos_m)
         radius = self.path.radius_at(s)
         la = max(c.lookahead_min_mm * 1e-3, c.lookahead_radius_factor * radius)
@@ -60,7 +68,7 @@ class Expert:
             aim = self.path.points[-1] + self.path.tangent_at(self.path.length) * (s + la - self.path.length)
         v = tip_rot.T @ (aim - tip_pos_m)                    # aim point in the camera frame
         err = np.degrees([math.atan2(-v[1], v[2]), math.atan2(v[0], v[2])])   # (+up, +right)
-        bend = np.asarray(bend_deg, dtype=np.float64)
+        bend = np.asarray(obs.bend_deg, dtype=np.float64)
         retract = mode == Mode.RETRACT
         max_bend = c.retract_max_bend_deg if retract else c.max_bend_deg
         stuck = self._stuck(s, retract)
@@ -74,10 +82,17 @@ class Expert:
         if retract:
             self._backoff = max(0, self._backoff - 1)
             return np.array([c.retract_units, a_ud, a_lr])
+        slack = obs.depth_mm + self.start_s_mm - s * 1e3
+        if slack > c.loop_slack_mm:
+            self._reducing = True
+        if self._reducing:
+            self._reducing = slack > c.loop_reduced_mm
+            self._history.clear()
+            return np.array([c.backoff_units, a_ud, a_lr])
         if self._backoff > 0:
             self._backoff -= 1
             return np.array([c.backoff_units, a_ud, a_lr])
-        if tip_force_n > c.contact_backoff_n:
+        if obs.tip_contact_force_n > c.contact_backoff_n:
             return np.array([0.3 * c.backoff_units, a_ud, a_lr])
         misalign = float(np.hypot(*err))
         speed = c.advance_units * float(np.clip(1.0 - (misalign - c.slow_angle_deg) / 45.0, 0.25, 1.0))

@@ -20,12 +20,16 @@ class OutsideView:
         mesh = o3d.io.read_triangle_mesh(str(phantom.mesh_path))
         o3d.utility.random.seed(1)
         pts = np.asarray(mesh.sample_points_uniformly(250_000).points)
-        # view along the axis of least extent: bench phantoms lie flat
+        # view along the axis of least extent (bench phantoms lie flat), from above, with
+        # the entry on the left
         center = pts.mean(0)
         _, _, vt = np.linalg.svd(pts - center, full_matrices=False)
-        self.axes = vt[:2]
-        if np.dot(np.cross(vt[0], vt[1]), vt[2]) < 0:
-            self.axes = np.stack([vt[0], -vt[1]])
+        a0, normal = vt[0], vt[2]
+        if np.dot(phantom.targets[0].center - phantom.entry_point, a0) < 0:
+            a0 = -a0
+        if normal[2] < 0:
+            normal = -normal
+        self.axes = np.stack([a0, np.cross(normal, a0)])
         uv = (pts - center) @ self.axes.T
         lo, hi = uv.min(0), uv.max(0)
         span = float((hi - lo).max()) * (1 + 2 * margin)

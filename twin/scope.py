@@ -123,12 +123,13 @@ def build_scope(client: int, cfg: ScopeConfig, base_pos: np.ndarray, base_quat: 
     return body, layout
 
 
-def drive(client: int, body: int, lay: ScopeLayout, cfg: ScopeConfig, depth_m: float,
+def drive(client: int, body: int, lay: ScopeLayout, cfg: ScopeConfig, feed_speed_m_s: float,
           bend_ud_rad: float, bend_lr_rad: float) -> None:
-    """Motor targets: feeder depth and the constant-curvature share of each bend."""
-    pb.setJointMotorControl2(body, lay.feeder, pb.POSITION_CONTROL, targetPosition=depth_m,
-                             force=cfg.feeder_max_force_n, maxVelocity=cfg.feeder_max_speed_mm_s * 1e-3,
-                             positionGain=0.5, velocityGain=1.0, physicsClientId=client)
+    """Motor commands. The feeding unit's rollers impose a tube speed with at most the
+    slip force (against more, the tube stays behind: roller slip); the bending joints
+    take their constant-curvature share of each bend."""
+    pb.setJointMotorControl2(body, lay.feeder, pb.VELOCITY_CONTROL, targetVelocity=feed_speed_m_s,
+                             force=cfg.feeder_max_force_n, physicsClientId=client)
     n = len(lay.bend_x)
     pb.setJointMotorControlArray(body, list(lay.bend_x) + list(lay.bend_y), pb.POSITION_CONTROL,
                                  targetPositions=[bend_ud_rad / n] * n + [bend_lr_rad / n] * n,
@@ -137,24 +138,16 @@ def drive(client: int, body: int, lay: ScopeLayout, cfg: ScopeConfig, depth_m: f
                                  velocityGains=[1.0] * (2 * n), physicsClientId=client)
 
 
-def spring_torques(client: int, body: int, joints: list[int], cfg: ScopeConfig) -> None:
-    """Passive tube joints inside the body: tau = -k q, applied explicitly."""
-    if not joints:
-        return
+def spring_torques(client: int, body: int, joints: list[int], stiffness: np.ndarray) -> None:
+    """Passive tube joints: tau = -k q per joint, applied explicitly every substep."""
     states = pb.getJointStates(body, joints, physicsClientId=client)
     q = np.fromiter((s[0] for s in states), float, len(joints))
-    tau = -cfg.passive_stiffness_nm_per_rad * q
-    pb.setJointMotorControlArray(body, joints, pb.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=client)
+    pb.setJointMotorControlArray(body, joints, pb.TORQUE_CONTROL, forces=(-stiffness * q).tolist(),
+                                 physicsClientId=client)
 
 
-def guide(client: int, body: int, joints: list[int], inside: bool, cfg: ScopeConfig) -> None:
-    """Switch passive joints between the guide (held straight by a stiff motor) and the
-    body (the motor is only joint friction; springs are applied by `spring_torques`)."""
+def joint_friction(client: int, body: int, joints: list[int], cfg: ScopeConfig) -> None:
+    """The passive joints' motors act only as joint friction (implicit, stable)."""
     n = len(joints)
-    if inside:
-        pb.setJointMotorControlArray(body, joints, pb.VELOCITY_CONTROL, targetVelocities=[0.0] * n,
-                                     forces=[cfg.passive_friction_nm] * n, physicsClientId=client)
-    else:
-        pb.setJointMotorControlArray(body, joints, pb.POSITION_CONTROL, targetPositions=[0.0] * n,
-                                     forces=[cfg.guide_torque_nm] * n, positionGains=[0.1] * n,
-                                     velocityGains=[1.0] * n, physicsClientId=client)
+    pb.setJointMotorControlArray(body, joints, pb.VELOCITY_CONTROL, targetVelocities=[0.0] * n,
+                                 forces=[cfg.passive_friction_nm] * n, physicsClientId=client)

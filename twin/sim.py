@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import os
 import tempfile
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -44,21 +45,32 @@ class Observation:
     target: int                      # index of the active target region
 
     @property
-    def tip_dir(self) -> np.ndarray:
-        return np.array(pb.getMatrixFromQuaternion(self.tip_quat_xyzw.tolist())).reshape(3, 3)[:, 2]
+    def tip_rot(self) -> np.ndarray:
+        """Camera axes in world [3, 3] (columns right, down, forward)."""
+        return np.array(pb.getMatrixFromQuaternion(self.tip_quat_xyzw.tolist())).reshape(3, 3)
 
 
 @dataclass
 class TwinState:
-    """Everything needed to continue bit-identically: the physics world (Bullet
-    serialisation, contacts included) and the controller's own state."""
+    """The physics world and the controller's own state.
+
+    `bullet` is Bullet's serialisation of the world (bodies, joint positions and
+    velocities): portable, it restores in another process, though without the contact
+    solver's warm-start cache. Within the process that took the snapshot, restoring
+    also brings back that cache (`memory`), so the run continues bit-identically."""
 
     bullet: bytes
     motors: np.ndarray
     step: int
     target: int
     clip_count: int
-    collide: list = field(default_factory=list)
+    inside: list = field(default_factory=list)
+    memory: tuple[int, int] | None = field(default=None, repr=False, compare=False)  # (twin id, state id)
+
+
+def _drop_state(client: int, state_id: int) -> None:
+    if pb.isConnected(physicsClientId=client):
+        pb.removeState(state_id, physicsClientId=client)
 
 
 class Twin:
@@ -86,7 +98,7 @@ class Twin:
         sc = self.cfg.scope
         paths = [self.phantom.path_to(k) for k in range(len(self.phantom.targets))]
         self.start_s = self.phantom.branches[0].centerline.project(self.phantom.start.center)[0]
-        need = max(p.length for p in paths) + 0.02
+        need = max(p.length for p in paths) + 0.06     # slack for a loop in the shaft
         tube = min(sc.working_length_mm * 1e-3, need)
         self.entry = self.phantom.entry_point
         self.axis = self.phantom.entry_direction
@@ -96,10 +108,14 @@ class Twin:
         self.base_pos = self.entry + self.axis * (self.start_s - self.layout.tube_length_m)
         pb.resetBasePositionAndOrientation(self.body, self.base_pos.tolist(), self.base_quat.tolist(),
                                            physicsClientId=c)
-        self.depth_range_m = (-(self.start_s - 0.008), self.layout.tube_length_m - self.start_s - 0.004)
+        # retraction may bring the tip back to the entry; insertion stops with the carriage
+        # at the entry port
+        self.depth_range_m = (-(self.start_s - 0.002), self.layout.tube_length_m - self.start_s - 0.004)
         self.paths = paths
-        self._collide = [True] * len(self.layout.segment_links)
-        self._springs: list[int] = []
+        self._inside = [False] * self.layout.n_passive
+        lay, sc = self.layout, self.cfg.scope
+        scope_mod.joint_friction(c, self.body, list(lay.passive_joints), sc)
+        self._stiffness = np.full(len(lay.passive_joints), sc.passive_stiffness_nm_per_rad)
         self.motors = np.zeros(4)
         self.step_count = 0
         self.target = 0
@@ -108,10 +124,10 @@ class Twin:
     # -- set-up ----------------------------------------------------------------------------
     def _load_lumen(self) -> int:
         c, w = self.client, self.cfg.wall
-        mesh = str(self.phantom.mesh_path)
-        col = pb.createCollisionShape(pb.GEOM_MESH, fileName=mesh, flags=pb.GEOM_FORCE_CONCAVE_TRIMESH,
-                                      physicsClientId=c)
-        vis = pb.createVisualShape(pb.GEOM_MESH, fileName=mesh, rgbaColor=[1, 1, 1, 1], physicsClientId=c)
+        col = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(self.phantom.collision_path),
+                                      flags=pb.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=c)
+        vis = pb.createVisualShape(pb.GEOM_MESH, fileName=str(self.phantom.mesh_path), rgbaColor=[1, 1, 1, 1],
+                                   physicsClientId=c)
         body = pb.createMultiBody(0, col, vis, physicsClientId=c)
         if self.phantom.texture_path is not None:
             tex = pb.loadTexture(str(self.phantom.texture_path), physicsClientId=c)
@@ -122,15 +138,21 @@ class Twin:
         return body
 
     # -- motors ------------------------------------------------------------------------------
-    @property
-    def depth_m(self) -> float:
-        return -self.motors[0] * self.cfg.scope.mm_per_unit * 1e-3
+    # The feeding unit drives the tube through friction rollers: M1 (and its counter-
+    # rotating twin M2) count roller rotation, insertion negative like a_fwd. Each step
+    # asks the tube for the commanded travel; against more than the slip force it stays
+    # behind, so depth and -M1 * mm_per_unit part exactly when the rollers slip, as on
+    # the real robot.
+    def _achieved_depth_m(self) -> float:
+        return pb.getJointState(self.body, self.layout.feeder, physicsClientId=self.client)[0]
 
     def _bend_rad(self, motors: np.ndarray) -> tuple[float, float]:
         k = math.radians(self.cfg.scope.deg_per_unit)
         return motors[3] * k, motors[2] * k      # (ud from M4, lr from M3)
 
-    def _apply_action(self, action) -> tuple[np.ndarray, bool]:
+    def _apply_action(self, action, depth_m: float):
+        """Validated, clipped action -> (new motors [4], clipped, executed action [3],
+        feeder depth target for the end of the step)."""
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape != (3,):
             raise ActionError(f"action must have 3 values [a_fwd, a_ud, a_lr], got {a.size}")
@@ -140,17 +162,16 @@ class Twin:
         lim = np.asarray(sc.max_step_units)
         clipped = bool(np.any(np.abs(a) > lim))
         a = np.clip(a, -lim, lim)
-        m = self.motors.copy()
-        # M1 counts insertion as negative units, like a_fwd; M2 is its counter-rotating twin
-        lo_u = -self.depth_range_m[1] * 1e3 / sc.mm_per_unit
-        hi_u = -self.depth_range_m[0] * 1e3 / sc.mm_per_unit
+        m = self.motors
+        # carriage travel: from the entry port back to the start of the phantom
+        target = float(np.clip(depth_m - a[0] * sc.mm_per_unit * 1e-3, *self.depth_range_m))
+        a_fwd = -(target - depth_m) * 1e3 / sc.mm_per_unit
         ud_lim, lr_lim = sc.bend_limit_ud_deg / sc.deg_per_unit, sc.bend_limit_lr_deg / sc.deg_per_unit
-        new = np.array([np.clip(m[0] + a[0], lo_u, hi_u), 0.0,
+        new = np.array([m[0] + a_fwd, -(m[0] + a_fwd),
                         np.clip(m[2] + a[2], -lr_lim, lr_lim), np.clip(m[3] + a[1], -ud_lim, ud_lim)])
-        new[1] = -new[0]
-        executed = np.array([new[0] - m[0], new[3] - m[3], new[2] - m[2]])
-        clipped |= bool(np.any(np.abs(executed - a) > 1e-9))
-        return new, clipped, executed
+        executed = np.array([a_fwd, new[3] - m[3], new[2] - m[2]])
+        clipped |= bool(np.any(np.abs(executed - a) > 1e-6))
+        return new, clipped, executed, target
 
     # -- public API ----------------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None) -> Observation:
@@ -165,39 +186,40 @@ class Twin:
         ud, lr = opts.get("bend_deg", rng.uniform(-10.0, 10.0, 2))
         self.motors = np.array([-depth_mm / sc.mm_per_unit, depth_mm / sc.mm_per_unit,
                                 lr / sc.deg_per_unit, ud / sc.deg_per_unit])
+        self.step_count = 0
+        self.clip_count = 0
+        with c_output_silenced():     # Mesa prints a banner on the first frames after a reset
+            self._pose_scope(depth_mm * 1e-3)
+            return self._observe(np.zeros(3), False, (0.0, 0.0, 0.0))
+
+    def _pose_scope(self, depth_m: float) -> None:
+        """Straight tube at `depth_m`, bending joints at the motors' bend, at rest."""
         c, b, lay = self.client, self.body, self.layout
         for j in range(pb.getNumJoints(b, physicsClientId=c)):
             pb.resetJointState(b, j, 0.0, 0.0, physicsClientId=c)
-        pb.resetJointState(b, lay.feeder, self.depth_m, 0.0, physicsClientId=c)
+        pb.resetJointState(b, lay.feeder, depth_m, 0.0, physicsClientId=c)
         u, l = self._bend_rad(self.motors)
         n = len(lay.bend_x)
-        with c_output_silenced():     # Mesa prints a banner on the first frames after a reset
-            return self._reset_joints(u, l, n)
-
-    def _reset_joints(self, u: float, l: float, n: int) -> Observation:
-        c, b, lay, sc = self.client, self.body, self.layout, self.cfg.scope
         for jx, jy in zip(lay.bend_x, lay.bend_y):
             pb.resetJointState(b, jx, u / n, 0.0, physicsClientId=c)
             pb.resetJointState(b, jy, l / n, 0.0, physicsClientId=c)
-        scope_mod.drive(c, b, lay, sc, self.depth_m, u, l)
-        self.step_count = 0
-        self.clip_count = 0
-        self._update_entry_filter(force=True)
-        return self._observe(np.zeros(3), False, (0.0, 0.0, 0.0))
+        scope_mod.drive(c, b, lay, self.cfg.scope, 0.0, u, l)
+        self._update_guide(force=True)
 
     def step(self, action, render: bool | None = None) -> Observation:
-        new, clipped, executed = self._apply_action(action)
+        depth0 = self._achieved_depth_m()
+        new, clipped, executed, depth1 = self._apply_action(action, depth0)
         self.clip_count += int(clipped)
         c, sc, n_sub = self.client, self.cfg.scope, self.cfg.physics.substeps
         old = self.motors
-        self._update_entry_filter()
+        speed = (depth1 - depth0) * self.cfg.physics.control_hz
+        self._update_guide()
         force = tip_force = indent = 0.0
         tip_links = set(self.layout.segment_links[-(sc.bending_links + 1):])
         for k in range(1, n_sub + 1):
-            m = old + (new - old) * (k / n_sub)        # motor drivers ramp over the step
-            u, l = self._bend_rad(m)
-            scope_mod.drive(c, self.body, self.layout, sc, -m[0] * sc.mm_per_unit * 1e-3, u, l)
-            scope_mod.spring_torques(c, self.body, self._springs, sc)
+            u, l = self._bend_rad(old + (new - old) * (k / n_sub))   # bend drivers ramp over the step
+            scope_mod.drive(c, self.body, self.layout, sc, speed, u, l)
+            scope_mod.spring_torques(c, self.body, list(self.layout.passive_joints), self._stiffness)
             pb.stepSimulation(physicsClientId=c)
             for cp in pb.getContactPoints(self.body, self.wall, physicsClientId=c):
                 force += cp[9]
@@ -218,23 +240,29 @@ class Twin:
                 data = f.read()
         finally:
             os.unlink(path)
-        return TwinState(data, self.motors.copy(), self.step_count, self.target, self.clip_count,
-                         list(self._collide))
+        state = TwinState(data, self.motors.copy(), self.step_count, self.target, self.clip_count,
+                          list(self._inside))
+        sid = pb.saveState(physicsClientId=self.client)
+        state.memory = (id(self), sid)
+        weakref.finalize(state, _drop_state, self.client, sid)
+        return state
 
     def restore(self, state: TwinState) -> Observation:
-        fd, path = tempfile.mkstemp(suffix=".bullet")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(state.bullet)
-            pb.restoreState(fileName=path, physicsClientId=self.client)
-        finally:
-            os.unlink(path)
+        if state.memory is not None and state.memory[0] == id(self):
+            pb.restoreState(stateId=state.memory[1], physicsClientId=self.client)
+        else:
+            fd, path = tempfile.mkstemp(suffix=".bullet")
+            try:
+                with os.fdopen(fd, "wb") as f:
+                    f.write(state.bullet)
+                pb.restoreState(fileName=path, physicsClientId=self.client)
+            finally:
+                os.unlink(path)
         self.motors = state.motors.copy()
         self.step_count, self.target, self.clip_count = state.step, state.target, state.clip_count
-        for i, on in enumerate(state.collide):
-            self._set_collide(i, on)
+        self._update_guide(force=True)
         u, l = self._bend_rad(self.motors)
-        scope_mod.drive(self.client, self.body, self.layout, self.cfg.scope, self.depth_m, u, l)
+        scope_mod.drive(self.client, self.body, self.layout, self.cfg.scope, 0.0, u, l)
         return self._observe(np.zeros(3), False, (0.0, 0.0, 0.0))
 
     def probe_wall(self, force_n: float, seconds: float = 1.0) -> float:
@@ -302,32 +330,20 @@ class Twin:
         tip, _ = self.tip_pose()
         return np.vstack(pts + [tip])
 
-    def _set_collide(self, i: int, on: bool) -> None:
-        """Segment i is inside the body (touches the wall, bends passively) or still in
-        the feeding unit's guide (passes the closed mesh end, held straight)."""
-        if self._collide[i] != on:
-            lay = self.layout
-            pb.setCollisionFilterPair(self.body, self.wall, lay.segment_links[i], -1, int(on),
-                                      physicsClientId=self.client)
-            self._collide[i] = on
-            if i < lay.n_passive:
-                scope_mod.guide(self.client, self.body, list(lay.passive_joints[2 * i:2 * i + 2]), on, self.cfg.scope)
-                self._springs = [j for k, seg_on in enumerate(self._collide[:lay.n_passive]) if seg_on
-                                 for j in lay.passive_joints[2 * k:2 * k + 2]]
-
-    def _update_entry_filter(self, force: bool = False) -> None:
-        """Segments still proximal of the entry are outside the body, in the feeding unit's
-        guide: they pass the closed end of the (watertight) lumen mesh without touching
-        it and are held straight, so the push reaches the part inside. The guide keeps
+    def _update_guide(self, force: bool = False) -> None:
+        """Segments still proximal of the entry are outside the body, in the feeding
+        unit's guide, which holds them straight (stiff joints) so the push reaches the
+        part inside; inside, the tube bends freely against the walls. The guide keeps
         the shaft straight up to the entry, so which segments are outside follows from
         the feeder's achieved depth alone."""
-        depth = pb.getJointState(self.body, self.layout.feeder, physicsClientId=self.client)[0]
-        outside_m = self.layout.tube_length_m - self.start_s - depth
-        for i, start in enumerate(self.layout.segment_start_m):
-            on = bool(start > outside_m + 0.002)
-            if force:
-                self._collide[i] = not on
-            self._set_collide(i, on)
+        lay, sc = self.layout, self.cfg.scope
+        outside_m = lay.tube_length_m - self.start_s - self._achieved_depth_m()
+        for i, start in enumerate(lay.segment_start_m[:lay.n_passive]):
+            inside = bool(start > outside_m)
+            if force or inside != self._inside[i]:
+                self._inside[i] = inside
+                k = sc.passive_stiffness_nm_per_rad if inside else sc.guide_stiffness_nm_per_rad
+                self._stiffness[2 * i:2 * i + 2] = k
 
     def _observe(self, executed, clipped, contact, render: bool = True) -> Observation:
         c, lay = self.client, self.layout

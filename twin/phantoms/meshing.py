@@ -73,6 +73,8 @@ def build_mesh(spec: LumenSpec, voxel_m: float, target_triangles: int):
 
     mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(verts), o3d.utility.Vector3iVector(faces))
     mesh = clean(mesh)
+    # Taubin smoothing removes the voxel staircase without shrinking the lumen
+    mesh = mesh.filter_smooth_taubin(number_of_iterations=10)
     if len(mesh.triangles) > target_triangles:
         mesh = clean(mesh.simplify_quadric_decimation(target_triangles))
     check_watertight(mesh, "generated lumen")
@@ -123,6 +125,14 @@ def corner_uvs(v: np.ndarray, f: np.ndarray, samples) -> np.ndarray:
     wrap = (fu.max(1) - fu.min(1)) > 0.5
     fu[wrap] = np.where(fu[wrap] < 0.5, fu[wrap] + 1.0, fu[wrap])
     return uv
+
+
+def open_entry(v: np.ndarray, f: np.ndarray, entry: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """The faces of the collision mesh: the watertight lumen without the cap behind the
+    entry plane, so the tube enters through an opening (anus, mouth) and the part still
+    outside never meets a wall."""
+    behind = ((v[f] - entry) @ axis).max(axis=1) < 0.0
+    return f[~behind]
 
 
 def write_obj(path: Path, v: np.ndarray, f: np.ndarray, uv: np.ndarray | None) -> None:

@@ -11,6 +11,8 @@ import numpy as np
 
 from twin.centerline import Centerline
 
+COLLISION_MESH = "lumen_collision.obj"   # beside the visual mesh: the same walls, open at the entry
+
 
 @dataclass(frozen=True)
 class Region:
@@ -42,6 +44,11 @@ class Phantom:
     target_branches: tuple[int, ...]   # branch whose distal end each target sits on
     seed: int = 0
     params: dict = field(default_factory=dict)
+
+    @property
+    def collision_path(self) -> Path:
+        """The lumen mesh open at the entry (same walls, no cap behind the entry)."""
+        return self.mesh_path.with_name(COLLISION_MESH)
 
     @property
     def entry_point(self) -> np.ndarray:

@@ -16,9 +16,9 @@ import open3d as o3d
 from twin.centerline import Centerline
 from twin.errors import CenterlineError, MeshError, TwinError, UnknownPhantomError
 from twin.phantoms import meshing, shapes, texture
-from twin.phantoms.meshing import (build_mesh, check_watertight, clean, corner_uvs, orient_inward,
+from twin.phantoms.meshing import (build_mesh, check_watertight, clean, corner_uvs, open_entry, orient_inward,
                                    write_obj, _samples)
-from twin.phantoms.model import Branch, Phantom, Region
+from twin.phantoms.model import COLLISION_MESH, Branch, Phantom, Region
 from twin.phantoms.texture import mucosa_texture
 
 # The cache key includes the source of the modules that decide the geometry, so an
@@ -58,6 +58,8 @@ def _store(folder: Path, name, seed, params, spec: shapes.LumenSpec, v, f, uv) -
     tmp = folder.with_name(folder.name + f".tmp{os.getpid()}")
     tmp.mkdir(parents=True, exist_ok=True)
     write_obj(tmp / "lumen.obj", v, f, uv)
+    root = spec.branches[0][1]
+    write_obj(tmp / COLLISION_MESH, v, open_entry(v, f, root.points[0], root.tangent_at(0.0, span=0.01)), None)
     cv2.imwrite(str(tmp / "mucosa.png"), mucosa_texture(spec.texture_style, seed)[..., ::-1])
     branches = tuple(Branch(n, cl, p) for n, cl, p in spec.branches)
     root = branches[0].centerline

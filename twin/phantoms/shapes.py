@@ -66,6 +66,8 @@ def colon(rng: np.random.Generator, length_mm: float = 420.0, radius_mm: float =
     template = np.array([[0, 0, 0], [45, 0, 0], [85, 18, 6], [100, 58, 0], [80, 95, -6],
                          [92, 135, 0], [135, 160, 6], [185, 150, 0], [225, 120, -6],
                          [265, 130, 0], [290, 170, 6], [300, 215, 0]], dtype=np.float64)
+    # a longer straight rectum lets the shaft leave the feeder's guide before it turns
+    template[1:, 0] += 25.0
     for _ in range(200):
         ctrl = template.copy()
         ctrl[2:] += rng.normal(0.0, 7.0, size=ctrl[2:].shape) * np.array([1, 1, 0.5])
@@ -95,7 +97,7 @@ def colon(rng: np.random.Generator, length_mm: float = 420.0, radius_mm: float =
 
 
 def lung(rng: np.random.Generator, generations: int = 3, trachea_mm: float = 105.0,
-         trachea_radius_mm: float = 9.0, taper: float = 0.8) -> LumenSpec:
+         trachea_radius_mm: float = 9.0, taper: float = 0.85) -> LumenSpec:
     """Trachea and a dichotomous bronchial tree, each generation rotated 90 degrees about
     its parent (as real airways are), radii tapering by `taper` per generation."""
     if generations < 3:

@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Installs what EndoLIFT Twin needs on a fresh Debian/Ubuntu machine: the system
+# libraries open3d and PyBullet's EGL renderer load (via apt, as root or with sudo),
+# then the Python packages (torch from the CPU build, the project in editable mode).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+missing=()
+have_lib() { ldconfig -p | grep -q "$1"; }
+have_lib 'libusb-1.0.so.0' || missing+=(libusb-1.0-0)      # open3d
+have_lib 'libgomp.so.1' || missing+=(libgomp1)             # open3d
+have_lib 'libEGL.so.1' || missing+=(libegl1)               # PyBullet EGL renderer
+have_lib 'libEGL_mesa.so.0' || missing+=(libegl-mesa0 libgl1-mesa-dri)   # Mesa llvmpipe (CPU OpenGL)
+have_lib 'libGL.so.1' || missing+=(libgl1)
+if ((${#missing[@]})); then
+  sudo=""; [ "$(id -u)" -eq 0 ] || sudo="sudo"
+  echo "setup: installing system packages: ${missing[*]}"
+  $sudo apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+fi
+
+PY=${PYTHON:-python3}
+# torch first and pinned: this version's CPU wheel lies on the machines' disk; an
+# unpinned torch would pull a multi-GB CUDA build.
+"$PY" -c 'import torch, sys; sys.exit(torch.__version__.split("+")[0] != "2.13.0")' 2>/dev/null \
+  || "$PY" -m pip install -q torch==2.13.0
+"$PY" -m pip install -q -e ".[test]"
+echo "setup: done"
