@@ -65,3 +65,22 @@ def test_snapshot_restore_continues_bit_identically(colon_twin):
     second = drive(40)
     assert np.array_equal(first, second)
     assert tw.step_count == state.step + 40
+
+
+def test_portable_snapshot_restores_the_world_in_another_twin():
+    """The serialised part of a snapshot (no in-process cache) restores joint state,
+    motors and tip pose exactly in a fresh twin of the same phantom."""
+    import dataclasses
+
+    from twin.sim import Twin
+
+    with Twin("lung", render=False) as a, Twin("lung", render=False) as b:
+        obs = a.reset(seed=2)
+        for _ in range(30):
+            obs = a.step([-40.0, 60.0, -30.0])
+        state = dataclasses.replace(a.snapshot(), memory=None)
+        b.reset(seed=5)
+        restored = b.restore(state)
+        assert np.array_equal(restored.tip_pos_m, obs.tip_pos_m)
+        assert np.array_equal(restored.motors, obs.motors)
+        assert restored.depth_mm == obs.depth_mm and b.step_count == 30

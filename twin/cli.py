@@ -100,7 +100,7 @@ def expert_main(args) -> int:
                 cols = 3
                 sheet += [np.zeros_like(sheet[0])] * (-len(sheet) % cols)
                 rows = [np.hstack(sheet[i:i + cols]) for i in range(0, len(sheet), cols)]
-                cv2.imwrite(str(out / "expert_sheet.jpg"), np.vstack(rows), [cv2.IMWRITE_JPEG_QUALITY, 85])
+                cv2.imwrite(str(out / "expert_sheet.png"), np.vstack(rows))
     summary = {"phantom": twin.phantom.name, "seed": args.seed, **result.to_dict(),
                "video": str(out / "expert.mp4") if not args.no_video else None}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))

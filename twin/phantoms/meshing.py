@@ -9,6 +9,7 @@ around each branch (u = angle) and run along the path (v = arc length)."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import open3d as o3d
@@ -58,8 +59,14 @@ def _field(spec: LumenSpec, grid_pts: np.ndarray, samples, k: int = 6) -> np.nda
     return phi
 
 
-def build_mesh(spec: LumenSpec, voxel_m: float, target_triangles: int):
-    """Returns (vertices [V,3] m, triangles [T,3], corner uvs [T,3,2])."""
+STAGES = ("implicit field", "marching cubes", "clean + smooth", "decimate", "texture coordinates")
+
+
+def build_mesh(spec: LumenSpec, voxel_m: float, target_triangles: int,
+               on_stage: Callable[[str], None] = lambda stage: None):
+    """Returns (vertices [V,3] m, triangles [T,3], corner uvs [T,3,2]). `on_stage` is
+    called as each of `STAGES` begins (for a progress bar)."""
+    on_stage(STAGES[0])
     samples = _samples(spec)
     pts, rad = samples[0], samples[4]
     pad = float(rad.max()) * 1.3 + 3 * voxel_m
@@ -68,16 +75,20 @@ def build_mesh(spec: LumenSpec, voxel_m: float, target_triangles: int):
     axes = [lo[a] + voxel_m * np.arange(shape[a]) for a in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     phi = _field(spec, grid, samples).reshape(shape)
+    on_stage(STAGES[1])
     verts, faces, _, _ = marching_cubes(phi, level=0.0, spacing=(voxel_m,) * 3)
     verts = verts + lo
 
+    on_stage(STAGES[2])
     mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(verts), o3d.utility.Vector3iVector(faces))
     mesh = clean(mesh)
     # Taubin smoothing removes the voxel staircase without shrinking the lumen
     mesh = mesh.filter_smooth_taubin(number_of_iterations=10)
+    on_stage(STAGES[3])
     if len(mesh.triangles) > target_triangles:
         mesh = clean(mesh.simplify_quadric_decimation(target_triangles))
     check_watertight(mesh, "generated lumen")
+    on_stage(STAGES[4])
     v = np.asarray(mesh.vertices)
     f = np.asarray(mesh.triangles)
     f = orient_inward(v, f, pts)

@@ -12,11 +12,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import open3d as o3d
+from tqdm import tqdm
 
 from twin.centerline import Centerline
 from twin.errors import CenterlineError, MeshError, TwinError, UnknownPhantomError
 from twin.phantoms import meshing, shapes, texture
-from twin.phantoms.meshing import (build_mesh, check_watertight, clean, corner_uvs, open_entry, orient_inward,
+from twin.phantoms.meshing import (STAGES, build_mesh, check_watertight, clean, corner_uvs, open_entry, orient_inward,
                                    write_obj, _samples)
 from twin.phantoms.model import COLLISION_MESH, Branch, Phantom, Region
 from twin.phantoms.texture import mucosa_texture
@@ -50,7 +51,12 @@ def build_phantom(name: str, seed: int = 0, params: dict | None = None) -> Phant
         return Phantom.from_json(json.loads((folder / "phantom.json").read_text()), folder)
     spec = gen(np.random.default_rng(seed), **params)
     voxel, tris = MESH_SETTINGS[name]
-    v, f, uv = build_mesh(spec, voxel, tris)
+    with tqdm(total=len(STAGES), desc=f"building phantom {name} (seed {seed}, cached after)", unit="stage",
+              leave=False) as bar:
+        def stage(label: str) -> None:
+            bar.set_postfix_str(label)
+            bar.update(1)
+        v, f, uv = build_mesh(spec, voxel, tris, on_stage=stage)
     return _store(folder, name, seed, params, spec, v, f, uv)
 
 
