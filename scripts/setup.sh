@@ -23,6 +23,6 @@ PY=${PYTHON:-python3}
 # torch first and pinned: this version's CPU wheel lies on the machines' disk; an
 # unpinned torch would pull a multi-GB CUDA build.
 "$PY" -c 'import torch, sys; sys.exit(torch.__version__.split("+")[0] != "2.13.0")' 2>/dev/null \
-  || "$PY" -m pip install -q torch==2.13.0
-"$PY" -m pip install -q -e ".[test]"
+  || "$PY" -m pip install -q --root-user-action=ignore torch==2.13.0
+"$PY" -m pip install -q --root-user-action=ignore -e ".[test]"
 echo "setup: done"

@@ -6,10 +6,18 @@ from twin.episode import run_expert_episode
 from twin.sim import Twin
 
 
-@pytest.mark.parametrize("phantom,seed", [("colon", 0), ("colon", 3), ("lung", 0), ("lung", 9), ("stomach", 0)])
+@pytest.mark.parametrize("phantom,seed", [("colon", 0), ("colon", 3), ("colon", 6), ("stomach", 0), ("stomach", 4)])
 def test_expert_advances_to_target_and_retracts_to_start(phantom, seed):
     with Twin(phantom, render=False) as tw:
         res = run_expert_episode(tw, seed=seed, max_steps=1500)
     assert res.reached_target, res
     assert res.returned_to_start, res
     assert res.steps_forward > 20 and res.steps_back > 20
+
+
+def test_expert_reaches_every_distal_endpoint_of_the_lung():
+    with Twin("lung", render=False) as tw:
+        for target in range(len(tw.phantom.targets)):
+            res = run_expert_episode(tw, seed=target, options={"target": target})
+            assert res.target == target
+            assert res.success, res

@@ -2,7 +2,6 @@
 yield more under a harder push; contact force is reported."""
 
 import numpy as np
-import pytest
 
 from twin.expert import Expert
 from twin.tasks import Mode
@@ -13,7 +12,7 @@ def test_tube_follows_the_curved_colon_without_leaving_the_lumen(colon_twin):
     obs = tw.reset(seed=0)
     path = tw.paths[tw.target]
     ex = Expert(path, tw.cfg.scope, tw.start_s)
-    worst_out, max_s, bent = 0.0, 0.0, 0.0
+    worst_out, max_s = 0.0, 0.0
     for k in range(220):
         obs = tw.step(ex.act(obs, Mode.ADVANCE), render=False)
         if k % 5 == 0:

@@ -1,6 +1,5 @@
 """Task checks: success regions, stuck detection and wrong-direction counting."""
 
-import numpy as np
 
 from twin.config import TaskConfig
 from twin.phantoms import build_phantom

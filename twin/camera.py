@@ -4,10 +4,10 @@ Route to the frame (the fastest honest one found on a 2-core CPU machine): PyBul
 EGL renderer (Mesa llvmpipe, no segmentation mask) rasterises the textured lumen and
 the depth buffer. The lumen mesh carries constant +z vertex normals and the renderer's
 directional light points along +z, so the rasteriser returns unshaded albedo. The
-endoscope's own light is then computed per pixel from the depth buffer: positions,
-normals from their gradients, irradiance power * cos(theta) / r^2 plus a wet-mucosa
-specular term, then gamma. Where EGL is missing, TinyRenderer gives the same albedo,
-only slower."""
+endoscope's own light is then computed per pixel from the depth buffer alone
+(`TipCamera.shade`): irradiance power * cos(theta) / r^2 plus ambient, a soft sensor
+knee, a wet-mucosa highlight, then gamma. Where EGL is missing, TinyRenderer gives the
+same albedo, only slower."""
 
 from __future__ import annotations
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import time
 from pathlib import Path
 
@@ -94,6 +93,7 @@ def expert_main(args) -> int:
             result = run_expert_episode(twin, args.seed, max_steps=args.max_steps, on_step=record,
                                         render=not args.no_video)
         finally:
+            bar.total = bar.n          # the episode ends when the expert is back, not at max_steps
             bar.close()
             video.release()
             if sheet:   # a contact sheet of the run, for readers without a video player

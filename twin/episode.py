@@ -6,7 +6,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-import numpy as np
 
 from twin.expert import Expert, ExpertConfig
 from twin.sim import Observation, Twin
@@ -39,8 +38,9 @@ class EpisodeResult:
 
 def run_expert_episode(twin: Twin, seed: int, max_steps: int = 1500, retract: bool = True,
                        on_step: StepHook | None = None, render: bool = False,
-                       expert_cfg: ExpertConfig | None = None) -> EpisodeResult:
-    obs = twin.reset(seed=seed)
+                       expert_cfg: ExpertConfig | None = None, options: dict | None = None) -> EpisodeResult:
+    """`options` go to `Twin.reset` (e.g. {"target": 3})."""
+    obs = twin.reset(seed=seed, options=options)
     expert = Expert(twin.paths[twin.target], twin.cfg.scope, twin.start_s, expert_cfg)
     monitor = TaskMonitor(twin.phantom, twin.target, twin.cfg.task)
     mode, fwd, back, max_force = Mode.ADVANCE, 0, 0, 0.0

@@ -33,7 +33,7 @@ class ScopeLayout:
     segment_links: tuple[int, ...]   # links with a collision capsule, proximal to distal
     tip_link: int
     tube_length_m: float             # carriage to tip face
-    segment_start_m: tuple[float, ...]   # arc length from the carriage to each segment's start
+    passive_start_m: tuple[float, ...]   # arc length from the carriage to each passive link
 
 
 def rotation_to(direction: np.ndarray) -> np.ndarray:
@@ -116,10 +116,8 @@ def build_scope(client: int, cfg: ScopeConfig, base_pos: np.ndarray, base_quat: 
         pb.changeDynamics(body, j, linearDamping=0.0, angularDamping=0.0, physicsClientId=client)
         # a separate call: PyBullet drops localInertiaDiagonal when damping is set with it
         pb.changeDynamics(body, j, lateralFriction=1.0, localInertiaDiagonal=inertia, physicsClientId=client)
-    starts = [i * L for i in range(n_passive)] + [n_passive * L + j * Lb for j in range(cfg.bending_links)]
-    starts.append(n_passive * L + cfg.bending_links * Lb)
     layout = ScopeLayout(n_passive, feeder, tuple(passive), tuple(bx), tuple(by), tuple(segs), tip,
-                         n_passive * L + cfg.bending_links * Lb + Lt, tuple(starts))
+                         n_passive * L + cfg.bending_links * Lb + Lt, tuple(i * L for i in range(n_passive)))
     return body, layout
 
 

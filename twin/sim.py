@@ -32,9 +32,9 @@ class Observation:
     step: int
     time_s: float
     rgb: np.ndarray | None           # [480, 480, 3] uint8, None when rendering is off
-    tip_pos_m: np.ndarray            # [3] camera position (tip face centre)
+    tip_pos_m: np.ndarray            # [3] camera position (centre of the distal cap)
     tip_quat_xyzw: np.ndarray        # [4] camera frame (x right, y down, z forward)
-    depth_mm: float                  # achieved insertion of the feeder (0 at reset pose)
+    depth_mm: float                  # achieved insertion (0: tip at the start region centre)
     bend_deg: np.ndarray             # [2] achieved (ud, lr), summed over the bending joints
     motors: np.ndarray               # [4] M1..M4 targets, motor units
     action: np.ndarray               # [3] executed action after clipping, motor units
@@ -338,7 +338,7 @@ class Twin:
         the feeder's achieved depth alone."""
         lay, sc = self.layout, self.cfg.scope
         outside_m = lay.tube_length_m - self.start_s - self._achieved_depth_m()
-        for i, start in enumerate(lay.segment_start_m[:lay.n_passive]):
+        for i, start in enumerate(lay.passive_start_m):
             inside = bool(start > outside_m)
             if force or inside != self._inside[i]:
                 self._inside[i] = inside

@@ -128,7 +128,7 @@ def load_custom(mesh_path: str | Path, centerline_path: str | Path, units: str =
                                   f"({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) {units} lies outside the mesh")
         if np.all(cl.radius <= 0):      # no radius given: the distance to the wall
             branches[bi] = (bname, Centerline(cl.points, np.abs(sd).astype(np.float64)), branches[bi][2])
-    spec = shapes.LumenSpec(branches, [shapes._no_folds] * len(branches), start_s, 0.8 * float(branches[0][1].radius[0]),
+    spec = shapes.LumenSpec(branches, [shapes.no_folds] * len(branches), start_s, 0.8 * float(branches[0][1].radius[0]),
                             targets or [(i, -0.004) for i in range(len(branches))
                                         if all(b[2] != i for b in branches)],
                             max(0.005, float(np.median(branches[0][1].radius))), "custom")

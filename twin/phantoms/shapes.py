@@ -34,7 +34,7 @@ class LumenSpec:
     texture_style: str
 
 
-def _no_folds(s, theta, r):
+def no_folds(s, theta, r):
     return r
 
 
@@ -146,7 +146,7 @@ def lung(rng: np.random.Generator, generations: int = 3, trachea_mm: float = 105
         posterior = np.clip(-np.sin(theta), 0, 1) ** 2
         return r * (1.0 - 0.05 * rings - 0.12 * posterior)
 
-    folds: list[FoldFn] = [trachea_rings] + [_no_folds] * (len(branches) - 1)
+    folds: list[FoldFn] = [trachea_rings] + [no_folds] * (len(branches) - 1)
     return LumenSpec(branches, folds, start_s_m=0.025, start_radius_m=7 * MM,
                      targets=[(i, -0.010) for i in leaves], target_radius_m=8 * MM, texture_style="lung")
 
@@ -181,7 +181,7 @@ def stomach(rng: np.random.Generator, body_radius_mm: float = 42.0, pylorus_radi
         ridges = (0.5 + 0.5 * np.cos(7 * theta + 0.8 * np.sin(s_ / 0.02))) ** 8
         return r * (1.0 - 0.09 * on * ridges)
 
-    return LumenSpec([("stomach", main, None), ("fundus", fundus, 0)], [rugae, _no_folds],
+    return LumenSpec([("stomach", main, None), ("fundus", fundus, 0)], [rugae, no_folds],
                      start_s_m=0.025, start_radius_m=7 * MM, targets=[(0, s_pyl - 0.025)],
                      target_radius_m=16 * MM, texture_style="stomach")
 
