@@ -67,3 +67,12 @@ def test_lens_distortion_is_optional_and_changes_the_frame():
         fb = b.reset(seed=0).rgb
     assert fa.shape == fb.shape == (480, 480, 3)
     assert not np.array_equal(fa, fb)
+
+
+def test_tinyrenderer_fallback_gives_the_same_frame():
+    """Without EGL the frame comes from TinyRenderer, lit the same way."""
+    with Twin("lung") as a, Twin("lung", use_egl=False) as b:
+        assert a.camera.renderer_name == "egl" and b.camera.renderer_name == "tiny"
+        fa = a.reset(seed=0).rgb.astype(np.float64)
+        fb = b.reset(seed=0).rgb.astype(np.float64)
+    assert np.abs(fa - fb).mean() < 8.0

@@ -133,3 +133,12 @@ def test_centerline_outside_the_mesh_is_refused(tmp_path, monkeypatch):
     np.savetxt(csv, rows, delimiter=",")
     with pytest.raises(CenterlineError, match=r"centerline point \d+ .* lies outside the mesh"):
         load_custom(mesh_file, csv)
+
+
+def test_json_centerline_with_a_bad_parent_is_one_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setenv("ENDOLIFT_TWIN_CACHE", str(tmp_path / "cache"))
+    mesh_file, _, ref = _export_user_files(tmp_path, "ply")
+    pts = (ref.branches[0].centerline.points[::10] * 1000).tolist()
+    (tmp_path / "cl.json").write_text(json.dumps({"branches": [{"points": pts, "parent": 3}]}))
+    with pytest.raises(CenterlineError, match="parent"):
+        load_custom(mesh_file, tmp_path / "cl.json")

@@ -108,3 +108,10 @@ def test_nan_or_inf_action_is_rejected_with_a_clear_error(colon_twin, bad):
 def test_action_with_wrong_length_is_rejected(colon_twin):
     with pytest.raises(ActionError, match="3 values"):
         colon_twin.step([1.0, 2.0])
+
+
+def test_reset_refuses_a_target_that_does_not_exist(colon_twin):
+    from twin.errors import TwinError
+
+    with pytest.raises(TwinError, match="target 5 does not exist"):
+        colon_twin.reset(seed=0, options={"target": 5})

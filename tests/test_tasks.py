@@ -45,3 +45,16 @@ def test_success_regions():
         assert mon.update(ph.start.center, 0.0, Mode.RETRACT).at_start
     # reaching another branch's end is not success for this target
     assert not TaskMonitor(ph, 0).update(ph.targets[-1].center, 0.0, Mode.ADVANCE).at_target
+
+
+def test_twin_config_round_trips_through_json_and_rejects_unknown_keys():
+    import json
+
+    import pytest
+
+    from twin.config import TwinConfig
+
+    cfg = TwinConfig()
+    assert TwinConfig.from_dict(json.loads(cfg.to_json())) == cfg
+    with pytest.raises(ValueError, match="unknown ScopeConfig keys"):
+        TwinConfig.from_dict({"scope": {"outer_diameter": 5.0}})

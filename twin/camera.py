@@ -7,12 +7,12 @@ directional light points along +z, so the rasteriser returns unshaded albedo. Th
 endoscope's own light is then computed per pixel from the depth buffer alone
 (`TipCamera.shade`): irradiance power * cos(theta) / r^2 plus ambient, a soft sensor
 knee, a wet-mucosa highlight, then gamma. Where EGL is missing, TinyRenderer gives the
-same albedo, only slower."""
+same albedo."""
 
 from __future__ import annotations
 
+import importlib.util
 import math
-import pkgutil
 
 import cv2
 import numpy as np
@@ -27,9 +27,8 @@ class TipCamera:
         self.cfg = cfg
         self.renderer = pb.ER_TINY_RENDERER
         if use_egl:
-            loader = pkgutil.get_loader("eglRenderer")
-            plugin = -1 if loader is None else pb.loadPlugin(loader.get_filename(), "_eglRendererPlugin",
-                                                             physicsClientId=client)
+            spec = importlib.util.find_spec("eglRenderer")
+            plugin = -1 if spec is None else pb.loadPlugin(spec.origin, "_eglRendererPlugin", physicsClientId=client)
             if plugin >= 0:
                 self.renderer = pb.ER_BULLET_HARDWARE_OPENGL
         w, h = cfg.width_px, cfg.height_px
@@ -68,6 +67,8 @@ class TipCamera:
         _, _, rgba, zbuf, _ = pb.getCameraImage(
             cfg.width_px, cfg.height_px, view, self.proj, renderer=self.renderer,
             flags=pb.ER_NO_SEGMENTATION_MASK, lightDirection=[0, 0, 1], shadow=0,
+            # TinyRenderer honours these (pure albedo); the EGL renderer ignores them
+            lightAmbientCoeff=1.0, lightDiffuseCoeff=0.0, lightSpecularCoeff=0.0,
             physicsClientId=self.client)
         albedo = np.asarray(rgba, dtype=np.uint8).reshape(cfg.height_px, cfg.width_px, 4)[..., :3]
         zbuf = np.asarray(zbuf, dtype=np.float32).reshape(cfg.height_px, cfg.width_px)
@@ -114,6 +115,6 @@ class TipCamera:
         return cv2.add(lit, cv2.merge([highlight, highlight, highlight]))
 
 
-def policy_frame(rgb: np.ndarray, size: int = 224) -> np.ndarray:
+def policy_frame(rgb: np.ndarray, size: int = CameraConfig.policy_size_px) -> np.ndarray:
     """The policy's input: an area resize of the 480x480 frame."""
     return cv2.resize(rgb, (size, size), interpolation=cv2.INTER_AREA)

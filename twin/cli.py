@@ -14,6 +14,7 @@ import numpy as np
 from tqdm import tqdm
 
 from twin.episode import run_expert_episode
+from twin.errors import TwinError
 from twin.outside_view import OutsideView, side_by_side
 from twin.sim import Twin, make_twin
 from twin.tasks import Mode
@@ -29,7 +30,7 @@ def add_phantom_args(p: argparse.ArgumentParser) -> None:
 
 def _twin(args, render: bool = True) -> Twin:
     if args.mesh and not args.centerline:
-        raise SystemExit("error: --mesh needs --centerline")
+        raise TwinError("--mesh needs --centerline (the lumen's centerline file)")
     return make_twin(args.phantom, mesh=args.mesh, centerline=args.centerline, units=args.units,
                      render=render, phantom_seed=args.phantom_seed)
 
@@ -63,7 +64,7 @@ def snapshot_main(args) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out), img):
-        raise SystemExit(f"error: could not write {out}")
+        raise TwinError(f"could not write {out}")
     print(out)
     return 0
 
@@ -76,7 +77,7 @@ def expert_main(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     with _twin(args) as twin:
         outside = OutsideView(twin.phantom)
-        video = cv2.VideoWriter(str(out / "expert.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 20.0, (960, 524))
+        video: list[cv2.VideoWriter] = []      # opened with the first frame, at its size
         bar = tqdm(total=args.max_steps, desc=f"expert in {twin.phantom.name}", unit="step", disable=args.quiet)
 
         sheet: list[np.ndarray] = []
@@ -85,7 +86,10 @@ def expert_main(args) -> int:
             bar.update(1)
             if obs.rgb is not None:
                 frame = side_by_side(obs.rgb, outside.draw(twin.link_positions()), _caption(twin, obs, mode, status))
-                video.write(frame)
+                if not video:
+                    video.append(cv2.VideoWriter(str(out / "expert.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
+                                                 twin.cfg.physics.control_hz, (frame.shape[1], frame.shape[0])))
+                video[0].write(frame)
                 if obs.step % args.sheet_every == 0:
                     sheet.append(cv2.resize(frame, (480, 262), interpolation=cv2.INTER_AREA))
 
@@ -95,7 +99,8 @@ def expert_main(args) -> int:
         finally:
             bar.total = bar.n          # the episode ends when the expert is back, not at max_steps
             bar.close()
-            video.release()
+            for v in video:
+                v.release()
             if sheet:   # a contact sheet of the run, for readers without a video player
                 cols = 3
                 sheet += [np.zeros_like(sheet[0])] * (-len(sheet) % cols)

@@ -102,7 +102,7 @@ class CameraConfig:
 @dataclass(frozen=True)
 class PhysicsConfig:
     control_hz: float = 20.0
-    substeps: int = 8                       # 160 Hz physics: 0.5 mm per substep at top speed
+    substeps: int = 8                       # 160 Hz physics: 0.375 mm per substep at top speed
     solver_iterations: int = 10
 
     @property

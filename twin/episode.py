@@ -24,6 +24,7 @@ class EpisodeResult:
     max_contact_force_n: float
     clipped_actions: int
     target: int
+    duration_s: float
 
     @property
     def success(self) -> bool:
@@ -32,7 +33,6 @@ class EpisodeResult:
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
         d["success"] = self.success
-        d["duration_s"] = (self.steps_forward + self.steps_back) / 20.0
         return d
 
 
@@ -65,4 +65,4 @@ def run_expert_episode(twin: Twin, seed: int, max_steps: int = 1500, retract: bo
                 returned = True
                 break
     return EpisodeResult(reached, returned, fwd, back, monitor.wrong_direction_steps, float(max_force),
-                         twin.clip_count, twin.target)
+                         twin.clip_count, twin.target, (fwd + back) / twin.cfg.physics.control_hz)

@@ -11,6 +11,7 @@ headless recording."""
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,7 +48,7 @@ class Expert:
         self.scope = scope
         self.start_s_mm = start_s_m * 1e3
         self.cfg = cfg or ExpertConfig()
-        self._history: list[float] = []
+        self._history: deque[float] = deque(maxlen=self.cfg.stuck_steps + 1)
         self._backoff = 0
         self._reducing = False
 
@@ -102,9 +103,9 @@ class Expert:
         """No progress along the path over the last `stuck_steps` steps."""
         c = self.cfg
         self._history.append(s)
-        if self._backoff > 0 or len(self._history) <= c.stuck_steps:
+        if self._backoff > 0 or len(self._history) < self._history.maxlen:
             return False
-        progress = (self._history[-c.stuck_steps] - s if retract else s - self._history[-c.stuck_steps]) * 1e3
+        progress = (self._history[0] - s if retract else s - self._history[0]) * 1e3
         if progress < c.stuck_progress_mm:
             self._history.clear()
             return True

@@ -1,10 +1,10 @@
 """The endoscope as a PyBullet multibody.
 
 Base: the feeding unit, fixed outside the entry, with one prismatic joint (the axial
-drive M1/M2) whose carriage pushes the tube. Tube: rigid capsule links joined by
-universal joints (two revolute axes, x then y) held straight by PyBullet's implicit
-PD joint motors with a torque cap, so the tube keeps its shape in free space and bends
-where the wall pushes it. Bending section: `bending_links` universal joints that share
+drive M1/M2) whose carriage pushes the tube through friction rollers (a velocity motor
+limited to the slip force). Tube: rigid capsule links joined by universal joints (two
+revolute axes, x then y) with explicit linear springs towards straight and joint
+friction, so the tube keeps its shape in free space and bends where the wall pushes it. Bending section: `bending_links` universal joints that share
 the commanded up/down (x) and left/right (y) bend equally (constant curvature). A rigid
 tip carries the camera.
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import os
 import tempfile
+import uuid
 import weakref
 from dataclasses import dataclass, field
 
@@ -20,7 +21,7 @@ from twin.quiet import c_output_silenced, pybullet as pb
 
 from twin.camera import TipCamera
 from twin.config import TwinConfig
-from twin.errors import ActionError
+from twin.errors import ActionError, TwinError
 from twin.phantoms import Phantom, build_phantom, load_custom
 from twin import scope as scope_mod
 
@@ -64,8 +65,7 @@ class TwinState:
     step: int
     target: int
     clip_count: int
-    inside: list = field(default_factory=list)
-    memory: tuple[int, int] | None = field(default=None, repr=False, compare=False)  # (twin id, state id)
+    memory: tuple[str, int] | None = field(default=None, repr=False, compare=False)  # (twin token, state id)
 
 
 def _drop_state(client: int, state_id: int) -> None:
@@ -81,6 +81,7 @@ class Twin:
         self.phantom = phantom if isinstance(phantom, Phantom) else build_phantom(phantom, phantom_seed, phantom_params)
         self.render_enabled = render
         self.client = None
+        self._token = uuid.uuid4().hex      # tells this twin's in-process snapshots from others'
         with c_output_silenced():      # PyBullet and Mesa print banners while setting up
             self._build(use_egl)
         self.reset(seed=0)
@@ -114,7 +115,9 @@ class Twin:
         self.paths = paths
         self._inside = [False] * self.layout.n_passive
         lay, sc = self.layout, self.cfg.scope
-        scope_mod.joint_friction(c, self.body, list(lay.passive_joints), sc)
+        self._passive_joints = list(lay.passive_joints)
+        self._tip_links = frozenset(lay.segment_links[-(sc.bending_links + 1):])   # bending section + tip
+        scope_mod.joint_friction(c, self.body, self._passive_joints, sc)
         self._stiffness = np.full(len(lay.passive_joints), sc.passive_stiffness_nm_per_rad)
         self.motors = np.zeros(4)
         self.step_count = 0
@@ -181,9 +184,15 @@ class Twin:
         opts = dict(options or {})
         rng = np.random.default_rng(seed)
         sc = self.cfg.scope
-        self.target = int(opts.get("target", rng.integers(len(self.phantom.targets))))
-        depth_mm = float(opts.get("depth_mm", rng.uniform(-3.0, 3.0)))
+        target = int(opts.get("target", rng.integers(len(self.phantom.targets))))
+        if not 0 <= target < len(self.phantom.targets):
+            raise TwinError(f"target {target} does not exist (this phantom has {len(self.phantom.targets)})")
+        self.target = target
+        depth_mm = float(np.clip(opts.get("depth_mm", rng.uniform(-3.0, 3.0)),
+                                 self.depth_range_m[0] * 1e3, self.depth_range_m[1] * 1e3))
         ud, lr = opts.get("bend_deg", rng.uniform(-10.0, 10.0, 2))
+        ud = float(np.clip(ud, -sc.bend_limit_ud_deg, sc.bend_limit_ud_deg))
+        lr = float(np.clip(lr, -sc.bend_limit_lr_deg, sc.bend_limit_lr_deg))
         self.motors = np.array([-depth_mm / sc.mm_per_unit, depth_mm / sc.mm_per_unit,
                                 lr / sc.deg_per_unit, ud / sc.deg_per_unit])
         self.step_count = 0
@@ -215,16 +224,15 @@ class Twin:
         speed = (depth1 - depth0) * self.cfg.physics.control_hz
         self._update_guide()
         force = tip_force = indent = 0.0
-        tip_links = set(self.layout.segment_links[-(sc.bending_links + 1):])
         for k in range(1, n_sub + 1):
             u, l = self._bend_rad(old + (new - old) * (k / n_sub))   # bend drivers ramp over the step
             scope_mod.drive(c, self.body, self.layout, sc, speed, u, l)
-            scope_mod.spring_torques(c, self.body, list(self.layout.passive_joints), self._stiffness)
+            scope_mod.spring_torques(c, self.body, self._passive_joints, self._stiffness)
             pb.stepSimulation(physicsClientId=c)
             for cp in pb.getContactPoints(self.body, self.wall, physicsClientId=c):
                 force += cp[9]
                 indent = max(indent, -cp[8])
-                if cp[3] in tip_links:
+                if cp[3] in self._tip_links:
                     tip_force += cp[9]
         self.motors = new
         self.step_count += 1
@@ -240,15 +248,14 @@ class Twin:
                 data = f.read()
         finally:
             os.unlink(path)
-        state = TwinState(data, self.motors.copy(), self.step_count, self.target, self.clip_count,
-                          list(self._inside))
+        state = TwinState(data, self.motors.copy(), self.step_count, self.target, self.clip_count)
         sid = pb.saveState(physicsClientId=self.client)
-        state.memory = (id(self), sid)
+        state.memory = (self._token, sid)
         weakref.finalize(state, _drop_state, self.client, sid)
         return state
 
     def restore(self, state: TwinState) -> Observation:
-        if state.memory is not None and state.memory[0] == id(self):
+        if state.memory is not None and state.memory[0] == self._token:
             pb.restoreState(stateId=state.memory[1], physicsClientId=self.client)
         else:
             fd, path = tempfile.mkstemp(suffix=".bullet")
@@ -288,8 +295,8 @@ class Twin:
             pb.setCollisionFilterPair(probe, self.body, -1, link, 0, physicsClientId=c)
         indent = []
         for k in range(int(seconds / self.cfg.physics.dt)):
-            pb.applyExternalForce(probe, -1, (side * force_n).tolist(), start.tolist(), pb.WORLD_FRAME,
-                                  physicsClientId=c)
+            at = pb.getBasePositionAndOrientation(probe, physicsClientId=c)[0]   # through the centre: no torque
+            pb.applyExternalForce(probe, -1, (side * force_n).tolist(), at, pb.WORLD_FRAME, physicsClientId=c)
             pb.stepSimulation(physicsClientId=c)
             cps = pb.getContactPoints(probe, self.wall, physicsClientId=c)
             indent.append(max((-cp[8] for cp in cps), default=0.0))

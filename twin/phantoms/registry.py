@@ -7,6 +7,8 @@ import hashlib
 import inspect
 import json
 import os
+import shutil
+import sys
 from pathlib import Path
 
 import cv2
@@ -14,6 +16,7 @@ import numpy as np
 import open3d as o3d
 from tqdm import tqdm
 
+from twin import centerline as centerline_mod
 from twin.centerline import Centerline
 from twin.errors import CenterlineError, MeshError, TwinError, UnknownPhantomError
 from twin.phantoms import meshing, shapes, texture
@@ -24,7 +27,7 @@ from twin.phantoms.texture import mucosa_texture
 
 # The cache key includes the source of the modules that decide the geometry, so an
 # edited generator never serves a stale mesh.
-_GEOMETRY_SOURCES = (shapes, meshing, texture)
+_GEOMETRY_SOURCES = (centerline_mod, shapes, meshing, texture, sys.modules[__name__])
 GEOMETRY_VERSION = hashlib.sha1(b"".join(Path(m.__file__).read_bytes() for m in _GEOMETRY_SOURCES)).hexdigest()[:8]
 NAMES = tuple(shapes.GENERATORS)
 # marching-cubes voxel (m) and decimation target per phantom
@@ -48,7 +51,7 @@ def build_phantom(name: str, seed: int = 0, params: dict | None = None) -> Phant
     key = hashlib.sha1(json.dumps([name, seed, params, GEOMETRY_VERSION], sort_keys=True).encode()).hexdigest()[:12]
     folder = cache_root() / f"{name}-{key}"
     if (folder / "phantom.json").exists():
-        return Phantom.from_json(json.loads((folder / "phantom.json").read_text()), folder)
+        return _load_cached(folder)
     spec = gen(np.random.default_rng(seed), **params)
     voxel, tris = MESH_SETTINGS[name]
     with tqdm(total=len(STAGES), desc=f"building phantom {name} (seed {seed}, cached after)", unit="stage",
@@ -82,7 +85,11 @@ def _store(folder: Path, name, seed, params, spec: shapes.LumenSpec, v, f, uv) -
     try:
         tmp.rename(folder)          # atomic: a half-built cache entry is never read
     except OSError:                 # another process built it meanwhile
-        pass
+        shutil.rmtree(tmp, ignore_errors=True)
+    return _load_cached(folder)
+
+
+def _load_cached(folder: Path) -> Phantom:
     return Phantom.from_json(json.loads((folder / "phantom.json").read_text()), folder)
 
 
@@ -107,7 +114,7 @@ def load_custom(mesh_path: str | Path, centerline_path: str | Path, units: str =
                           + f"{units}{GEOMETRY_VERSION}".encode()).hexdigest()[:12]
     folder = cache_root() / f"{name}-{digest}"
     if (folder / "phantom.json").exists():
-        return Phantom.from_json(json.loads((folder / "phantom.json").read_text()), folder)
+        return _load_cached(folder)
 
     mesh = o3d.io.read_triangle_mesh(str(mesh_path))
     if len(mesh.triangles) == 0:
@@ -147,17 +154,25 @@ def _read_centerline(path: Path, scale: float):
             branches = []
             for i, b in enumerate(d["branches"]):
                 pts = np.asarray(b["points"], dtype=np.float64) * scale
+                if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 2:
+                    raise CenterlineError(f"centerline file {path.name}: branch {i} needs at least two [x, y, z] points")
+                parent = b.get("parent")
+                if parent is not None and not (isinstance(parent, int) and 0 <= parent < i):
+                    raise CenterlineError(f"centerline file {path.name}: branch {i} has parent {parent!r}; "
+                                          f"a parent must be an earlier branch's index")
                 r = np.broadcast_to(np.asarray(b.get("radius", 0.0), dtype=np.float64) * scale, (len(pts),))
-                branches.append((b.get("name", f"branch{i}"), Centerline(pts, r), b.get("parent")))
+                branches.append((b.get("name", f"branch{i}"), Centerline(pts, r), parent))
             targets = [(int(b), float(s_) * scale) for b, s_ in d.get("targets", [])]
-            return branches, float(d.get("start_s", 20.0)) * scale, targets
+            if any(not 0 <= b < len(branches) for b, _ in targets):
+                raise CenterlineError(f"centerline file {path.name}: a target names a branch that does not exist")
+            start = float(d["start_s"]) * scale if "start_s" in d else min(0.02, 0.1 * branches[0][1].length)
+            return branches, start, targets
         rows = np.loadtxt(path, delimiter="," if path.suffix.lower() == ".csv" else None, ndmin=2)
-    except (ValueError, KeyError, TypeError, json.JSONDecodeError) as e:
+    except (ValueError, KeyError, TypeError, IndexError, json.JSONDecodeError) as e:
         raise CenterlineError(f"centerline file {path.name}: cannot parse ({e})") from None
     if rows.shape[1] not in (3, 4) or len(rows) < 2:
         raise CenterlineError(f"centerline file {path.name}: expected rows of x,y,z[,radius] (at least two)")
     pts = rows[:, :3] * scale
     r = rows[:, 3] * scale if rows.shape[1] == 4 else np.zeros(len(rows))
     cl = Centerline(pts, r)
-    return [("path", cl.resampled(0.5e-3) if rows.shape[1] == 4 else cl.resampled(0.5e-3), None)], \
-        min(0.02, 0.1 * cl.length), []
+    return [("path", cl.resampled(0.5e-3), None)], min(0.02, 0.1 * cl.length), []
