@@ -118,7 +118,7 @@ def bench_twin_main(args) -> int:
     """Control rate with a 480x480 frame per step, without rendering, and the cost of
     one frame, on an expert-driven episode."""
     def timed(render: bool) -> tuple[float, Twin]:
-        twin = _twin(args, render=True)
+        twin = _twin(args, render=render)
         steps = {"n": 0}
 
         def count(*_):

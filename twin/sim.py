@@ -9,12 +9,14 @@ motor-unit increment `[a_fwd, a_ud, a_lr]` per control step; a_fwd < 0 advances.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import tempfile
 import uuid
 import weakref
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from twin.quiet import c_output_silenced, pybullet as pb
@@ -66,6 +68,17 @@ class TwinState:
     target: int
     clip_count: int
     memory: tuple[str, int] | None = field(default=None, repr=False, compare=False)  # (twin token, state id)
+
+
+@contextlib.contextmanager
+def _bullet_file():
+    """A temporary path for PyBullet's file-based (de)serialisation, removed afterwards."""
+    fd, name = tempfile.mkstemp(suffix=".bullet")
+    os.close(fd)
+    try:
+        yield Path(name)
+    finally:
+        os.unlink(name)
 
 
 def _drop_state(client: int, state_id: int) -> None:
@@ -212,7 +225,12 @@ class Twin:
         for jx, jy in zip(lay.bend_x, lay.bend_y):
             pb.resetJointState(b, jx, u / n, 0.0, physicsClientId=c)
             pb.resetJointState(b, jy, l / n, 0.0, physicsClientId=c)
-        scope_mod.drive(c, b, lay, self.cfg.scope, 0.0, u, l)
+        self._hold()
+
+    def _hold(self) -> None:
+        """Motor commands for standing still at the current motors, guide set from the depth."""
+        u, l = self._bend_rad(self.motors)
+        scope_mod.drive(self.client, self.body, self.layout, self.cfg.scope, 0.0, u, l)
         self._update_guide(force=True)
 
     def step(self, action, render: bool | None = None) -> Observation:
@@ -240,14 +258,9 @@ class Twin:
                              render=self.render_enabled if render is None else render)
 
     def snapshot(self) -> TwinState:
-        fd, path = tempfile.mkstemp(suffix=".bullet")
-        os.close(fd)
-        try:
-            pb.saveBullet(path, physicsClientId=self.client)
-            with open(path, "rb") as f:
-                data = f.read()
-        finally:
-            os.unlink(path)
+        with _bullet_file() as path:
+            pb.saveBullet(str(path), physicsClientId=self.client)
+            data = path.read_bytes()
         state = TwinState(data, self.motors.copy(), self.step_count, self.target, self.clip_count)
         sid = pb.saveState(physicsClientId=self.client)
         state.memory = (self._token, sid)
@@ -258,18 +271,12 @@ class Twin:
         if state.memory is not None and state.memory[0] == self._token:
             pb.restoreState(stateId=state.memory[1], physicsClientId=self.client)
         else:
-            fd, path = tempfile.mkstemp(suffix=".bullet")
-            try:
-                with os.fdopen(fd, "wb") as f:
-                    f.write(state.bullet)
-                pb.restoreState(fileName=path, physicsClientId=self.client)
-            finally:
-                os.unlink(path)
+            with _bullet_file() as path:
+                path.write_bytes(state.bullet)
+                pb.restoreState(fileName=str(path), physicsClientId=self.client)
         self.motors = state.motors.copy()
         self.step_count, self.target, self.clip_count = state.step, state.target, state.clip_count
-        self._update_guide(force=True)
-        u, l = self._bend_rad(self.motors)
-        scope_mod.drive(self.client, self.body, self.layout, self.cfg.scope, 0.0, u, l)
+        self._hold()
         return self._observe(np.zeros(3), False, (0.0, 0.0, 0.0))
 
     def probe_wall(self, force_n: float, seconds: float = 1.0) -> float:

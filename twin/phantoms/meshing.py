@@ -38,6 +38,11 @@ def _samples(spec: LumenSpec):
     return cat(pts), cat(br), cat(s_loc), cat(s_glob), cat(rad), cat(nrm), cat(bin_)
 
 
+def _angle_around(rel: np.ndarray, nrm: np.ndarray, bin_: np.ndarray) -> np.ndarray:
+    """Angle of each offset `rel` around its centerline sample's frame, [K] rad."""
+    return np.arctan2(np.einsum("ij,ij->i", rel, bin_), np.einsum("ij,ij->i", rel, nrm))
+
+
 def _field(spec: LumenSpec, grid_pts: np.ndarray, samples, k: int = 6) -> np.ndarray:
     pts, br, s_loc, _, rad, nrm, bin_ = samples
     tree = cKDTree(pts)
@@ -50,7 +55,7 @@ def _field(spec: LumenSpec, grid_pts: np.ndarray, samples, k: int = 6) -> np.nda
             continue
         ii = idx[ok, j]
         rel = grid_pts[ok] - pts[ii]
-        theta = np.arctan2(np.einsum("ij,ij->i", rel, bin_[ii]), np.einsum("ij,ij->i", rel, nrm[ii]))
+        theta = _angle_around(rel, nrm[ii], bin_[ii])
         wall = np.empty(len(ii))
         for b in np.unique(br[ii]):
             m = br[ii] == b
@@ -127,7 +132,7 @@ def corner_uvs(v: np.ndarray, f: np.ndarray, samples) -> np.ndarray:
     pts, _, _, s_glob, rad, nrm, bin_ = samples
     _, i = cKDTree(pts).query(v)
     rel = v - pts[i]
-    u = (np.arctan2(np.einsum("ij,ij->i", rel, bin_[i]), np.einsum("ij,ij->i", rel, nrm[i])) / (2 * np.pi)) % 1.0
+    u = (_angle_around(rel, nrm[i], bin_[i]) / (2 * np.pi)) % 1.0
     circumference = 2 * np.pi * float(np.median(rad))
     vv = s_glob[i] / circumference
     uv = np.stack([u[f], vv[f]], -1)          # [T, 3, 2]

@@ -22,7 +22,7 @@ from twin.errors import CenterlineError, MeshError, TwinError, UnknownPhantomErr
 from twin.phantoms import meshing, shapes, texture
 from twin.phantoms.meshing import (STAGES, build_mesh, check_watertight, clean, corner_uvs, open_entry, orient_inward,
                                    write_obj, _samples)
-from twin.phantoms.model import COLLISION_MESH, Branch, Phantom, Region
+from twin.phantoms.model import Branch, Phantom, Region
 from twin.phantoms.texture import mucosa_texture
 
 # The cache key includes the source of the modules that decide the geometry, so an
@@ -67,8 +67,6 @@ def _store(folder: Path, name, seed, params, spec: shapes.LumenSpec, v, f, uv) -
     tmp = folder.with_name(folder.name + f".tmp{os.getpid()}")
     tmp.mkdir(parents=True, exist_ok=True)
     write_obj(tmp / "lumen.obj", v, f, uv)
-    root = spec.branches[0][1]
-    write_obj(tmp / COLLISION_MESH, v, open_entry(v, f, root.points[0], root.tangent_at(0.0, span=0.01)), None)
     cv2.imwrite(str(tmp / "mucosa.png"), mucosa_texture(spec.texture_style, seed)[..., ::-1])
     branches = tuple(Branch(n, cl, p) for n, cl, p in spec.branches)
     root = branches[0].centerline
@@ -81,6 +79,7 @@ def _store(folder: Path, name, seed, params, spec: shapes.LumenSpec, v, f, uv) -
         target_branches.append(b)
     ph = Phantom(name, tmp / "lumen.obj", tmp / "mucosa.png", branches, start, tuple(targets),
                  tuple(target_branches), seed, params)
+    write_obj(ph.collision_path, v, open_entry(v, f, ph.entry_point, ph.entry_direction), None)
     ph.save(tmp)
     try:
         tmp.rename(folder)          # atomic: a half-built cache entry is never read
