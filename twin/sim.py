@@ -279,6 +279,36 @@ class Twin:
         self._hold()
         return self._observe(np.zeros(3), False, (0.0, 0.0, 0.0))
 
+    # -- compact state (robomimic's get_state / reset_to): what a session stores per step
+    def state_names(self) -> list[str]:
+        """Names of the entries of `get_state()`: every joint's position and velocity
+        (Bullet joint order: feeder, tube, bending section), then M1..M4."""
+        n = pb.getNumJoints(self.body, physicsClientId=self.client)
+        names = [pb.getJointInfo(self.body, j, physicsClientId=self.client)[1].decode() for j in range(n)]
+        return [f"q:{x}" for x in names] + [f"qd:{x}" for x in names] + [f"M{k}" for k in range(1, 5)]
+
+    def get_state(self) -> np.ndarray:
+        """[2 * joints + 4] float64: joint positions (m, rad), velocities (m/s, rad/s) and
+        motor targets (units). The wall is static, so this is the whole world up to the
+        contact solver's warm-start cache, which is empty when the scope rests in the
+        start region (where every episode begins)."""
+        js = pb.getJointStates(self.body, range(pb.getNumJoints(self.body, physicsClientId=self.client)),
+                               physicsClientId=self.client)
+        return np.concatenate([[s[0] for s in js], [s[1] for s in js], self.motors])
+
+    def set_state(self, state: np.ndarray, step: int = 0) -> Observation:
+        """Put the world into a `get_state()` vector and return its observation."""
+        n = pb.getNumJoints(self.body, physicsClientId=self.client)
+        v = np.asarray(state, dtype=np.float64).reshape(-1)
+        if v.shape != (2 * n + 4,):
+            raise TwinError(f"state vector has {v.size} values, this twin needs {2 * n + 4}")
+        for j in range(n):
+            pb.resetJointState(self.body, j, v[j], v[n + j], physicsClientId=self.client)
+        self.motors = v[2 * n:].copy()
+        self.step_count = step
+        self._hold()
+        return self._observe(np.zeros(3), False, (0.0, 0.0, 0.0))
+
     def probe_wall(self, force_n: float, seconds: float = 1.0) -> float:
         """Wall indentation in mm under a steady push of `force_n` newtons: a probe sphere
         of the tube's radius is pressed outwards on the wall beside the start region and

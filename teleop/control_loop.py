@@ -1,0 +1,147 @@
+"""The control loop shared by the teleop window and headless recording:
+
+    operator device (or autopilot) -> action -> twin -> observation -> recorder
+
+It owns the active instruction and who is in control. Triggers (a simulated monitor
+alarm or utterance) switch to `urgent retraction`; a hand-off gives control to the
+autopilot (the policy's control source plugs in here, implementing `Device`); any
+operator input while the autopilot drives is a takeover. Every change is logged."""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+from teleop.devices.base import ControlContext, Device
+from teleop.events import ControlEvent, LogKind, Source
+from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
+from teleop.session_writer import SessionWriter, StepRow
+
+# events the loop hands back to its caller (they end episodes or the session)
+CALLER_EVENTS = (ControlEvent.NEW_EPISODE, ControlEvent.TOGGLE_RECORD, ControlEvent.QUIT)
+
+
+@dataclass
+class StepInfo:
+    obs: object                                   # observation after the step
+    source: Source
+    human_takeover: bool
+    caller_events: list[ControlEvent] = field(default_factory=list)
+
+
+class ControlLoop:
+    def __init__(self, twin, operator: Device, *, autopilot: Device | None = None,
+                 writer: SessionWriter | None = None, instruction: str = FORWARD_NAVIGATION,
+                 render: bool = True):
+        self.twin, self.operator, self.autopilot, self.writer = twin, operator, autopilot, writer
+        self.render = render
+        self.instruction = instruction
+        self.mode = mode_of(instruction)
+        self.autopilot_in_control = False
+        self.recording = writer is not None
+        self.episode_index = -1          # the writer's index of the episode being recorded
+        self.obs = None
+        self.log_tail: deque[str] = deque(maxlen=6)   # for the status panel
+
+    @property
+    def source(self) -> Source:
+        return self.autopilot.source if self.autopilot_in_control else self.operator.source
+
+    # -- episode ---------------------------------------------------------------------------------
+    def start_episode(self, seed: int, options: dict | None = None, kind: str = "teleop",
+                      instruction: str | None = None):
+        self.obs = self.twin.reset(seed=seed, options=options)
+        if instruction is not None:
+            self.instruction, self.mode = instruction, mode_of(instruction)
+        for dev in (self.operator, self.autopilot):
+            if dev is not None:
+                dev.start_episode(self.twin)
+        if self.writer is not None and self.recording:
+            self.episode_index = self.writer.begin_episode(
+                seed=seed, options=options, kind=kind, target=self.twin.target,
+                initial_state=self.twin.get_state(), initial_tip_pos=self.obs.tip_pos_m)
+            self._log(LogKind.INSTRUCTION, {"instruction": self.instruction, "mode": self.mode.value,
+                                            "reason": "episode start"})
+        self._note(f"episode start (seed {seed}, target {self.twin.target})")
+        return self.obs
+
+    def end_episode(self, **data) -> None:
+        self._log(LogKind.EPISODE_END, {"episode": self.episode_index, "steps": self.obs.step, **data})
+        self._note(f"episode end {data}" if data else "episode end")
+
+    # -- instruction and control ---------------------------------------------------------------------
+    def set_instruction(self, instruction: str, reason: str) -> None:
+        if instruction == self.instruction:
+            return
+        self.instruction, self.mode = instruction, mode_of(instruction)
+        self._log(LogKind.INSTRUCTION, {"instruction": instruction, "mode": self.mode.value, "reason": reason})
+        self._note(f"instruction -> {instruction} ({reason})")
+
+    def trigger(self, kind: LogKind, data: dict | None = None) -> None:
+        """A simulated urgent event: logged, then the instruction becomes urgent retraction.
+        (The trigger supervisor will sit between the event and the instruction.)"""
+        self._log(kind, data or {})
+        self._note(f"{kind.value} trigger")
+        self.set_instruction(URGENT_RETRACTION, f"{kind.value} trigger")
+
+    def _handle(self, event: ControlEvent) -> bool:
+        """Returns whether this event was a takeover."""
+        if event == ControlEvent.MONITOR_ALARM:
+            self.trigger(LogKind.MONITOR, {"origin": "operator key", "alarm": "simulated physiology alarm"})
+        elif event == ControlEvent.SPEECH:
+            self.trigger(LogKind.SPEECH, {"origin": "operator key", "utterance": "stop, pull back"})
+        elif event == ControlEvent.RESUME_FORWARD:
+            self.set_instruction(FORWARD_NAVIGATION, "operator resumed forward navigation")
+        elif event == ControlEvent.HANDOFF:
+            if self.autopilot is None:
+                self._log(LogKind.NOTE, {"message": "hand-off asked, but no policy control source is plugged in"})
+                self._note("hand-off: no policy loaded")
+            elif not self.autopilot_in_control:
+                self.autopilot_in_control = True
+                self._log(LogKind.HANDOFF, {"to": self.autopilot.source.value})
+                self._note(f"hand-off to {self.autopilot.source.value}")
+        elif event == ControlEvent.TAKEOVER:
+            return self._take_over("takeover key")
+        return False
+
+    def _take_over(self, how: str) -> bool:
+        if not self.autopilot_in_control:
+            return False
+        self.autopilot_in_control = False
+        self._log(LogKind.TAKEOVER, {"how": how})
+        self._note(f"takeover ({how})")
+        return True
+
+    # -- one control step --------------------------------------------------------------------------
+    def step(self) -> StepInfo:
+        before = self.obs
+        ctx = ControlContext(before, self.mode, self.instruction, self.twin)
+        wall = time.time()
+        out = self.operator.get_action(ctx)
+        takeover, caller = False, []
+        for ev in out.events:
+            if ev in CALLER_EVENTS:
+                caller.append(ev)
+            else:
+                takeover |= self._handle(ev)
+        if self.autopilot_in_control and out.active:
+            takeover |= self._take_over("operator input")
+        ctx = ControlContext(before, self.mode, self.instruction, self.twin)   # after any switch
+        action = self.autopilot.get_action(ctx).action if self.autopilot_in_control else out.action
+        source = self.source
+        after = self.twin.step(action, render=self.render)
+        if self.writer is not None and self.recording:
+            self.writer.append(StepRow.from_step(
+                before, after, action=action, state=self.twin.get_state(), episode_index=self.episode_index,
+                instruction=self.instruction, mode=self.mode, source=source, human_takeover=takeover,
+                wall_time=wall))
+        self.obs = after
+        return StepInfo(after, source, takeover, caller)
+
+    def _log(self, kind: LogKind, data: dict) -> None:
+        if self.writer is not None and self.recording:
+            self.writer.log(kind, data)
+
+    def _note(self, text: str) -> None:
+        self.log_tail.append(f"{self.obs.time_s:6.2f}s {text}" if self.obs is not None else text)

@@ -1,0 +1,42 @@
+"""Enums for what happens during a session: the control events a device raises, the
+kinds of entry in a session's event log, and who is in control."""
+
+from __future__ import annotations
+
+from enum import Enum
+
+
+class ControlEvent(str, Enum):
+    """Raised by a device (a key, a button, a script line) for the control loop."""
+
+    MONITOR_ALARM = "monitor_alarm"      # simulated physiology alarm: urgent trigger
+    SPEECH = "speech"                    # simulated utterance ("stop, pull back")
+    RESUME_FORWARD = "resume_forward"    # operator confirms forward navigation again
+    HANDOFF = "handoff"                  # give control to the autopilot (the policy)
+    TAKEOVER = "takeover"                # operator takes control back
+    NEW_EPISODE = "new_episode"          # end this episode, reset the twin
+    TOGGLE_RECORD = "toggle_record"
+    QUIT = "quit"
+
+
+class LogKind(str, Enum):
+    """Kinds of entry in a session's `events/` log."""
+
+    EPISODE_START = "episode_start"
+    EPISODE_END = "episode_end"
+    MONITOR = "monitor"
+    SPEECH = "speech"
+    INSTRUCTION = "instruction"          # the active instruction changed
+    HANDOFF = "handoff"
+    TAKEOVER = "takeover"
+    RECORDING = "recording"              # recording paused or resumed
+    NOTE = "note"
+
+
+class Source(str, Enum):
+    """Who produced a step's action."""
+
+    TELEOP = "teleop"
+    EXPERT = "expert"
+    POLICY = "policy"
+    REAL = "real"                        # a step of a real-robot session

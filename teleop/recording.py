@@ -1,0 +1,190 @@
+"""Headless demonstration recording with the scripted expert, on both cores.
+
+Episodes follow the paper's data: forward navigation to the target, and triggered
+retraction, where an urgent event at a random point of the advance switches the
+instruction to `urgent retraction` and the expert pulls back to the start: the frames
+just before and after the trigger are nearly the same view with opposite axial
+actions (intent aliasing). Forward instructions are drawn from the paper's base table
+with its frame counts as weights. Each worker process writes its own session file."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import queue as queue_mod
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from teleop.control_loop import ControlLoop
+from teleop.devices.config import ExpertDeviceConfig
+from teleop.devices.expert import ExpertDevice
+from teleop.errors import SessionError
+from teleop.events import LogKind
+from teleop.instructions import BASE_FORWARD_FRAMES
+from teleop.session_writer import RecorderConfig, SessionMeta, SessionWriter
+from teleop.splits import split_names
+from twin.tasks import Mode, TaskMonitor
+
+FORWARD, TRIGGERED = "forward", "triggered_retraction"
+
+
+@dataclass(frozen=True)
+class RecordConfig:
+    phantom: str = "colon"
+    phantom_seed: int = 0
+    episodes: int = 4
+    seed: int = 0                           # draws every episode's plan and twin seed
+    retract_fraction: float = 0.5           # share of triggered-retraction episodes
+    trigger_window: tuple[float, float] = (0.15, 0.85)   # trigger at this fraction of the path
+    max_steps: int = 1500                   # per episode (75 s)
+    workers: int = 2
+    recorder: RecorderConfig = RecorderConfig()
+
+    def __post_init__(self):
+        if self.episodes < 1:
+            raise SessionError(f"--episodes must be at least 1, got {self.episodes}")
+        if not 0.0 <= self.retract_fraction <= 1.0:
+            raise SessionError(f"--retract-fraction must be in [0, 1], got {self.retract_fraction}")
+        if self.workers < 1:
+            raise SessionError(f"--workers must be at least 1, got {self.workers}")
+
+
+@dataclass(frozen=True)
+class EpisodePlan:
+    number: int                 # in the whole run
+    seed: int                   # Twin.reset seed
+    kind: str                   # FORWARD or TRIGGERED
+    instruction: str            # forward form used before any trigger
+    trigger_fraction: float     # of the path length (TRIGGERED only)
+    trigger: str                # "monitor" or "speech"
+
+
+def plan_episodes(cfg: RecordConfig) -> list[EpisodePlan]:
+    rng = np.random.default_rng(cfg.seed)
+    forms = list(BASE_FORWARD_FRAMES)
+    weights = np.array(list(BASE_FORWARD_FRAMES.values()), dtype=float)
+    n_trig = int(round(cfg.retract_fraction * cfg.episodes))
+    kinds = np.array([TRIGGERED] * n_trig + [FORWARD] * (cfg.episodes - n_trig))
+    rng.shuffle(kinds)
+    plans = []
+    for k, kind in enumerate(kinds):
+        plans.append(EpisodePlan(k, int(rng.integers(2**31)), str(kind),
+                                 str(rng.choice(forms, p=weights / weights.sum())),
+                                 float(rng.uniform(*cfg.trigger_window)), str(rng.choice(["monitor", "speech"]))))
+    return plans
+
+
+def run_episode(loop: ControlLoop, plan: EpisodePlan, max_steps: int, on_step=None) -> dict:
+    """Drive one planned episode through the loop; returns its outcome."""
+    twin = loop.twin
+    loop.start_episode(plan.seed, kind=plan.kind, instruction=plan.instruction)
+    monitor = TaskMonitor(twin.phantom, twin.target, twin.cfg.task)
+    path_mm = twin.paths[twin.target].length * 1e3
+    triggered_at, outcome = None, "timeout"
+    for _ in range(max_steps):
+        obs = loop.step().obs
+        status = monitor.update(obs.tip_pos_m, obs.action[0], loop.mode)
+        if on_step is not None:
+            on_step()
+        if loop.mode == Mode.ADVANCE:
+            if plan.kind == TRIGGERED and status.path_s_mm >= plan.trigger_fraction * path_mm:
+                kind = LogKind.MONITOR if plan.trigger == "monitor" else LogKind.SPEECH
+                data = ({"origin": "recording plan", "alarm": "simulated physiology alarm"} if plan.trigger == "monitor"
+                        else {"origin": "recording plan", "utterance": "stop, pull back"})
+                loop.trigger(kind, {**data, "path_mm": round(status.path_s_mm, 1)})
+                triggered_at = obs.step
+            elif status.at_target:
+                outcome = "reached target" if plan.kind == FORWARD else "reached target before the trigger"
+                break
+        elif status.at_start:
+            outcome = "back at start"
+            break
+    success = outcome in ("reached target", "back at start")
+    loop.end_episode(success=success, outcome=outcome)
+    return {"number": plan.number, "seed": plan.seed, "kind": plan.kind, "instruction": plan.instruction,
+            "target": twin.target, "steps": loop.obs.step, "triggered_at_step": triggered_at,
+            "success": success, "outcome": outcome, "episode_index": loop.episode_index}
+
+
+def _phantom_source(cfg: RecordConfig) -> dict:
+    return {"name": cfg.phantom, "seed": cfg.phantom_seed, "params": {}}
+
+
+def _worker(cfg: RecordConfig, plans: list[EpisodePlan], path: str, progress) -> list[dict]:
+    from twin.sim import Twin
+
+    results = []
+    with Twin(cfg.phantom, render=cfg.recorder.frames, phantom_seed=cfg.phantom_seed) as twin:
+        writer = SessionWriter.create(path, SessionMeta.from_twin(twin, _phantom_source(cfg)), cfg.recorder)
+        try:
+            device = ExpertDevice(ExpertDeviceConfig())
+            with device:
+                loop = ControlLoop(twin, device, writer=writer, render=cfg.recorder.frames)
+                for plan in plans:
+                    res = run_episode(loop, plan, cfg.max_steps, on_step=lambda: progress.put(("step", 1)))
+                    results.append({**res, "file": Path(path).name})
+                    progress.put(("episode", res["success"]))
+        finally:
+            writer.finalize()
+    return results
+
+
+def part_paths(out_dir: Path, cfg: RecordConfig) -> list[Path]:
+    n = min(cfg.workers, cfg.episodes)
+    return [out_dir / f"{cfg.phantom}_seed{cfg.seed}_part{k}.h5" for k in range(n)]
+
+
+def record(cfg: RecordConfig, out_dir: str | Path, progress: bool = True) -> dict:
+    """Record `cfg.episodes` episodes into `out_dir`; returns (and writes) a summary."""
+    from twin.phantoms import build_phantom
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = part_paths(out_dir, cfg)
+    for p in paths:
+        if p.exists():
+            raise SessionError(f"{p} exists; refusing to overwrite a recording (use another --out or --seed)")
+    build_phantom(cfg.phantom, cfg.phantom_seed)        # fill the mesh cache once, not per worker
+    plans = plan_episodes(cfg)
+    shares = [plans[k::len(paths)] for k in range(len(paths))]
+    ctx = mp.get_context("spawn")       # no fork after open3d's threads
+    with ctx.Manager() as manager:
+        queue = manager.Queue()
+        bar = tqdm(total=cfg.episodes, desc=f"recording {cfg.phantom}", unit="episode", disable=not progress)
+        ok = steps = 0
+        try:
+            with ctx.Pool(len(paths)) as pool:
+                jobs = [pool.apply_async(_worker, (cfg, share, str(p), queue)) for share, p in zip(shares, paths)]
+                while not all(j.ready() for j in jobs):     # a worker that fails ends the wait
+                    try:
+                        kind, value = queue.get(timeout=0.5)
+                    except queue_mod.Empty:
+                        continue
+                    if kind == "step":
+                        steps += value
+                        if steps % 20 == 0:
+                            bar.set_postfix(steps=steps, ok=ok, refresh=False)
+                    else:
+                        ok += int(value)
+                        bar.update(1)
+                        bar.set_postfix(steps=steps, ok=ok)
+                results = [r for j in jobs for r in j.get()]
+        finally:
+            bar.close()
+    total_steps = sum(r["steps"] for r in results)
+    keys = [f"{r['file'][:-3]}/episode_{r['episode_index']:06d}" for r in results]
+    summary = {"phantom": cfg.phantom, "config": asdict(cfg), "files": [p.name for p in paths],
+               "episodes": sorted(results, key=lambda r: r["number"]), "steps": total_steps,
+               "success_rate": sum(r["success"] for r in results) / len(results),
+               "split": split_names(keys)}
+    (out_dir / f"{cfg.phantom}_seed{cfg.seed}_summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def default_workers() -> int:
+    return max(1, min(2, os.cpu_count() or 1))
+
