@@ -9,6 +9,7 @@ import sys
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from teleop import cli as teleop_cli
     from twin import cli as twin_cli
 
     parser = argparse.ArgumentParser(prog="endolift-twin", description=(
@@ -18,11 +19,14 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="speed measurements, printed as JSON")
     bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
     twin_cli.register(sub, bench_sub)
+    teleop_cli.register(sub, bench_sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")    # no display: windows draw off-screen
     args = build_parser().parse_args(argv)
     from twin.errors import TwinError
 

@@ -77,7 +77,6 @@ class GamepadDevice(Device):
     def connect(self) -> None:
         import pygame
 
-        pygame.init()
         pygame.joystick.init()
         n = pygame.joystick.get_count()
         if not 0 <= self.config.joystick_index < n:

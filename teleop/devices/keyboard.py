@@ -60,7 +60,7 @@ class KeyboardDevice(Device):
     def connect(self) -> None:
         import pygame
 
-        pygame.init()        # the window owns the display; keys arrive through handle_event
+        pygame.display.init()     # the window owns the display; keys arrive through handle_event
         super().connect()
 
     def handle_event(self, event) -> None:

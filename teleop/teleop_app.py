@@ -1,0 +1,116 @@
+"""`endolift-twin teleop`: drive the twin from the keyboard, a gamepad or an input
+script in the teleop window at the 20 Hz control rate, optionally recording."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from teleop.control_loop import ControlLoop
+from teleop.devices import make_device
+from teleop.devices.config import DeviceConfig, ExpertDeviceConfig
+from teleop.events import ControlEvent
+from teleop.session_writer import RecorderConfig, SessionMeta, SessionWriter
+from teleop.viewer import PanelState, TeleopWindow
+
+KEYS_HELP = ("W/S advance/retract, arrows bend\n"
+             "Q/E speed, space hold, N new episode\n"
+             "M alarm, V speech, F resume forward\n"
+             "P hand-off, T takeover, R record, Esc quit")
+
+
+@dataclass(frozen=True)
+class TeleopConfig:
+    phantom: str = "colon"
+    phantom_seed: int = 0
+    seed: int = 0                       # first episode's reset seed (+1 per new episode)
+    device: DeviceConfig = None         # keyboard, gamepad or script
+    autopilot: str | None = None        # "expert": the hand-off key gives control to the expert
+    record: str | None = None           # session file to record into
+    steps: int | None = None            # stop after this many control steps
+    screenshot: str | None = None       # PNG of the window at the end
+    recorder: RecorderConfig = RecorderConfig()
+
+
+def _speed(device) -> str:
+    for attr in ("keys", "pad"):
+        m = getattr(device, attr, None)
+        if m is not None:
+            return f"level {m.level + 1}/{len(m.cfg.speed_levels)} ({m.cfg.speed_levels[m.level]:.0%})"
+    return "-"
+
+
+def run_teleop(cfg: TeleopConfig) -> dict:
+    import pygame
+
+    from twin.sim import Twin
+
+    twin = Twin(cfg.phantom, phantom_seed=cfg.phantom_seed)
+    writer = None
+    device = make_device(cfg.device)
+    autopilot = make_device(ExpertDeviceConfig()) if cfg.autopilot == "expert" else None
+    window = None
+    steps = 0
+    try:
+        window = TeleopWindow(twin)
+        if cfg.record:
+            meta = SessionMeta.from_twin(twin, {"name": cfg.phantom, "seed": cfg.phantom_seed, "params": {}})
+            writer = SessionWriter.create(cfg.record, meta, cfg.recorder)
+        device.connect()
+        loop = ControlLoop(twin, device, autopilot=autopilot, writer=writer)
+        seed = cfg.seed
+        loop.start_episode(seed)
+        period = 1.0 / twin.cfg.physics.control_hz
+        next_t, rate, last = time.perf_counter(), 0.0, None
+        running = True
+        while running:
+            for ev in pygame.event.get():
+                device.handle_event(ev)
+                if ev.type == pygame.QUIT:
+                    running = False
+            info = loop.step()
+            steps += 1
+            for ev in info.caller_events:
+                if ev == ControlEvent.QUIT:
+                    running = False
+                elif ev == ControlEvent.NEW_EPISODE:
+                    loop.end_episode(outcome="operator started a new episode")
+                    seed += 1
+                    loop.start_episode(seed)
+                elif ev == ControlEvent.TOGGLE_RECORD and writer is not None:
+                    if loop.recording:            # every recorded episode starts from a reset
+                        loop.end_episode(outcome="recording paused")
+                        loop.recording = False
+                    else:
+                        loop.recording = True
+                        seed += 1
+                        loop.start_episode(seed)
+            now = time.perf_counter()
+            if last is not None:       # smoothed achieved control rate
+                rate = 1.0 / (now - last) if rate == 0.0 else 0.9 * rate + 0.1 / (now - last)
+            last = now
+            window.draw(loop, PanelState(twin.phantom.name, rate, writer.num_steps if writer else 0, cfg.record,
+                                         _speed(device), KEYS_HELP))
+            if cfg.steps is not None and steps >= cfg.steps:
+                running = False
+            # hold the control rate; a late step stays late (its wall time says so), no catching up
+            next_t += period
+            delay = next_t - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                next_t = time.perf_counter()
+        if cfg.screenshot:
+            Path(cfg.screenshot).parent.mkdir(parents=True, exist_ok=True)
+            window.screenshot(cfg.screenshot)
+        if writer is not None and loop.recording:
+            loop.end_episode(outcome="session ended")
+    finally:
+        if writer is not None:
+            writer.finalize()
+        device.disconnect()
+        twin.close()
+        pygame.display.quit()
+    return {"steps": steps, "recorded_steps": writer.num_steps if writer else 0,
+            "episodes": writer.num_episodes if writer else 0, "record": cfg.record, "screenshot": cfg.screenshot}
