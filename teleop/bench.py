@@ -27,7 +27,7 @@ def bench_record(phantom: str = "colon", steps: int = 600, compression: str = "b
             after = twin.step(ex.act(obs, Mode.ADVANCE))
             samples.append((obs, after, twin.get_state()))
             obs = after
-        meta = SessionMeta.from_twin(twin, {"name": phantom, "seed": 0, "params": {}})
+        meta = SessionMeta.from_twin(twin)
     cfg = RecorderConfig(frames=True, compression=compression)
     with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
         path = Path(tmp) / "bench.h5"

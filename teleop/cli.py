@@ -78,6 +78,7 @@ def add_phantom_args(p) -> None:
 
 
 def register(sub, bench_sub) -> None:
+    from teleop.recording import default_workers
     from teleop.session_writer import COMPRESSORS
 
     def recorder_args(p):
@@ -105,7 +106,8 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--retract-fraction", type=float, default=0.5,
                    help="share of episodes where an urgent trigger switches to retraction (default 0.5)")
     p.add_argument("--max-steps", type=int, default=1500, help="per episode")
-    p.add_argument("--workers", type=int, default=2, help="processes, one session file each (default 2)")
+    p.add_argument("--workers", type=int, default=default_workers(),
+                   help="processes, one session file each (default: 2, or 1 on a one-core machine)")
     p.add_argument("--headless", action="store_true", help="accepted for symmetry; record never opens a window")
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

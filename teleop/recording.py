@@ -25,6 +25,7 @@ from teleop.devices.expert import ExpertDevice
 from teleop.errors import SessionError
 from teleop.events import LogKind
 from teleop.instructions import BASE_FORWARD_FRAMES
+from teleop.schema import episode_name
 from teleop.session_writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.splits import split_names
 from twin.tasks import Mode, TaskMonitor
@@ -39,7 +40,7 @@ class RecordConfig:
     episodes: int = 4
     seed: int = 0                           # draws every episode's plan and twin seed
     retract_fraction: float = 0.5           # share of triggered-retraction episodes
-    trigger_window: tuple[float, float] = (0.15, 0.85)   # trigger at this fraction of the path
+    trigger_window: tuple[float, float] = (0.15, 0.85)   # trigger this far of the way to the target
     max_steps: int = 1500                   # per episode (75 s)
     workers: int = 2
     recorder: RecorderConfig = RecorderConfig()
@@ -59,7 +60,7 @@ class EpisodePlan:
     seed: int                   # Twin.reset seed
     kind: str                   # FORWARD or TRIGGERED
     instruction: str            # forward form used before any trigger
-    trigger_fraction: float     # of the path length (TRIGGERED only)
+    trigger_fraction: float     # of the way from start to target (TRIGGERED only)
     trigger: str                # "monitor" or "speech"
 
 
@@ -81,9 +82,11 @@ def plan_episodes(cfg: RecordConfig) -> list[EpisodePlan]:
 def run_episode(loop: ControlLoop, plan: EpisodePlan, max_steps: int, on_step=None) -> dict:
     """Drive one planned episode through the loop; returns its outcome."""
     twin = loop.twin
-    loop.start_episode(plan.seed, kind=plan.kind, instruction=plan.instruction)
+    obs = loop.start_episode(plan.seed, kind=plan.kind, instruction=plan.instruction)
     monitor = TaskMonitor(twin.phantom, twin.target, twin.cfg.task)
-    path_mm = twin.paths[twin.target].length * 1e3
+    path = twin.paths[twin.target]
+    start_mm = path.project(obs.tip_pos_m)[0] * 1e3
+    trigger_mm = start_mm + plan.trigger_fraction * (path.length * 1e3 - start_mm)   # of the way from start to target
     triggered_at, outcome = None, "timeout"
     for _ in range(max_steps):
         obs = loop.step().obs
@@ -91,7 +94,7 @@ def run_episode(loop: ControlLoop, plan: EpisodePlan, max_steps: int, on_step=No
         if on_step is not None:
             on_step()
         if loop.mode == Mode.ADVANCE:
-            if plan.kind == TRIGGERED and status.path_s_mm >= plan.trigger_fraction * path_mm:
+            if plan.kind == TRIGGERED and status.path_s_mm >= trigger_mm:
                 kind = LogKind.MONITOR if plan.trigger == "monitor" else LogKind.SPEECH
                 data = ({"origin": "recording plan", "alarm": "simulated physiology alarm"} if plan.trigger == "monitor"
                         else {"origin": "recording plan", "utterance": "stop, pull back"})
@@ -110,19 +113,16 @@ def run_episode(loop: ControlLoop, plan: EpisodePlan, max_steps: int, on_step=No
             "success": success, "outcome": outcome, "episode_index": loop.episode_index}
 
 
-def _phantom_source(cfg: RecordConfig) -> dict:
-    return {"name": cfg.phantom, "seed": cfg.phantom_seed, "params": {}}
-
-
 def _worker(cfg: RecordConfig, plans: list[EpisodePlan], path: str, progress) -> list[dict]:
+    """Record `plans` into one session file; `progress.put((kind, value))` after each step
+    and episode (a queue across processes, or the caller's bar in-process)."""
     from twin.sim import Twin
 
     results = []
     with Twin(cfg.phantom, render=cfg.recorder.frames, phantom_seed=cfg.phantom_seed) as twin:
-        writer = SessionWriter.create(path, SessionMeta.from_twin(twin, _phantom_source(cfg)), cfg.recorder)
+        writer = SessionWriter.create(path, SessionMeta.from_twin(twin, cfg.phantom_seed), cfg.recorder)
         try:
-            device = ExpertDevice(ExpertDeviceConfig())
-            with device:
+            with ExpertDevice(ExpertDeviceConfig()) as device:
                 loop = ControlLoop(twin, device, writer=writer, render=cfg.recorder.frames)
                 for plan in plans:
                     res = run_episode(loop, plan, cfg.max_steps, on_step=lambda: progress.put(("step", 1)))
@@ -131,6 +131,24 @@ def _worker(cfg: RecordConfig, plans: list[EpisodePlan], path: str, progress) ->
         finally:
             writer.finalize()
     return results
+
+
+class _Progress:
+    """The bar, fed like the queue the worker processes use."""
+
+    def __init__(self, bar):
+        self.bar, self.steps, self.ok = bar, 0, 0
+
+    def put(self, item) -> None:
+        kind, value = item
+        if kind == "step":
+            self.steps += value
+            if self.steps % 20 == 0:
+                self.bar.set_postfix(steps=self.steps, ok=self.ok, refresh=False)
+        else:
+            self.ok += int(value)
+            self.bar.update(1)
+            self.bar.set_postfix(steps=self.steps, ok=self.ok)
 
 
 def part_paths(out_dir: Path, cfg: RecordConfig) -> list[Path]:
@@ -151,32 +169,28 @@ def record(cfg: RecordConfig, out_dir: str | Path, progress: bool = True) -> dic
     build_phantom(cfg.phantom, cfg.phantom_seed)        # fill the mesh cache once, not per worker
     plans = plan_episodes(cfg)
     shares = [plans[k::len(paths)] for k in range(len(paths))]
-    ctx = mp.get_context("spawn")       # no fork after open3d's threads
-    with ctx.Manager() as manager:
-        queue = manager.Queue()
-        bar = tqdm(total=cfg.episodes, desc=f"recording {cfg.phantom}", unit="episode", disable=not progress)
-        ok = steps = 0
-        try:
-            with ctx.Pool(len(paths)) as pool:
+    bar = tqdm(total=cfg.episodes, desc=f"recording {cfg.phantom}", unit="episode", disable=not progress)
+    report = _Progress(bar)
+    try:
+        if len(paths) == 1:
+            results = _worker(cfg, shares[0], str(paths[0]), report)
+        else:
+            ctx = mp.get_context("spawn")       # no fork after open3d's threads
+            with ctx.Manager() as manager, ctx.Pool(len(paths)) as pool:
+                queue = manager.Queue()
                 jobs = [pool.apply_async(_worker, (cfg, share, str(p), queue)) for share, p in zip(shares, paths)]
                 while not all(j.ready() for j in jobs):     # a worker that fails ends the wait
                     try:
-                        kind, value = queue.get(timeout=0.5)
+                        report.put(queue.get(timeout=0.5))
                     except queue_mod.Empty:
-                        continue
-                    if kind == "step":
-                        steps += value
-                        if steps % 20 == 0:
-                            bar.set_postfix(steps=steps, ok=ok, refresh=False)
-                    else:
-                        ok += int(value)
-                        bar.update(1)
-                        bar.set_postfix(steps=steps, ok=ok)
+                        pass
+                while not queue.empty():
+                    report.put(queue.get())
                 results = [r for j in jobs for r in j.get()]
-        finally:
-            bar.close()
+    finally:
+        bar.close()
     total_steps = sum(r["steps"] for r in results)
-    keys = [f"{r['file'][:-3]}/episode_{r['episode_index']:06d}" for r in results]
+    keys = [f"{r['file'][:-3]}/{episode_name(r['episode_index'])}" for r in results]
     summary = {"phantom": cfg.phantom, "config": asdict(cfg), "files": [p.name for p in paths],
                "episodes": sorted(results, key=lambda r: r["number"]), "steps": total_steps,
                "success_rate": sum(r["success"] for r in results) / len(results),

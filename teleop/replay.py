@@ -13,6 +13,7 @@ from tqdm import tqdm
 
 from teleop.errors import SessionError
 from teleop.session_reader import Episode, SessionReader
+from teleop.session_writer import phantom_digest
 from twin.config import TwinConfig
 
 
@@ -129,10 +130,12 @@ def replay_episode(twin, reader: SessionReader, ep: Episode, tolerance_mm: float
 
 
 def replay_session(path: str | Path, *, episodes: list[int] | None = None, tolerance_mm: float = 0.0,
-                   bend_tolerance_deg: float = 0.0, frames: bool = False, progress: bool = False) -> ReplayReport:
-    """Replay the chosen episodes (default all). `frames` also compares every rendered
-    frame with the recorded one (needs a session recorded with frames)."""
+                   bend_tolerance_deg: float = 0.0, frames: bool | None = False,
+                   progress: bool = False) -> ReplayReport:
+    """Replay the chosen episodes (default all). `frames` also renders every frame and
+    compares it with the recorded one; None: when the session has frames."""
     with SessionReader(path) as reader:
+        frames = reader.has_frames if frames is None else frames
         if reader.attrs.get("origin") != "twin":
             raise SessionError(f"{path} was recorded on the {reader.attrs.get('origin')} robot; "
                                "replay re-drives twin sessions")
@@ -143,6 +146,11 @@ def replay_session(path: str | Path, *, episodes: list[int] | None = None, toler
         bar = tqdm(total=sum(e.length for e in eps), desc=f"replay {Path(path).name}", unit="step",
                    disable=not progress)
         twin = twin_for(reader, render=frames)
+        recorded = reader.attrs["phantom"].get("mesh_sha256")
+        if recorded is not None and recorded != phantom_digest(twin.phantom):
+            twin.close()
+            raise SessionError(f"{path}: the {twin.phantom.name} phantom built here is not the mesh the session was "
+                               "recorded on (mesh digest differs); an exact replay needs the same wall")
         try:
             results = [replay_episode(twin, reader, e, tolerance_mm, bend_tolerance_deg, frames, bar) for e in eps]
         finally:

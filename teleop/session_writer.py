@@ -12,6 +12,7 @@ what only the end knows: the split masks and the step and episode counts."""
 from __future__ import annotations
 
 import datetime
+import hashlib
 import json
 import time
 from dataclasses import dataclass, field
@@ -68,11 +69,18 @@ class SessionMeta:
     origin: str = "twin"
 
     @classmethod
-    def from_twin(cls, twin, phantom: dict[str, Any]) -> "SessionMeta":
+    def from_twin(cls, twin, phantom_seed: int = 0, phantom_params: dict | None = None) -> "SessionMeta":
         sc = twin.cfg.scope
         calib = {"mm_per_unit": sc.mm_per_unit, "deg_per_unit": sc.deg_per_unit,
                  "max_step_units": list(sc.max_step_units), "action_scale": list(schema.ACTION_SCALE)}
+        phantom = {"name": twin.phantom.name, "seed": phantom_seed, "params": phantom_params or {},
+                   "mesh_sha256": phantom_digest(twin.phantom)}
         return cls(phantom, twin.cfg.to_dict(), twin.state_names(), twin.cfg.physics.control_hz, calib)
+
+
+def phantom_digest(phantom) -> str:
+    """SHA-256 of the collision mesh: replay is exact only on the same wall."""
+    return hashlib.sha256(phantom.collision_path.read_bytes()).hexdigest()
 
 
 @dataclass
@@ -182,7 +190,10 @@ class SessionWriter:
                 kw = COMPRESSORS[cfg.compression]()
                 chunks = (1, *shape)          # one chunk per frame: random access for the loader
             else:
-                kw, chunks = {}, (256, *shape)
+                # per-step numbers, deflated; a chunk holds one flush, so each is written once
+                # (a chunk rewritten at every flush would leave its old copies as dead space)
+                kw = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
+                chunks = (cfg.flush_every_steps, *shape)
             d = f.create_dataset(e.name, shape=(0, *shape), maxshape=(None, *shape), chunks=chunks,
                                  dtype=dtype, **kw)
             d.attrs["unit"], d.attrs["doc"] = e.unit, e.doc

@@ -55,8 +55,7 @@ def run_teleop(cfg: TeleopConfig) -> dict:
     try:
         window = TeleopWindow(twin)
         if cfg.record:
-            meta = SessionMeta.from_twin(twin, {"name": cfg.phantom, "seed": cfg.phantom_seed, "params": {}})
-            writer = SessionWriter.create(cfg.record, meta, cfg.recorder)
+            writer = SessionWriter.create(cfg.record, SessionMeta.from_twin(twin, cfg.phantom_seed), cfg.recorder)
         device.connect()
         loop = ControlLoop(twin, device, autopilot=autopilot, writer=writer)
         seed = cfg.seed

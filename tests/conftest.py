@@ -15,3 +15,4 @@ def colon_twin():
     twin = Twin("colon")
     yield twin
     twin.close()
+pytest_plugins = ["pytester"]

@@ -1,0 +1,28 @@
+"""Helpers to record short sessions inside tests (the expert through the real loop)."""
+
+from __future__ import annotations
+
+from teleop.control_loop import ControlLoop
+from teleop.devices.config import ExpertDeviceConfig
+from teleop.devices.expert import ExpertDevice
+from teleop.recording import FORWARD, TRIGGERED, EpisodePlan, run_episode
+from teleop.session_writer import RecorderConfig, SessionMeta, SessionWriter
+
+
+def record_short(twin, path, plans, max_steps=30, frames=True, **recorder):
+    """Record `plans` (EpisodePlan list) into `path` with `twin`; returns the outcomes."""
+    cfg = RecorderConfig(frames=frames, **recorder)
+    out = []
+    with SessionWriter.create(path, SessionMeta.from_twin(twin), cfg) as writer:
+        with ExpertDevice(ExpertDeviceConfig()) as dev:
+            loop = ControlLoop(twin, dev, writer=writer, render=frames)
+            for plan in plans:
+                out.append(run_episode(loop, plan, max_steps))
+    return out
+
+
+def plan(number, seed, kind=FORWARD, trigger_fraction=0.0, instruction="normal navigation", trigger="monitor"):
+    return EpisodePlan(number, seed, kind, instruction, trigger_fraction, trigger)
+
+
+__all__ = ["record_short", "plan", "FORWARD", "TRIGGERED"]

@@ -1,0 +1,102 @@
+"""The training loader: samples of (frame, instruction, previous action, next 32
+actions, horizon mask), normalized by [60, 150, 150], on an episode-level 90/5/5 split
+with seed 42 that never shares an episode."""
+
+import numpy as np
+import pytest
+import torch
+
+from endolift.data import LoaderConfig, SessionDataset, chunk_targets, index_episodes, split_episodes
+from sessions import TRIGGERED, plan, record_short
+from teleop.errors import SessionError
+from teleop.splits import split_names, split_sizes
+
+
+@pytest.fixture(scope="module")
+def folder(colon_twin, tmp_path_factory):
+    d = tmp_path_factory.mktemp("data")
+    record_short(colon_twin, d / "a.h5", [plan(0, 1), plan(1, 2, TRIGGERED, trigger_fraction=0.03,
+                                                                    instruction="failed recovery navigation")],
+                 max_steps=40)
+    record_short(colon_twin, d / "b.h5", [plan(0, 3), plan(1, 4)], max_steps=12)
+    return d
+
+
+def test_split_is_the_papers_and_never_shares_an_episode(folder):
+    assert split_sizes(185) == (166, 9, 10)
+    names = [f"f{k // 10}/episode_{k % 10:06d}" for k in range(185)]
+    parts = split_names(names)
+    assert [len(parts[s]) for s in ("train", "valid", "test")] == [166, 9, 10]
+    assert set(parts["train"]).isdisjoint(parts["valid"]) and set(parts["train"]).isdisjoint(parts["test"])
+    assert set(parts["valid"]).isdisjoint(parts["test"]) and sorted(sum(parts.values(), [])) == sorted(names)
+    assert split_names(list(reversed(names))) == parts            # order-free: a function of the set
+    assert split_names(names, seed=7) != parts
+    refs = index_episodes(sorted(folder.glob("*.h5")))
+    by = split_episodes(refs)
+    assert sorted(r.key for s in by.values() for r in s) == sorted(r.key for r in refs)
+    assert [len(by[s]) for s in ("train", "valid", "test")] == [2, 1, 1]
+    sizes = {s: len(SessionDataset(folder, s)) for s in ("train", "valid", "test")}
+    assert sum(sizes.values()) == sum(r.length for r in refs)
+
+
+def test_sample_shapes_normalization_and_previous_action(folder):
+    ds = SessionDataset(folder, "train")
+    from teleop.session_reader import SessionReader
+
+    for i in (0, 5, len(ds) - 1):
+        s = ds[i]
+        assert s["image"].shape == (3, 224, 224) and s["image"].dtype == torch.uint8
+        assert s["actions"].shape == (32, 3) and s["action_mask"].shape == (32,) and s["state"].shape == (3,)
+        e, t = ds.locate(i)
+        ref = ds.episodes[e]
+        with SessionReader(ref.file) as r:
+            st = r.episode(ref.episode).steps
+        scale = np.array([60.0, 150.0, 150.0])
+        assert np.allclose(s["state"].numpy(), st["prev_action"][t] / scale, atol=1e-6)
+        n_valid = int(s["action_mask"].sum())
+        assert np.allclose(s["actions"][:n_valid].numpy(), st["action"][t:t + n_valid] / scale, atol=1e-6)
+        assert torch.all(s["actions"][~s["action_mask"]] == 0)
+        assert s["instruction"] == st["instruction"][t]
+    full = SessionDataset(folder, "train", LoaderConfig(image_size=None))
+    assert full[0]["image"].shape == (3, 480, 480)
+    batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=4, shuffle=True,
+                                                  generator=torch.Generator().manual_seed(0))))
+    assert batch["image"].shape == (4, 3, 224, 224) and batch["actions"].shape == (4, 32, 3)
+    assert len(batch["instruction"]) == 4
+
+
+def test_horizon_mask_stops_at_the_episode_end_and_at_an_instruction_switch():
+    a = np.arange(10, dtype=np.float32)[:, None].repeat(3, 1)
+    ins = np.array(["normal navigation"] * 6 + ["urgent retraction"] * 4)
+    target, mask = chunk_targets(a, ins, 2, 32)
+    assert mask.tolist() == [True] * 4 + [False] * 28              # steps 2..5, then the switch at 6
+    assert np.allclose(target[:4, 0], [2, 3, 4, 5]) and np.all(target[4:] == 0)
+    target, mask = chunk_targets(a, ins, 7, 32)
+    assert mask.sum() == 3 and np.allclose(target[:3, 0], [7, 8, 9])    # the episode ends at 10
+    assert chunk_targets(a, ins, 9, 4)[1].tolist() == [True, False, False, False]
+
+
+def test_recorded_trigger_masks_the_retraction_out_of_forward_chunks(folder):
+    for split in ("train", "valid", "test"):
+        ds = SessionDataset(folder, split)
+        for e, ref in enumerate(ds.episodes):
+            if ref.key != "a/episode_000001":
+                continue
+            start = sum(r.length for r in ds.episodes[:e])
+            instr = [ds[start + t]["instruction"] for t in range(ref.length)]
+            k = instr.index("urgent retraction")
+            before = ds[start + k - 1]
+            assert before["action_mask"].tolist() == [True] + [False] * 31
+            after = ds[start + k]
+            assert after["actions"][0, 0] > 0 and after["instruction"] == "urgent retraction"
+            return
+    raise AssertionError("triggered episode not found")
+
+
+def test_loader_errors_are_one_line(tmp_path):
+    with pytest.raises(SessionError, match="does not exist"):
+        SessionDataset(tmp_path / "nowhere")
+    with pytest.raises(SessionError, match="no session files"):
+        SessionDataset(tmp_path)
+    with pytest.raises(SessionError, match="split must be one of"):
+        SessionDataset(tmp_path, "training")

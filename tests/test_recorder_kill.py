@@ -1,0 +1,54 @@
+"""A recording killed with SIGKILL mid-session leaves a file that opens, holds every
+step up to the last flush (about a second before the kill), and still replays exactly."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from teleop.replay import replay_session
+from teleop.session_reader import SessionReader
+
+
+def test_sigkill_mid_recording_loses_at_most_about_a_second(tmp_path):
+    out = tmp_path / "rec"
+    proc = subprocess.Popen([sys.executable, "-m", "endolift.cli", "record", "--phantom", "colon", "--episodes", "3",
+                             "--workers", "1", "--out", str(out), "--quiet", "--seed", "5"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    path = out / "colon_seed5_part0.h5"
+    seen = 0
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline and seen < 60:       # watch it as an SWMR reader would
+            time.sleep(0.5)
+            if path.exists():
+                try:
+                    with SessionReader(path) as r:
+                        seen = r.num_steps
+                except Exception:       # the file is being created
+                    pass
+        assert seen >= 60, f"recording did not get going: {proc.stderr.read1().decode() if proc.poll() else ''}"
+        time.sleep(0.7)                  # kill somewhere between two flushes
+        killed_at = time.time()
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    with SessionReader(path) as r:
+        assert not r.complete and r.masks() == {}
+        n = r.num_steps
+        assert n >= seen
+        idx = r.column("index")
+        assert np.array_equal(idx, np.arange(n))
+        last_wall = r.column("wall_time")[-1]
+        assert killed_at - last_wall < 1.6          # at most about one second lost
+        assert r.frame(n - 1).std() > 5              # the last kept frame is a real image
+        episodes = r.num_episodes
+    report = replay_session(path)
+    assert report.ok and report.max_tip_dev_mm == 0.0
+    assert sum(e.steps for e in report.episodes) == n and len(report.episodes) == episodes

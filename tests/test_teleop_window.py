@@ -1,0 +1,42 @@
+"""The teleop window, run as the user runs it (`endolift-twin teleop`) on SDL's dummy
+video driver with a scripted operator; the test reads the screenshot it saves."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from teleop.session_reader import SessionReader
+
+SCRIPT = Path(__file__).resolve().parents[1] / "docs" / "examples" / "teleop_script.json"
+
+
+def test_teleop_window_screenshot_and_recording(tmp_path):
+    shot, rec = tmp_path / "shot.png", tmp_path / "teleop.h5"
+    r = subprocess.run([sys.executable, "-m", "endolift.cli", "teleop", "--phantom", "colon", "--device", "script",
+                        "--script", str(SCRIPT), "--steps", "40", "--record", str(rec), "--screenshot", str(shot)],
+                       capture_output=True, text=True, env={**__import__("os").environ, "SDL_VIDEODRIVER": "dummy"})
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout.strip().splitlines()[-1])["recorded_steps"] == 40
+    img = cv2.imread(str(shot))
+    assert img.shape == (480, 2 * 480 + 340, 3)
+    tip, outside, panel = img[:, :480], img[:, 480:960], img[:, 960:]
+    assert tip.mean() > 30 and tip.std() > 15                         # a lit lumen, not a blank frame
+    white = (outside.min(axis=2) > 220).sum()
+    assert white > 100                                                 # the tube drawn in the outside view
+    orange = ((outside[..., 2] > 200) & (outside[..., 1] > 100) & (outside[..., 1] < 180) & (outside[..., 0] < 60))
+    assert orange.sum() > 20                                           # its tip marker
+    text = (panel.max(axis=2) > 120).sum()
+    assert text > 2000                                                 # the status panel has text
+    red = (panel[..., 2] > 200) & (panel[..., 1] < 110) & (panel[..., 0] < 100)
+    assert red.sum() > 150        # the alarm at 1.2 s: instruction and mode shown in red, and the REC mark
+    with SessionReader(rec) as s:
+        ins = s.column("instruction")
+        assert s.num_steps == 40 and ins[0] == "forward navigation" and ins[-1] == "urgent retraction"
+        assert set(s.column("source")) == {"teleop"}
+        a = s.column("action")
+        assert np.all(a[:20, 0] < 0) and np.all(a[26:36, 0] > 0)      # W held, then S
+        assert np.any(a[10:20, 2] > 0)                                  # the stick nudged right
