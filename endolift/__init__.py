@@ -1,2 +1,2 @@
-"""The EndoLIFT layer: the console entry point (`endolift.cli`) and, as it grows, the
-policy, training, runtime, supervisor and evaluation. May import `twin` and `teleop`."""
+"""EndoLIFT layer: the console entry point and the training data loader (`data`); the
+policy, training, runtime, supervisor and evaluation build on them."""

@@ -195,6 +195,10 @@ def record(cfg: RecordConfig, out_dir: str | Path, progress: bool = True) -> dic
                "episodes": sorted(results, key=lambda r: r["number"]), "steps": total_steps,
                "success_rate": sum(r["success"] for r in results) / len(results),
                "split": split_names(keys)}
+    if cfg.recorder.frames:     # a picture of what was recorded, read back from the file
+        from teleop.contact_sheet import session_sheet
+
+        summary["sheet"] = str(session_sheet(paths[0], out_dir / f"{cfg.phantom}_seed{cfg.seed}_sheet.png"))
     (out_dir / f"{cfg.phantom}_seed{cfg.seed}_summary.json").write_text(json.dumps(summary, indent=2))
     return summary
 

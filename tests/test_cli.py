@@ -53,3 +53,11 @@ def test_missing_mesh_is_one_line(tmp_path):
     assert r.returncode == 2
     assert r.stderr.strip().startswith("error: mesh file not found")
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_bench_record_prints_the_write_rate_as_json():
+    r = _cli("bench", "record", "--steps", "40", "--json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["frames_per_s"] > 0 and d["mb_per_min"] > 0 and d["steps"] == 40
+    assert 100 < d["frame_kb"] < 691.2         # compressed, but a real frame

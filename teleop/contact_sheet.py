@@ -1,0 +1,57 @@
+"""A picture of a recorded session: per episode a row of tip-camera frames (start,
+around the trigger, end) captioned with step, instruction and axial action. Around a
+trigger the two middle frames show intent aliasing: nearly the same view, opposite
+actions. Frames are read back from the file, so the sheet also shows what was stored."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from teleop.session_reader import SessionReader
+
+THUMB = 240
+
+
+def _thumb(frame: np.ndarray, lines: list[str], color) -> np.ndarray:
+    img = cv2.resize(frame[..., ::-1], (THUMB, THUMB), interpolation=cv2.INTER_AREA)
+    strip = np.full((8 + 17 * len(lines), THUMB, 3), 16, np.uint8)
+    for i, text in enumerate(lines):
+        cv2.putText(strip, text, (6, 15 + 17 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.42, color if i == 1 else (220, 220, 220),
+                    1, cv2.LINE_AA)
+    return np.vstack([img, strip])
+
+
+def episode_rows(reader: SessionReader, index: int) -> list[int]:
+    """Steps to show: start, the last two before a switch and the first after it, end."""
+    ep = reader.episode(index)
+    ins = ep.steps["instruction"]
+    switch = np.flatnonzero(ins[1:] != ins[:-1])
+    if switch.size:
+        k = int(switch[0]) + 1
+        picks = [0, max(k - 2, 0), k - 1, k, ep.length - 1]
+    else:
+        picks = [0, ep.length // 3, 2 * ep.length // 3, ep.length - 1]
+    return sorted(set(picks))
+
+
+def session_sheet(path: str | Path, out: str | Path, max_episodes: int = 6) -> Path:
+    rows = []
+    with SessionReader(path) as r:
+        for e in range(min(r.num_episodes, max_episodes)):
+            ep = r.episode(e)
+            tiles = []
+            for t in episode_rows(r, e):
+                mode = ep.steps["mode"][t]
+                color = (60, 70, 235) if mode == "retract" else (90, 210, 110)
+                a = ep.steps["action"][t]
+                tiles.append(_thumb(r.frame(ep.start + t), [f"episode {e}, step {t}", ep.steps["instruction"][t],
+                                                            f"a_fwd {a[0]:+.0f}  a_ud {a[1]:+.0f}  a_lr {a[2]:+.0f}"],
+                                    color))
+            tiles += [np.zeros_like(tiles[0])] * (5 - len(tiles))
+            rows.append(np.hstack(tiles))
+    out = Path(out)
+    cv2.imwrite(str(out), np.vstack(rows))
+    return out
