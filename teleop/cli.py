@@ -3,7 +3,6 @@ Each is a `main(args)`; the loops live in library modules."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 

@@ -70,6 +70,18 @@ class ControlLoop:
         self._log(LogKind.EPISODE_END, {"episode": self.episode_index, "steps": self.obs.step, **data})
         self._note(f"episode end {data}" if data else "episode end")
 
+    def pause_recording(self) -> None:
+        if self.recording:
+            self.end_episode(outcome="recording paused")
+            self._log(LogKind.RECORDING, {"recording": False})
+            self.recording = False
+
+    def resume_recording(self, seed: int):
+        """Every recorded episode starts from a reset, so resuming starts a new one."""
+        self.recording = True
+        self._log(LogKind.RECORDING, {"recording": True})
+        return self.start_episode(seed)
+
     # -- instruction and control ---------------------------------------------------------------------
     def set_instruction(self, instruction: str, reason: str) -> None:
         if instruction == self.instruction:

@@ -12,13 +12,13 @@ FORWARD_NAVIGATION = "forward navigation"      # canonical deployment anchors
 URGENT_RETRACTION = "urgent retraction"
 CANONICAL = (FORWARD_NAVIGATION, URGENT_RETRACTION)
 
-# base-table forward forms -> frames in the paper's base dataset
+# base-table forward forms -> frames in the paper's base dataset (the one retraction
+# form is URGENT_RETRACTION, 28,470 frames)
 BASE_FORWARD_FRAMES = {
     "failed recovery navigation": 8344,
     "normal navigation": 6850,
     "successful recovery navigation": 1278,
 }
-BASE_RETRACT = URGENT_RETRACTION               # 28,470 frames in the paper
 
 _MODES = {**{k: Mode.ADVANCE for k in BASE_FORWARD_FRAMES}, FORWARD_NAVIGATION: Mode.ADVANCE,
           URGENT_RETRACTION: Mode.RETRACT}

@@ -82,17 +82,13 @@ class ReplayReport:
 
 def twin_for(reader: SessionReader, render: bool):
     """A twin built like the one that recorded the session."""
-    from twin.phantoms import load_custom
     from twin.sim import Twin
 
-    a = reader.attrs
-    ph = a["phantom"]
+    ph = reader.attrs["phantom"]
     try:
-        cfg = TwinConfig.from_dict(a["twin_config"])
+        cfg = TwinConfig.from_dict(reader.attrs["twin_config"])
     except (ValueError, TypeError) as e:
         raise SessionError(f"{reader.path}: twin configuration does not fit this version ({e})") from None
-    if ph.get("mesh"):
-        return Twin(load_custom(ph["mesh"], ph["centerline"], units=ph.get("units", "mm")), cfg, render=render)
     return Twin(ph["name"], cfg, render=render, phantom_seed=int(ph.get("seed", 0)),
                 phantom_params=ph.get("params") or None)
 

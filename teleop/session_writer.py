@@ -15,7 +15,7 @@ import datetime
 import hashlib
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
@@ -27,6 +27,7 @@ import numpy as np
 from teleop import schema
 from teleop.errors import SessionError
 from teleop.events import LogKind, Source
+from teleop.splits import split_names
 from twin.tasks import Mode
 
 COMPRESSORS = {
@@ -270,10 +271,7 @@ class SessionWriter:
         self.flushes += 1
 
     def _step_dict(self, r: StepRow) -> dict:
-        d = {k: getattr(r, k) for k in ("episode_index", "frame_index", "wall_time", "action", "prev_action",
-                                        "executed_action", "clipped", "motors", "tip_pos", "tip_quat", "depth",
-                                        "bend", "contact_force", "tip_contact_force", "wall_indent", "state",
-                                        "instruction", "mode", "source", "human_takeover")}
+        d = {f.name: getattr(r, f.name) for f in fields(StepRow) if f.name != "rgb"}
         d["timestamp"] = r.frame_index / self.meta.control_hz
         d["action_norm"] = np.asarray(r.action) / np.asarray(schema.ACTION_SCALE)
         return d
@@ -303,8 +301,7 @@ class SessionWriter:
         finally:
             self._f.close()
             self._finalized = True
-        with h5py.File(self.path, "r+") as f:
-            from teleop.splits import split_names     # masks of this file's own episodes
+        with h5py.File(self.path, "r+") as f:        # masks of this file's own episodes
             names = [schema.episode_name(i) for i in range(self.num_episodes)]
             for split, members in split_names(names).items():
                 f.create_dataset(f"mask/{split}", data=np.array(members, dtype="S"))

@@ -4,12 +4,12 @@ script in the teleop window at the 20 Hz control rate, optionally recording."""
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from teleop.control_loop import ControlLoop
 from teleop.devices import make_device
-from teleop.devices.config import DeviceConfig, ExpertDeviceConfig
+from teleop.devices.config import DeviceConfig, ExpertDeviceConfig, KeyboardConfig
 from teleop.events import ControlEvent
 from teleop.session_writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.viewer import PanelState, TeleopWindow
@@ -25,7 +25,7 @@ class TeleopConfig:
     phantom: str = "colon"
     phantom_seed: int = 0
     seed: int = 0                       # first episode's reset seed (+1 per new episode)
-    device: DeviceConfig = None         # keyboard, gamepad or script
+    device: DeviceConfig = field(default_factory=KeyboardConfig)   # keyboard, gamepad or script
     autopilot: str | None = None        # "expert": the hand-off key gives control to the expert
     record: str | None = None           # session file to record into
     steps: int | None = None            # stop after this many control steps
@@ -55,6 +55,7 @@ def run_teleop(cfg: TeleopConfig) -> dict:
     try:
         window = TeleopWindow(twin)
         if cfg.record:
+            Path(cfg.record).parent.mkdir(parents=True, exist_ok=True)
             writer = SessionWriter.create(cfg.record, SessionMeta.from_twin(twin, cfg.phantom_seed), cfg.recorder)
         device.connect()
         loop = ControlLoop(twin, device, autopilot=autopilot, writer=writer)
@@ -78,13 +79,11 @@ def run_teleop(cfg: TeleopConfig) -> dict:
                     seed += 1
                     loop.start_episode(seed)
                 elif ev == ControlEvent.TOGGLE_RECORD and writer is not None:
-                    if loop.recording:            # every recorded episode starts from a reset
-                        loop.end_episode(outcome="recording paused")
-                        loop.recording = False
+                    if loop.recording:
+                        loop.pause_recording()
                     else:
-                        loop.recording = True
                         seed += 1
-                        loop.start_episode(seed)
+                        loop.resume_recording(seed)
             now = time.perf_counter()
             if last is not None:       # smoothed achieved control rate
                 rate = 1.0 / (now - last) if rate == 0.0 else 0.9 * rate + 0.1 / (now - last)

@@ -3,6 +3,8 @@ import tempfile
 
 import pytest
 
+pytest_plugins = ["pytester"]      # the replay plugin's own test runs pytest inside pytest
+
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 # one phantom cache for the whole run (and for the subprocesses tests start)
 os.environ.setdefault("ENDOLIFT_TWIN_CACHE", os.path.join(tempfile.gettempdir(), "endolift-twin-test-cache"))
@@ -15,4 +17,3 @@ def colon_twin():
     twin = Twin("colon")
     yield twin
     twin.close()
-pytest_plugins = ["pytester"]

@@ -1,7 +1,6 @@
 """The HDF5 session format: what the writer puts in, the reader gets back, old files
 stay readable, and the schema page documents every entry."""
 
-import json
 import re
 from pathlib import Path
 

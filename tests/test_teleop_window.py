@@ -40,3 +40,22 @@ def test_teleop_window_screenshot_and_recording(tmp_path):
         a = s.column("action")
         assert np.all(a[:20, 0] < 0) and np.all(a[26:36, 0] > 0)      # W held, then S
         assert np.any(a[10:20, 2] > 0)                                  # the stick nudged right
+
+
+def test_record_key_pauses_and_resumes_into_a_new_episode_that_replays(tmp_path):
+    from teleop.replay import replay_session
+
+    script, rec = tmp_path / "s.json", tmp_path / "r.h5"
+    script.write_text(json.dumps({"events": [{"t": 0.0, "key": "w"}, {"t": 0.5, "key": "r"},
+                                             {"t": 0.55, "key": "r", "down": False}, {"t": 1.0, "key": "r"}]}))
+    r = subprocess.run([sys.executable, "-m", "endolift.cli", "teleop", "--device", "script", "--script", str(script),
+                        "--steps", "30", "--record", str(rec)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    with SessionReader(rec) as s:
+        assert s.num_episodes == 2
+        a, b = s.episode_bounds(0), s.episode_bounds(1)
+        assert a == (0, 11) and b[1] - b[0] == 9        # 11 steps, 10 paused, 9 after a reset
+        rec_events = [e["data"]["recording"] for e in s.events() if e["kind"] == "recording"]
+        assert rec_events == [False, True]
+        assert s.episode(1).steps["frame_index"][0] == 0
+    assert replay_session(rec, frames=True).ok
