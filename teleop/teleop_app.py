@@ -46,10 +46,10 @@ def run_teleop(cfg: TeleopConfig) -> dict:
 
     from twin.sim import Twin
 
+    device = make_device(cfg.device)          # a bad input script fails before anything is built
+    autopilot = make_device(ExpertDeviceConfig()) if cfg.autopilot == "expert" else None
     twin = Twin(cfg.phantom, phantom_seed=cfg.phantom_seed)
     writer = None
-    device = make_device(cfg.device)
-    autopilot = make_device(ExpertDeviceConfig()) if cfg.autopilot == "expert" else None
     window = None
     steps = 0
     try:
