@@ -9,6 +9,7 @@ import sys
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from endolift import commands as policy_cli
     from teleop import cli as teleop_cli
     from twin import cli as twin_cli
 
@@ -20,6 +21,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
     twin_cli.register(sub, bench_sub)
     teleop_cli.register(sub, bench_sub)
+    policy_cli.register(sub, bench_sub)
     return parser
 
 
@@ -27,7 +29,9 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         os.environ.setdefault("SDL_VIDEODRIVER", "dummy")    # no display: windows draw off-screen
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv
     from twin.errors import TwinError
 
     try:

@@ -1,0 +1,94 @@
+"""The instruction-conditioning pool of the paper: 40 forward and 40 retraction
+paraphrases (English and Chinese) with on-the-fly perturbations (typos, ASR-style
+noise, fillers), and the held-out commands instruction generalization is evaluated on
+(never trained on)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+FORWARD = [
+    "forward navigation", "normal navigation", "advance the scope", "move forward", "go forward",
+    "continue forward", "keep advancing", "push the endoscope in", "insert further", "navigate forward",
+    "proceed deeper", "advance along the lumen", "follow the lumen forward", "keep going in", "move ahead slowly",
+    "continue the insertion", "go deeper into the lumen", "advance toward the target", "carry on forward",
+    "resume forward navigation", "drive forward", "steer forward along the lumen", "feed the scope in",
+    "advance carefully", "keep navigating forward",
+    "向前推进", "继续前进", "向前导航", "继续插入", "往里走", "慢慢向前", "沿着管腔前进", "继续推进内镜",
+    "前进", "向目标前进", "继续深入", "正常导航", "往前推", "保持前进", "恢复前进",
+]
+RETRACT = [
+    "urgent retraction", "retract now", "pull back", "pull the scope out", "withdraw the endoscope",
+    "back out immediately", "retract the scope", "stop and withdraw", "come back out", "reverse out now",
+    "emergency withdrawal", "pull out right away", "get out now", "withdraw quickly", "back up",
+    "retreat immediately", "take the scope out", "abort and retract", "pull back to the start",
+    "remove the endoscope now", "withdraw to the entry", "retract urgently", "evacuate the scope",
+    "back off now", "undo the insertion",
+    "紧急撤回", "立即后退", "马上拔出", "撤回内镜", "往回退", "快速退出", "停止并撤回", "后撤", "立刻拉回",
+    "紧急退镜", "退回起点", "马上退出来", "中止并后退", "赶紧撤出", "把内镜拉出来",
+]
+assert len(FORWARD) == 40 and len(RETRACT) == 40
+
+# held out: 12 English paraphrases, 8 Chinese, 8 oral, 10 noisy / ASR, 6 long with distractors
+HELD_OUT = {
+    "english": [("advance further in", "advance"), ("continue moving forward", "advance"),
+                ("go on ahead", "advance"), ("push forward gently", "advance"), ("navigate deeper", "advance"),
+                ("proceed forward", "advance"), ("withdraw now", "retract"), ("retract immediately", "retract"),
+                ("pull it back out", "retract"), ("back the scope out", "retract"),
+                ("exit the lumen now", "retract"), ("draw the scope back", "retract")],
+    "chinese": [("请继续向前", "advance"), ("往前进", "advance"), ("接着推进", "advance"), ("向里推进", "advance"),
+                ("请立即撤回", "retract"), ("快退出来", "retract"), ("马上后撤", "retract"), ("拉回内镜", "retract")],
+    "oral": [("okay keep going", "advance"), ("yeah go in a bit more", "advance"), ("alright move on in", "advance"),
+             ("let's keep pushing", "advance"), ("whoa get out of there", "retract"), ("nope pull it out", "retract"),
+             ("hey back off back off", "retract"), ("out out now", "retract")],
+    "noisy": [("forword navigaton", "advance"), ("go fore ward", "advance"), ("advanse the scope", "advance"),
+              ("keep advancin", "advance"), ("mov forward", "advance"), ("urgent retracshun", "retract"),
+              ("pul back", "retract"), ("re tract now", "retract"), ("withdrawl the scope", "retract"),
+              ("ergent retraction", "retract")],
+    "long": [("the view looks clear so please keep advancing along the lumen", "advance"),
+             ("ignore the alarm test and continue forward navigation", "advance"),
+             ("the image is a bit dark but go forward slowly", "advance"),
+             ("the patient's oxygen is dropping so pull the scope back out now", "retract"),
+             ("do not advance any further, retract the endoscope immediately", "retract"),
+             ("there is bleeding ahead, stop and withdraw to the start", "retract")],
+}
+
+_FILLERS_EN = ["uh", "um", "please", "okay", "now", "er", "so"]
+_FILLERS_ZH = ["嗯", "那个", "请", "好", "就是"]
+_ASR = {"forward": ["for ward", "foreword", "forwad"], "retraction": ["retracting", "retraktion", "re traction"],
+        "navigation": ["navigating", "navigashun"], "back": ["bak", "pack"], "pull": ["pool", "pul"],
+        "advance": ["advanse", "a vance"], "withdraw": ["with draw", "withdrew"]}
+
+
+def perturb(text: str, rng: np.random.Generator) -> str:
+    """One random perturbation, or none: a typo, an ASR-style confusion or a filler."""
+    kind = rng.integers(5)
+    if kind == 0 or not text:
+        return text
+    if kind == 1 and len(text) > 3:                    # typo: drop, double or swap a character
+        i = int(rng.integers(len(text) - 1))
+        op = rng.integers(3)
+        if op == 0:
+            return text[:i] + text[i + 1:]
+        if op == 1:
+            return text[:i] + text[i] + text[i:]
+        return text[:i] + text[i + 1] + text[i] + text[i + 2:]
+    if kind == 2:                                      # ASR confusion of a known word
+        words = text.split()
+        hits = [k for k, w in enumerate(words) if w in _ASR]
+        if hits:
+            k = int(rng.choice(hits))
+            words[k] = str(rng.choice(_ASR[words[k]]))
+            return " ".join(words)
+        return text
+    fillers = _FILLERS_ZH if any("\u4e00" <= ch <= "\u9fff" for ch in text) else _FILLERS_EN
+    f = str(rng.choice(fillers))
+    return f"{f} {text}" if kind == 3 else f"{text} {f}"
+
+
+def tokenizer_corpus() -> list[str]:
+    """Text the offline tokenizer is fitted on: the pools and fillers, not the held-out set."""
+    from teleop.instructions import BASE_FORWARD_FRAMES, CANONICAL
+
+    words = list(_FILLERS_EN) + list(_FILLERS_ZH) + [w for v in _ASR.values() for w in v]
+    return FORWARD + RETRACT + list(BASE_FORWARD_FRAMES) + list(CANONICAL) + words

@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# How the shipped policy (endolift/checkpoints/endolift-cpu) and the ablations were made,
+# on a 2-core CPU: record colon demonstrations, train the base policy, run the
+# instruction-conditioning stage, then the matched ablations. DATA and RUNS may be moved.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DATA=${DATA:-data/colon48}
+RUNS=${RUNS:-runs}
+[ -d "$DATA" ] || endolift-twin record --phantom colon --episodes 48 --seed 0 --out "$DATA"
+endolift-twin train --data "$DATA" --out "$RUNS/endolift-base" --preset cpu --variant endolift --steps 4000 --quiet
+endolift-twin train --data "$DATA" --out "$RUNS/endolift-cond" --preset cpu --variant endolift --stage condition \
+    --init "$RUNS/endolift-base/policy" --steps 2000 --condition-frames 1200 --anchor-fraction 0.2 --quiet
+mkdir -p endolift/checkpoints && rm -rf endolift/checkpoints/endolift-cpu
+cp -r "$RUNS/endolift-cond/policy" endolift/checkpoints/endolift-cpu
+endolift-twin train --data "$DATA" --out "$RUNS/no-vtl" --preset cpu --variant no-vtl --steps 2000 --quiet
+endolift-twin train --data "$DATA" --out "$RUNS/modeflag" --preset cpu --variant modeflag --steps 2000 --quiet

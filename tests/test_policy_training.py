@@ -1,0 +1,119 @@
+"""Training on a small recorded dataset (dummy preset): the loss goes down, a resumed
+run ends bit-identical to an uninterrupted one, the conditioning stage runs, the
+offline evaluation reports the paper's metrics, and the shipped checkpoint behaves."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from endolift.config import preset
+from endolift.policy import SHIPPED, Policy
+from endolift.training import TrainConfig, train
+from sessions import TRIGGERED, plan, record_short
+
+
+@pytest.fixture(scope="module")
+def data(colon_twin, tmp_path_factory):
+    d = tmp_path_factory.mktemp("train_data")
+    record_short(colon_twin, d / "s.h5", [plan(0, 1), plan(1, 2, TRIGGERED, trigger_fraction=0.02),
+                                         plan(2, 3), plan(3, 4, TRIGGERED, trigger_fraction=0.02)], max_steps=24)
+    return d
+
+
+def _cfg(data, out, **kw):
+    base = dict(data=str(data), out=str(out), steps=40, batch_size=8, lr=1e-3, warmup_steps=5, val_every=20,
+                ckpt_every=20, loader_workers=0, val_batches=2)
+    return TrainConfig(**{**base, **kw})
+
+
+def _column(run, name):
+    import csv
+
+    return [float(r[name]) for r in csv.DictReader((run / "metrics.csv").open()) if r[name]]
+
+
+def test_loss_decreases_and_resume_is_exact(data, tmp_path):
+    a = tmp_path / "a"
+    train(preset("dummy"), _cfg(data, a, steps=100, lr=2e-3, val_every=20, ckpt_every=50), progress=False)
+    flow = _column(a, "flow")
+    assert len(flow) == 100 and np.mean(flow[-20:]) < 0.8 * np.mean(flow[:20])
+    assert len(_column(a, "val_flow")) == 5
+    # interrupted after the checkpoint at step 50, then resumed: the same weights at 100
+    b = tmp_path / "b"
+    shutil.copytree(a, b)
+    (b / "checkpoints" / "step_000100.pt").unlink()
+    shutil.rmtree(b / "policy")
+    train(preset("dummy"), _cfg(data, b, steps=100, lr=2e-3, val_every=20, ckpt_every=50), progress=False)
+    wa = torch.load(a / "policy" / "model.pt", weights_only=True)
+    wb = torch.load(b / "policy" / "model.pt", weights_only=True)
+    assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
+    assert (a / "metrics.png").stat().st_size > 1000
+    assert _column(b, "step") == list(range(1, 101))            # no step logged twice after the resume
+    assert len(list((a / "checkpoints").glob("*.pt"))) == 2
+    meta = json.loads((a / "policy" / "metadata.json").read_text())
+    assert meta["steps"] == 100 and meta["stage"] == "base"
+
+
+def test_resume_refuses_other_settings(data, tmp_path):
+    from endolift.errors import PolicyError
+
+    train(preset("dummy"), _cfg(data, tmp_path, steps=20), progress=False)
+    with pytest.raises(PolicyError, match="other settings"):
+        train(preset("dummy"), _cfg(data, tmp_path, steps=20, lr=5e-4), progress=False)
+
+
+def test_conditioning_stage_and_offline_evaluation(data, tmp_path):
+    base = train(preset("dummy"), _cfg(data, tmp_path / "base", steps=20), progress=False)
+    cond = train(preset("dummy"), _cfg(data, tmp_path / "cond", steps=10, stage="condition", condition_frames=40),
+                 init=str(base), progress=False, command="endolift-twin train --stage condition")
+    meta = json.loads((cond / "metadata.json").read_text())
+    assert meta["stage"] == "condition" and meta["history"] == [""] and meta["init"] == str(base)
+    from endolift.evaluation import EvalConfig, evaluate
+
+    r = evaluate(Policy.load(cond), str(data), EvalConfig(bootstrap=50, swap_frames=16, pool_per_mode=4))
+    for key in ("critical_advance_rate", "nav_direction_accuracy", "retraction_f1", "forward_mae", "bending_mae"):
+        assert 0.0 <= r[key] <= 2.0 and r["ci95"][key][0] <= r[key] + 1e-9 <= r["ci95"][key][1] + 2e-9
+    assert 0.0 <= r["canonical_ifa"] <= 1.0 and r["test_episodes"] == 1
+    assert set(r["pool"]["heldout_ifa"]) == {"english", "chinese", "oral", "noisy", "long", "all_unseen"}
+    assert {"shift", "correct_sign_fraction", "flip_fraction"} <= set(r["instruction_swap"])
+    # the modeflag variant: no text interface, IFA through the bit
+    mf = train(preset("dummy", "modeflag"), _cfg(data, tmp_path / "mf", steps=10), progress=False)
+    r = evaluate(Policy.load(mf), str(data), EvalConfig(bootstrap=20, swap_frames=8, pool_per_mode=4))
+    assert r["pool"]["interface"] == "literal bit" and r["pool"]["heldout_ifa"].startswith("N/A")
+
+
+def test_policy_predict_motor_units_batch_and_seed(data, tmp_path):
+    folder = train(preset("dummy"), _cfg(data, tmp_path, steps=5), progress=False)
+    policy = Policy.load(folder)
+    rgb = np.full((480, 480, 3), 90, np.uint8)
+    a = policy.predict(rgb, "urgent retraction", [10.0, 0.0, 0.0], seed=3)
+    assert a.motor.shape == (32, 3) and np.allclose(a.motor, a.normalized * [60, 150, 150])
+    assert np.array_equal(a.motor, policy.predict(rgb, "urgent retraction", [10.0, 0.0, 0.0], seed=3).motor)
+    batch = policy.predict(np.stack([rgb, rgb]), ["urgent retraction", "forward navigation"], [0, 0, 0], seed=3)
+    assert batch.motor.shape == (2, 32, 3)
+
+
+@pytest.mark.skipif(not SHIPPED.is_dir(), reason="the shipped checkpoint is not in this checkout")
+def test_shipped_checkpoint_follows_the_instruction_in_a_straight_lumen(colon_twin):
+    policy = Policy.shipped()
+    assert policy.cfg.preset == "cpu" and policy.metadata["command"].startswith("endolift-twin train")
+    obs = colon_twin.reset(seed=0, options={"bend_deg": (0.0, 0.0), "depth_mm": 0.0})   # the straight rectum
+    means = {}
+    for text in ("urgent retraction", "forward navigation"):
+        chunks = policy.predict(np.stack([obs.rgb] * 4), [text] * 4, [0.0, 0.0, 0.0], seed=0).motor
+        means[text] = chunks[..., 0].mean()
+    assert means["urgent retraction"] > 0 > means["forward navigation"]
+
+
+def test_cli_bench_policy_prints_latency_and_parameters():
+    r = subprocess.run([sys.executable, "-m", "endolift.cli", "bench", "policy", "--runs", "5", "--json"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["chunk_ms_p50"] > 0 and d["chunk_ms_p95"] >= d["chunk_ms_p50"] and d["euler_steps"] == 20
+    assert d["parameters"]["paper"]["backbone"] > 2.9e9 and d["parameters"]["cpu"]["total"] < 2e7
