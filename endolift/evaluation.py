@@ -6,7 +6,8 @@ axial actions are classed advance / hold / retract with a hold band of |a_fwd| <
 HOLD (normalized; 0.1 = 6 motor units = 0.3 mm per step). Metrics:
   nav_direction_accuracy   three-way accuracy on forward-mode frames
   retraction_precision / recall / f1   on the retract decision, all pairs
-  critical_advance_rate    true-retract target steps predicted as advance
+  critical_advance_rate    true-retract target steps (retracting targets of retraction-mode
+                           frames) predicted as advance
   forward_mae, bending_mae normalized units
 each with a 95 % episode-bootstrap interval. Diagnostics: instruction swap (image and
 state fixed), image shuffle, and the frozen 40-frame pool (20 advance-scene, 20
@@ -71,14 +72,19 @@ def _text(policy, instructions):
 
 
 def _counts(pred: np.ndarray, target: np.ndarray, mask: np.ndarray, forward_frame: np.ndarray) -> dict:
-    """Sufficient statistics of one episode's pairs (summed across episodes for the metrics)."""
+    """Sufficient statistics of one episode's pairs (summed across episodes for the metrics).
+    True-retract target steps are the retracting targets of retraction-mode frames: the
+    expert's own back-offs during navigation (forward mode) count towards navigation
+    direction accuracy, not towards the critical advance rate."""
     p, t = classes(pred[..., 0])[mask], classes(target[..., 0])[mask]
     fwd = np.broadcast_to(forward_frame[:, None], mask.shape)[mask]
     err = np.abs(pred - target)[mask]
+    urgent = (t == 1) & ~fwd
     return {"nav_n": int(fwd.sum()), "nav_ok": int((p[fwd] == t[fwd]).sum()),
             "tp": int(((p == 1) & (t == 1)).sum()), "fp": int(((p == 1) & (t != 1)).sum()),
-            "fn": int(((p != 1) & (t == 1)).sum()), "crit": int(((t == 1) & (p == -1)).sum()),
-            "true_retract": int((t == 1).sum()), "pairs": int(mask.sum()),
+            "fn": int(((p != 1) & (t == 1)).sum()), "crit": int((urgent & (p == -1)).sum()),
+            "true_retract": int(urgent.sum()), "crit_all": int(((t == 1) & (p == -1)).sum()),
+            "retract_all": int((t == 1).sum()), "pairs": int(mask.sum()),
             "fwd_err": float(err[:, 0].sum()), "bend_err": float(err[:, 1:].sum())}
 
 
@@ -88,6 +94,7 @@ def _metrics(c: dict) -> dict:
     return {"nav_direction_accuracy": c["nav_ok"] / max(c["nav_n"], 1), "retraction_precision": prec,
             "retraction_recall": rec, "retraction_f1": 2 * prec * rec / max(prec + rec, 1e-12),
             "critical_advance_rate": c["crit"] / max(c["true_retract"], 1),
+            "critical_advance_rate_incl_navigation_backoffs": c["crit_all"] / max(c["retract_all"], 1),
             "forward_mae": c["fwd_err"] / max(c["pairs"], 1), "bending_mae": c["bend_err"] / max(2 * c["pairs"], 1)}
 
 

@@ -238,6 +238,11 @@ def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, pr
         model.train()
     else:
         model = EndoLIFT(model_cfg).train()
+    if cfg.stage == "condition":
+        # only the language adapters learn: with the vision tower and the expert free, 1,200
+        # frames are few enough to be memorized, and the policy learns to ignore the text
+        for name, p in model.named_parameters():
+            p.requires_grad_("lora_" in name)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     start = 0

@@ -73,6 +73,10 @@ def test_conditioning_stage_and_offline_evaluation(data, tmp_path):
                  init=str(base), progress=False, command="endolift-twin train --stage condition")
     meta = json.loads((cond / "metadata.json").read_text())
     assert meta["stage"] == "condition" and meta["history"] == [""] and meta["init"] == str(base)
+    # conditioning moves only the language adapters; vision and expert keep the base's control
+    wb, wc = (torch.load(f / "model.pt", weights_only=True) for f in (base, cond))
+    changed = {k for k in wb if not torch.equal(wb[k], wc[k])}
+    assert changed and all("lora_" in k for k in changed)
     from endolift.evaluation import EvalConfig, evaluate
 
     r = evaluate(Policy.load(cond), str(data), EvalConfig(bootstrap=50, swap_frames=16, pool_per_mode=4))
