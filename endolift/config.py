@@ -9,6 +9,8 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
+from twin.config import from_locked_dict
+
 VARIANTS = ("endolift", "no-vtl", "modeflag")
 PAPER_BACKBONE = "google/paligemma2-3b-pt-224"
 
@@ -77,10 +79,6 @@ class PolicyConfig:
         if self.backbone.image_size % self.backbone.patch_size:
             raise ValueError("image_size must be a multiple of patch_size")
 
-    @property
-    def uses_text(self) -> bool:
-        return self.variant != "modeflag"
-
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
@@ -89,18 +87,7 @@ class PolicyConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "PolicyConfig":
-        def build(klass, values):
-            names = {f.name for f in dataclasses.fields(klass)}
-            unknown = set(values) - names
-            if unknown:
-                raise ValueError(f"unknown {klass.__name__} keys: {sorted(unknown)}")
-            return klass(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
-
-        d = dict(d)
-        parts = {"backbone": BackboneConfig, "expert": ExpertConfig, "flow": FlowConfig}
-        for k, klass in parts.items():
-            d[k] = build(klass, d.get(k, {}))
-        return build(cls, d)
+        return from_locked_dict(cls, d)
 
 
 def preset(name: str, variant: str = "endolift", weights: str | None = None) -> PolicyConfig:

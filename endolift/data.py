@@ -99,12 +99,18 @@ class SessionDataset(Dataset):
         self.episodes = split_episodes(index_episodes(files), config)[split]
         scale = np.asarray(config.action_scale, dtype=np.float64)
         self._actions, self._prev, self._instr = [], [], []
-        for ref in self.episodes:
-            with SessionReader(ref.file) as r:
-                ep = r.episode(ref.episode)
-            self._actions.append(np.clip(ep.steps["action"] / scale, -1.0, 1.0).astype(np.float32))
-            self._prev.append(np.clip(ep.steps["prev_action"] / scale, -1.0, 1.0).astype(np.float32))
-            self._instr.append(ep.steps["instruction"])
+        readers: dict[Path, SessionReader] = {}     # each file opened once, closed before any fork
+        try:
+            for ref in self.episodes:
+                if ref.file not in readers:
+                    readers[ref.file] = SessionReader(ref.file)
+                ep = readers[ref.file].episode(ref.episode)
+                self._actions.append(np.clip(ep.steps["action"] / scale, -1.0, 1.0).astype(np.float32))
+                self._prev.append(np.clip(ep.steps["prev_action"] / scale, -1.0, 1.0).astype(np.float32))
+                self._instr.append(ep.steps["instruction"])
+        finally:
+            for r in readers.values():
+                r.close()
         lengths = np.array([r.length for r in self.episodes], dtype=np.int64)
         self._offsets = np.concatenate([[0], np.cumsum(lengths)])
         self._readers: dict[Path, SessionReader] = {}

@@ -76,6 +76,3 @@ class Policy:
         single = np.asarray(rgb).ndim == 3
         motor = norm * self.scale
         return Chunk(norm[0] if single else norm, motor[0] if single else motor)
-
-    def num_parameters(self) -> int:
-        return sum(p.numel() for p in self.model.parameters())

@@ -39,7 +39,7 @@ def record_main(args) -> int:
                        retract_fraction=args.retract_fraction, max_steps=args.max_steps, workers=args.workers,
                        recorder=_recorder(args))
     summary = record(cfg, args.out, progress=not args.quiet)
-    short = {k: summary[k] for k in ("phantom", "files", "steps", "success_rate") + (("sheet",) * ("sheet" in summary))}
+    short = {k: summary[k] for k in ("phantom", "files", "steps", "success_rate", "sheet") if k in summary}
     short["episodes"] = len(summary["episodes"])
     print(json.dumps(short) if args.json else json.dumps(short, indent=2))
     return 0 if summary["success_rate"] == 1.0 else 1

@@ -127,8 +127,14 @@ class StepRow:
                    human_takeover=human_takeover, rgb=before.rgb)
 
 
-def _leaf(entry: schema.Entry) -> str:
-    return entry.name.split("/", 1)[1]
+def _shape(entry: schema.Entry, n_state: int) -> tuple:
+    """Per-row shape with the state length filled in."""
+    return tuple(n_state if d == "S" else d for d in entry.shape)
+
+
+# the array fields of a StepRow, validated against the schema's shapes (the frame on its own)
+_ARRAY_STEPS = [(e.name.split("/", 1)[1], e) for e in schema.STEPS
+                if e.shape and e.name != "steps/rgb" and e.name.split("/", 1)[1] in {f.name for f in fields(StepRow)}]
 
 
 class SessionWriter:
@@ -185,7 +191,7 @@ class SessionWriter:
         for e in schema.ALL:
             if e.name == "steps/rgb" and not cfg.frames:
                 continue
-            shape = tuple(n_state if d == "S" else d for d in e.shape)
+            shape = _shape(e, n_state)
             dtype = h5py.string_dtype() if e.dtype == schema.STR else np.dtype(e.dtype)
             if e.name == "steps/rgb":
                 kw = COMPRESSORS[cfg.compression]()
@@ -243,9 +249,8 @@ class SessionWriter:
     def _validate(self, row: StepRow) -> None:
         if not 0 <= row.episode_index < self.num_episodes:
             raise SessionError(f"step for episode {row.episode_index}, but {self.num_episodes} episodes begun")
-        for name, shape in (("action", (3,)), ("prev_action", (3,)), ("executed_action", (3,)),
-                            ("motors", (4,)), ("tip_pos", (3,)), ("tip_quat", (4,)), ("bend", (2,)),
-                            ("state", (self._n_state,))):
+        for name, e in _ARRAY_STEPS:
+            shape = _shape(e, self._n_state)
             v = np.asarray(getattr(row, name))
             if v.shape != shape:
                 raise SessionError(f"step field {name} has shape {v.shape}, expected {shape}")

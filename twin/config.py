@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import typing
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -136,21 +137,20 @@ class TwinConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "TwinConfig":
-        def build(klass, values):
-            names = {f.name for f in dataclasses.fields(klass)}
-            unknown = set(values) - names
-            if unknown:
-                raise ValueError(f"unknown {klass.__name__} keys: {sorted(unknown)}")
-            kwargs = {}
-            for f in dataclasses.fields(klass):
-                if f.name in values:
-                    v = values[f.name]
-                    kwargs[f.name] = tuple(v) if isinstance(v, list) else v
-            return klass(**kwargs)
+        return from_locked_dict(cls, d)
 
-        parts = {"scope": ScopeConfig, "wall": WallConfig, "camera": CameraConfig,
-                 "physics": PhysicsConfig, "task": TaskConfig}
-        unknown = set(d) - set(parts)
-        if unknown:
-            raise ValueError(f"unknown TwinConfig keys: {sorted(unknown)}")
-        return cls(**{k: build(parts[k], d.get(k, {})) for k in parts})
+
+def from_locked_dict(klass, values: dict[str, Any]):
+    """A (nested) frozen dataclass from its `asdict` form. Keys are locked: a misspelled
+    one is an error, not a silently ignored option; lists become tuples again."""
+    hints = typing.get_type_hints(klass)
+    names = {f.name for f in dataclasses.fields(klass)}
+    unknown = set(values) - names
+    if unknown:
+        raise ValueError(f"unknown {klass.__name__} keys: {sorted(unknown)}")
+    kwargs = {}
+    for k, v in values.items():
+        if dataclasses.is_dataclass(hints[k]) and isinstance(v, dict):
+            v = from_locked_dict(hints[k], v)
+        kwargs[k] = tuple(v) if isinstance(v, list) else v
+    return klass(**kwargs)

@@ -88,6 +88,11 @@ def make_device(config) -> Device:
     return cls(config)
 
 
+def step_level(level: int, delta: int, levels: tuple[float, ...]) -> int:
+    """The next speed level up (+1) or down (-1), held inside the table."""
+    return min(max(level + delta, 0), len(levels) - 1)
+
+
 def scaled(levels: tuple[float, ...], level: int, full_scale, unit_action: np.ndarray) -> np.ndarray:
     """Unit deflections in [-1, 1] -> motor units at a speed level."""
     return np.asarray(unit_action, dtype=np.float64) * levels[level] * np.asarray(full_scale, dtype=np.float64)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from teleop.devices.base import ControlContext, Device, DeviceOutput, register_device, scaled
+from teleop.devices.base import ControlContext, Device, DeviceOutput, register_device, scaled, step_level
 from teleop.devices.config import GamepadConfig
 from teleop.errors import DeviceError
 from teleop.events import ControlEvent
@@ -37,10 +37,8 @@ class PadMapping:
     def button_down(self, button: int) -> ControlEvent | None:
         self.held.add(button)
         c = self.cfg
-        if button == c.button_speed_up:
-            self.level = min(self.level + 1, len(c.speed_levels) - 1)
-        elif button == c.button_speed_down:
-            self.level = max(self.level - 1, 0)
+        if button in (c.button_speed_up, c.button_speed_down):
+            self.level = step_level(self.level, 1 if button == c.button_speed_up else -1, c.speed_levels)
         return self._events.get(button)
 
     def button_up(self, button: int) -> None:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from teleop.devices.base import ControlContext, Device, DeviceOutput, register_device, scaled
+from teleop.devices.base import ControlContext, Device, DeviceOutput, register_device, scaled, step_level
 from teleop.devices.config import KeyboardConfig
 from teleop.events import ControlEvent
 
@@ -27,10 +27,8 @@ class KeyMapping:
     def press(self, key: str) -> ControlEvent | None:
         self.pressed.add(key)
         c = self.cfg
-        if key == c.speed_up:
-            self.level = min(self.level + 1, len(c.speed_levels) - 1)
-        elif key == c.speed_down:
-            self.level = max(self.level - 1, 0)
+        if key in (c.speed_up, c.speed_down):
+            self.level = step_level(self.level, 1 if key == c.speed_up else -1, c.speed_levels)
         return self._events.get(key)
 
     def release(self, key: str) -> None:
