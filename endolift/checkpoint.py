@@ -44,12 +44,19 @@ def load_policy_model(folder: str | Path):
     folder = Path(folder)
     if not (folder / "config.json").is_file() or not (folder / "model.pt").is_file():
         raise PolicyError(f"{folder} is not a policy folder (needs config.json and model.pt)")
-    cfg = PolicyConfig.from_dict(json.loads((folder / "config.json").read_text()))
+    try:
+        cfg = PolicyConfig.from_dict(json.loads((folder / "config.json").read_text()))
+    except (json.JSONDecodeError, TypeError, ValueError) as e:
+        raise PolicyError(f"{folder}/config.json is not a policy config: {e}") from None
     tokenizer = None if cfg.backbone.weights else AutoTokenizer.from_pretrained(folder / "tokenizer",
                                                                                  local_files_only=True)
     model = EndoLIFT(cfg, Backbone.build(cfg.backbone, tokenizer=tokenizer))
-    state = torch.load(folder / "model.pt", map_location="cpu", weights_only=True)
-    missing, unexpected = model.load_state_dict(state, strict=cfg.backbone.weights is None)
+    try:
+        state = torch.load(folder / "model.pt", map_location="cpu", weights_only=True)
+        missing, unexpected = model.load_state_dict(state, strict=cfg.backbone.weights is None)
+    except Exception as e:  # noqa: BLE001  (torch raises many kinds for a damaged or mismatched file)
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise PolicyError(f"{folder}/model.pt is corrupt or does not fit its config.json: {first}") from None
     if unexpected:
         raise PolicyError(f"{folder}/model.pt has weights this model lacks: {unexpected[:3]}")
     meta = json.loads((folder / "metadata.json").read_text()) if (folder / "metadata.json").is_file() else {}

@@ -1,10 +1,11 @@
-"""The policy layer's subcommands: `train`, `eval offline` and `bench policy`. Each is a
-`main(args)`; the loops live in library modules."""
+"""The policy layer's subcommands: `train`, `handoff`, `eval offline`, `eval closed-loop`
+and `bench policy`. Each is a `main(args)`; the loops live in library modules."""
 
 from __future__ import annotations
 
 import json
 import shlex
+from pathlib import Path
 
 
 def train_main(args) -> int:
@@ -25,10 +26,47 @@ def train_main(args) -> int:
     return 0
 
 
-def _policy(path):
+def _policy(path, variant=None):
     from endolift.policy import Policy
 
-    return Policy.load(path) if path else Policy.shipped()
+    return Policy.load(path, variant) if path else Policy.shipped(variant)
+
+
+def handoff_main(args) -> int:
+    from tqdm import tqdm
+
+    from endolift.handoff import HandoffConfig, run_handoff
+    from endolift.timeline import timeline_figure
+    from endolift.trigger_report import format_table
+
+    policy = _policy(args.checkpoint, args.variant)
+    cfg = HandoffConfig(phantom=args.phantom, phantom_seed=args.phantom_seed, seed=args.seed,
+                        realtime=not args.lockstep, max_s=args.max_s)
+    bar = tqdm(total=int(cfg.max_s * 20), desc=f"hand-off {args.phantom}", unit="step", disable=args.quiet,
+               mininterval=1.0)
+
+    def progress(obs, phase):
+        bar.update(1)
+        if obs.step % 10 == 0:
+            bar.set_postfix(phase=phase, refresh=False)
+
+    try:
+        report = run_handoff(cfg, policy, args.out, window=not args.headless, progress=progress)
+    finally:
+        bar.close()
+    out = report["session"].rsplit("/", 1)[0]
+    report["timeline"] = str(timeline_figure(report["session"], f"{out}/vitals.csv", f"{out}/handoff_timeline.png"))
+    if not args.no_video:
+        from teleop.session_video import session_video
+        report["video"] = str(session_video(report["session"], f"{out}/handoff.mp4", progress=not args.quiet))
+    if args.json:
+        keep = {k: v for k, v in report.items() if k != "config"}
+        print(json.dumps(keep, ensure_ascii=False))
+    else:
+        print(format_table(report))
+        print(f"outcome: {report['outcome']}; session {report['session']}; "
+              f"timeline {report['timeline']}" + (f"; video {report['video']}" if "video" in report else ""))
+    return 0 if report["success"] else 1
 
 
 def eval_offline_main(args) -> int:
@@ -41,6 +79,40 @@ def eval_offline_main(args) -> int:
     return 0
 
 
+def _label(path: str) -> str:
+    """A readable name for a policy folder: its name, or its run's name for runs/X/policy."""
+    from pathlib import Path
+
+    p = Path(path).resolve()
+    return p.parent.name if p.name == "policy" else p.name
+
+
+def eval_closed_loop_main(args) -> int:
+    from endolift.closed_loop import ClosedLoopConfig, format_tables, run_closed_loop
+    from endolift.policy import SHIPPED
+
+    first = args.checkpoint or str(SHIPPED)
+    policies = {_label(first): first}
+    if args.against:
+        label = _label(args.against)
+        policies[label if label not in policies else label + "-b"] = args.against
+    phantoms = tuple(p.strip() for p in args.phantoms.split(",") if p.strip())
+    from twin.phantoms.registry import NAMES
+    bad = [p for p in phantoms if p not in NAMES]
+    if bad or not phantoms:
+        from endolift.errors import PolicyError
+        raise PolicyError(f"unknown phantom(s) {bad or args.phantoms!r}; choose from {', '.join(NAMES)}")
+    cfg = ClosedLoopConfig(phantoms=phantoms, trials=args.trials, seed=args.seed, workers=args.workers)
+    report = run_closed_loop(cfg, policies, args.out, progress=not args.quiet)
+    (Path(args.out) / "closed_loop_report.json").write_text(json.dumps(report, indent=2))
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(format_tables(report))
+        print("transition graphs: " + ", ".join(report["transition_graphs"].values()))
+    return 0
+
+
 def bench_policy_main(args) -> int:
     from endolift.bench import bench_policy
 
@@ -48,8 +120,21 @@ def bench_policy_main(args) -> int:
     return 0
 
 
+def _policy_autopilot(options: dict):
+    """`teleop --autopilot policy`: EndoLIFT behind the receding-horizon runtime, with the
+    trigger supervisor deciding the instruction (M, V and F feed its monitor and speech)."""
+    from endolift.runtime import PolicyRuntime
+    from endolift.supervisor import TriggerSupervisor
+
+    return PolicyRuntime(_policy(options.get("checkpoint"))), TriggerSupervisor()
+
+
 def register(sub, bench_sub) -> None:
     from endolift.config import VARIANTS
+    from teleop.teleop_app import AUTOPILOTS
+
+    AUTOPILOTS["policy"] = _policy_autopilot
+    sub.choices["teleop"].add_argument("--checkpoint", help="--autopilot policy: policy folder (default: shipped)")
 
     p = sub.add_parser("train", help="train the EndoLIFT policy on recorded sessions (base or conditioning stage)")
     p.add_argument("--data", required=True, help="folder of session files (with frames)")
@@ -72,6 +157,23 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=train_main)
 
+    p = sub.add_parser("handoff", help="main demo: operator -> EndoLIFT hand-off, triggered retraction, "
+                                       "the ex-vivo table (session, video, timeline)")
+    p.add_argument("--phantom", default="colon", help="colon, lung or stomach (default colon)")
+    p.add_argument("--phantom-seed", type=int, default=0, help="seed of the procedural phantom")
+    p.add_argument("--seed", type=int, default=0, help="reset seed (target, start pose) and supervisor noise")
+    p.add_argument("--out", required=True, help="folder for handoff.h5, handoff.mp4, handoff_timeline.png, ...")
+    p.add_argument("--checkpoint", help="policy folder (default: the shipped checkpoint)")
+    p.add_argument("--variant", choices=VARIANTS, help="refuse a checkpoint of another variant")
+    p.add_argument("--headless", action="store_true", help="no window (without it, the teleop window shows it live)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="reproducible: inference inline with a fixed 2-step delay, no wall-clock pacing")
+    p.add_argument("--max-s", type=float, default=100.0, help="scenario time limit (session seconds)")
+    p.add_argument("--no-video", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=handoff_main)
+
     p = sub.add_parser("eval", help="evaluate a policy (offline metrics on the test split)")
     ev = p.add_subparsers(dest="eval", required=True, metavar="WHAT")
     p = ev.add_parser("offline", help="paper metrics with 95%% episode-bootstrap intervals, and the diagnostics")
@@ -81,6 +183,19 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=eval_offline_main)
+
+    p = ev.add_parser("closed-loop", help="navigation and triggered-retraction trials per phantom: success with "
+                                          "exact CIs, Fisher tests (--against), transition graphs")
+    p.add_argument("--checkpoint", help="policy folder (default: the shipped checkpoint)")
+    p.add_argument("--against", help="second policy folder to compare with (two-sided Fisher exact tests)")
+    p.add_argument("--phantoms", default="colon,lung,stomach", help="comma-separated (default colon,lung,stomach)")
+    p.add_argument("--trials", type=int, default=10, help="per phantom and mode (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="draws the trial starts and triggers")
+    p.add_argument("--out", default="out/closed-loop", help="folder for trial sessions, graphs and the report")
+    p.add_argument("--workers", type=int, default=2, help="trial processes (default 2, one per core)")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=eval_closed_loop_main)
 
     p = bench_sub.add_parser("policy", help="chunk latency (prefix + 20 Euler steps, batch 1) and parameter counts")
     p.add_argument("--checkpoint", help="policy folder to time (default: the shipped checkpoint, else a fresh cpu preset)")

@@ -18,6 +18,8 @@ import torch
 
 from endolift.checkpoint import load_policy_model
 from endolift.errors import PolicyError
+from teleop.instructions import mode_of
+from twin.tasks import Mode
 
 SHIPPED = Path(__file__).resolve().parent / "checkpoints" / "endolift-cpu"
 
@@ -34,17 +36,25 @@ class Policy:
         self.cfg = model.cfg
         self.metadata = metadata or {}
         self.scale = np.asarray(self.cfg.action_scale, dtype=np.float64)
+        self.path: Path | None = None       # the folder it was loaded from
 
     @classmethod
-    def load(cls, path: str | Path) -> "Policy":
+    def load(cls, path: str | Path, variant: str | None = None) -> "Policy":
+        """`variant`: refuse a checkpoint of another variant (endolift, no-vtl, modeflag)."""
+        if not Path(path).exists():
+            raise PolicyError(f"checkpoint {path} does not exist")
         model, meta = load_policy_model(path)
-        return cls(model, meta)
+        if variant is not None and model.cfg.variant != variant:
+            raise PolicyError(f"checkpoint {path} is a {model.cfg.variant!r} policy, expected {variant!r}")
+        policy = cls(model, meta)
+        policy.path = Path(path)
+        return policy
 
     @classmethod
-    def shipped(cls) -> "Policy":
+    def shipped(cls, variant: str | None = None) -> "Policy":
         if not SHIPPED.is_dir():
             raise PolicyError(f"the shipped checkpoint is missing from {SHIPPED}; reinstall endolift-twin")
-        return cls.load(SHIPPED)
+        return cls.load(SHIPPED, variant)
 
     def _images(self, rgb) -> torch.Tensor:
         arr = np.asarray(rgb)
@@ -67,6 +77,9 @@ class Policy:
         if len(texts) != b or prev.shape[0] not in (1, b):
             raise PolicyError(f"batch sizes differ: {b} images, {len(texts)} instructions, {prev.shape[0]} actions")
         state = torch.from_numpy(np.clip(np.broadcast_to(prev / self.scale, (b, 3)), -1, 1).astype(np.float32))
+        if mode_bit is None and self.cfg.variant == "modeflag":     # ModeFlag sees the mode as its bit, no text
+            mode_bit = [int(mode_of(t) == Mode.RETRACT) for t in texts]
+            texts = [""] * b
         bits = None
         if mode_bit is not None:
             bits = torch.as_tensor(np.broadcast_to(np.asarray(mode_bit), (b,)).copy(), dtype=torch.long)

@@ -26,7 +26,9 @@ def teleop_main(args) -> int:
     device = {"keyboard": lambda: KeyboardConfig(), "gamepad": lambda: GamepadConfig(),
               "script": lambda: ScriptConfig(path=args.script)}[args.device]()
     result = run_teleop(TeleopConfig(phantom=args.phantom, phantom_seed=args.phantom_seed, seed=args.seed,
-                                     device=device, autopilot=args.autopilot, record=args.record,
+                                     device=device, autopilot=args.autopilot,
+                                     autopilot_options={"checkpoint": getattr(args, "checkpoint", None)},
+                                     record=args.record,
                                      steps=args.steps, screenshot=args.screenshot, recorder=_recorder(args)))
     print(json.dumps(result))
     return 0
@@ -89,7 +91,8 @@ def register(sub, bench_sub) -> None:
     add_phantom_args(p)
     p.add_argument("--device", default="keyboard", choices=DEVICE_TYPES)
     p.add_argument("--script", help="input script for --device script (JSON of timed key/axis/button events)")
-    p.add_argument("--autopilot", choices=["expert"], help="what the hand-off key (P) gives control to")
+    p.add_argument("--autopilot", help="what the hand-off key (P) gives control to: expert, or policy "
+                                       "(EndoLIFT, with the trigger supervisor)")
     p.add_argument("--record", help="session file (.h5) to record into")
     p.add_argument("--seed", type=int, default=0, help="reset seed of the first episode")
     p.add_argument("--steps", type=int, help="stop after this many control steps")

@@ -1,11 +1,12 @@
-"""The control loop shared by the teleop window and headless recording:
+"""The control loop shared by the teleop window, headless recording and the hand-off demo:
 
     operator device (or autopilot) -> action -> twin -> observation -> recorder
 
-It owns the active instruction and who is in control. Triggers (a simulated monitor
-alarm or utterance) switch to `urgent retraction`; a hand-off gives control to the
-autopilot (the policy's control source plugs in here, implementing `Device`); any
-operator input while the autopilot drives is a takeover. Every change is logged."""
+It owns the active instruction and who is in control. Triggers (a monitor alarm or an
+utterance, from a key or a plan) go to the supervisor, which decides the instruction
+(`teleop.supervision`); a hand-off gives control to the autopilot (the expert, or the
+policy's runtime, implementing `Device`); any operator input while the autopilot drives
+is a takeover, and an autopilot that faults hands control back. Every change is logged."""
 
 from __future__ import annotations
 
@@ -15,8 +16,9 @@ from dataclasses import dataclass, field
 
 from teleop.devices.base import ControlContext, Device
 from teleop.events import ControlEvent, LogKind, Source
-from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
+from teleop.instructions import FORWARD_NAVIGATION, mode_of
 from teleop.session_writer import SessionWriter, StepRow
+from teleop.supervision import MONITOR, RESUME, SPEECH, DirectTriggers, Supervisor
 
 # events the loop hands back to its caller (they end episodes or the session)
 CALLER_EVENTS = (ControlEvent.NEW_EPISODE, ControlEvent.TOGGLE_RECORD, ControlEvent.QUIT)
@@ -33,8 +35,9 @@ class StepInfo:
 class ControlLoop:
     def __init__(self, twin, operator: Device, *, autopilot: Device | None = None,
                  writer: SessionWriter | None = None, instruction: str = FORWARD_NAVIGATION,
-                 render: bool = True):
+                 render: bool = True, supervisor: Supervisor | None = None):
         self.twin, self.operator, self.autopilot, self.writer = twin, operator, autopilot, writer
+        self.supervisor = supervisor or DirectTriggers()
         self.render = render
         self.instruction = instruction
         self.mode = mode_of(instruction)
@@ -43,6 +46,7 @@ class ControlLoop:
         self.episode_index = -1          # the writer's index of the episode being recorded
         self.obs = None
         self.log_tail: deque[str] = deque(maxlen=6)   # for the status panel
+        self._requested = False
 
     @property
     def source(self) -> Source:
@@ -57,6 +61,7 @@ class ControlLoop:
         for dev in (self.operator, self.autopilot):
             if dev is not None:
                 dev.start_episode(self.twin)
+        self.supervisor.start_episode(self.obs.time_s, self.instruction)
         if self.writer is not None and self.recording:
             self.episode_index = self.writer.begin_episode(
                 seed=seed, options=options, kind=kind, target=self.twin.target,
@@ -83,28 +88,36 @@ class ControlLoop:
         return self.start_episode(seed)
 
     # -- instruction and control ---------------------------------------------------------------------
-    def set_instruction(self, instruction: str, reason: str) -> None:
+    def set_instruction(self, instruction: str, reason: str, **data) -> None:
         if instruction == self.instruction:
             return
         self.instruction, self.mode = instruction, mode_of(instruction)
-        self._log(LogKind.INSTRUCTION, {"instruction": instruction, "mode": self.mode.value, "reason": reason})
+        self._log(LogKind.INSTRUCTION, {"instruction": instruction, "mode": self.mode.value, "reason": reason, **data})
         self._note(f"instruction -> {instruction} ({reason})")
 
-    def trigger(self, kind: LogKind, data: dict | None = None) -> None:
-        """A simulated urgent event: logged, then the instruction becomes urgent retraction.
-        (The trigger supervisor will sit between the event and the instruction.)"""
-        self._log(kind, data or {})
-        self._note(f"{kind.value} trigger")
-        self.set_instruction(URGENT_RETRACTION, f"{kind.value} trigger")
+    def trigger(self, what: str, data: dict | None = None) -> None:
+        """A trigger raised now (MONITOR, SPEECH or RESUME from `teleop.supervision`); the
+        supervisor decides, at the latest on the next step, what the instruction becomes."""
+        self.supervisor.request(what, data or {}, self.obs.time_s)
+        self._requested = True
+        self._note(f"{what} request")
+
+    def _supervise(self) -> None:
+        self._requested = False
+        upd = self.supervisor.update(self.obs.time_s)
+        for kind, data in upd.log:
+            self._log(kind, data)
+        if upd.instruction is not None:
+            self.set_instruction(upd.instruction, upd.reason, **upd.data)
 
     def _handle(self, event: ControlEvent) -> bool:
         """Returns whether this event was a takeover."""
         if event == ControlEvent.MONITOR_ALARM:
-            self.trigger(LogKind.MONITOR, {"origin": "operator key", "alarm": "simulated physiology alarm"})
+            self.trigger(MONITOR, {"origin": "operator key", "alarm": "simulated physiology alarm"})
         elif event == ControlEvent.SPEECH:
-            self.trigger(LogKind.SPEECH, {"origin": "operator key", "utterance": "stop, pull back"})
+            self.trigger(SPEECH, {"origin": "operator key", "utterance": "stop, pull back"})
         elif event == ControlEvent.RESUME_FORWARD:
-            self.set_instruction(FORWARD_NAVIGATION, "operator resumed forward navigation")
+            self.trigger(RESUME, {"origin": "operator key", "utterance": "keep going forward"})
         elif event == ControlEvent.HANDOFF:
             if self.autopilot is None:
                 self._log(LogKind.NOTE, {"message": "hand-off asked, but no policy control source is plugged in"})
@@ -125,11 +138,23 @@ class ControlLoop:
         self._note(f"takeover ({how})")
         return True
 
+    def _autopilot_action(self, ctx: ControlContext):
+        out = self.autopilot.get_action(ctx)
+        for kind, data in out.log:
+            self._log(kind, data)
+            if kind in (LogKind.FAULT, LogKind.INTERVENTION):
+                self._note(f"{kind.value}: {data.get('message', '')}")
+        if ControlEvent.RELEASE in out.events:     # a faulted autopilot: control goes back, not a takeover
+            self.autopilot_in_control = False
+            self._log(LogKind.RELEASE, {"to": self.operator.source.value})
+            self._note(f"{self.autopilot.source.value} released control to the operator")
+        return out.action
+
     # -- one control step --------------------------------------------------------------------------
     def step(self) -> StepInfo:
         before = self.obs
+        self._supervise()                      # requests made between steps, and detection
         ctx = ControlContext(before, self.mode, self.instruction, self.twin)
-        wall = time.time()
         out = self.operator.get_action(ctx)
         takeover, caller = False, []
         for ev in out.events:
@@ -139,9 +164,12 @@ class ControlLoop:
                 takeover |= self._handle(ev)
         if self.autopilot_in_control and out.active:
             takeover |= self._take_over("operator input")
+        if self._requested:                    # a trigger key this step acts before the autopilot's action
+            self._supervise()
         ctx = ControlContext(before, self.mode, self.instruction, self.twin)   # after any switch
-        action = self.autopilot.get_action(ctx).action if self.autopilot_in_control else out.action
         source = self.source
+        action = self._autopilot_action(ctx) if self.autopilot_in_control else out.action
+        wall = time.time()                     # when the action goes to the motors
         after = self.twin.step(action, render=self.render)
         if self.writer is not None and self.recording:
             self.writer.append(StepRow.from_step(

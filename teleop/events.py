@@ -14,6 +14,7 @@ class ControlEvent(str, Enum):
     RESUME_FORWARD = "resume_forward"    # operator confirms forward navigation again
     HANDOFF = "handoff"                  # give control to the autopilot (the policy)
     TAKEOVER = "takeover"                # operator takes control back
+    RELEASE = "release"                  # the autopilot hands control back (a fault)
     NEW_EPISODE = "new_episode"          # end this episode, reset the twin
     TOGGLE_RECORD = "toggle_record"
     QUIT = "quit"
@@ -30,6 +31,10 @@ class LogKind(str, Enum):
     HANDOFF = "handoff"
     TAKEOVER = "takeover"
     RECORDING = "recording"              # recording paused or resumed
+    SUPERVISOR = "supervisor"            # a trigger-supervisor decision (accepted or rejected)
+    INTERVENTION = "intervention"        # the runtime's safety clamp or motor limit changed an action
+    FAULT = "fault"                      # the policy raised or returned non-finite actions
+    RELEASE = "release"                  # the autopilot handed control back to the operator
     NOTE = "note"
 
 

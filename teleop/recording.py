@@ -23,11 +23,11 @@ from teleop.control_loop import ControlLoop
 from teleop.devices.config import ExpertDeviceConfig
 from teleop.devices.expert import ExpertDevice
 from teleop.errors import SessionError
-from teleop.events import LogKind
 from teleop.instructions import BASE_FORWARD_FRAMES
 from teleop.schema import episode_name
 from teleop.session_writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.splits import split_names
+from teleop.supervision import MONITOR, SPEECH
 from twin.tasks import Mode, TaskMonitor
 
 FORWARD, TRIGGERED = "forward", "triggered_retraction"
@@ -61,7 +61,7 @@ class EpisodePlan:
     kind: str                   # FORWARD or TRIGGERED
     instruction: str            # forward form used before any trigger
     trigger_fraction: float     # of the way from start to target (TRIGGERED only)
-    trigger: str                # "monitor" or "speech"
+    trigger: str                # MONITOR or SPEECH
 
 
 def plan_episodes(cfg: RecordConfig) -> list[EpisodePlan]:
@@ -75,7 +75,7 @@ def plan_episodes(cfg: RecordConfig) -> list[EpisodePlan]:
     for k, kind in enumerate(kinds):
         plans.append(EpisodePlan(k, int(rng.integers(2**31)), str(kind),
                                  str(rng.choice(forms, p=weights / weights.sum())),
-                                 float(rng.uniform(*cfg.trigger_window)), str(rng.choice(["monitor", "speech"]))))
+                                 float(rng.uniform(*cfg.trigger_window)), str(rng.choice([MONITOR, SPEECH]))))
     return plans
 
 
@@ -95,10 +95,9 @@ def run_episode(loop: ControlLoop, plan: EpisodePlan, max_steps: int, on_step=No
             on_step()
         if loop.mode == Mode.ADVANCE:
             if plan.kind == TRIGGERED and status.path_s_mm >= trigger_mm:
-                kind = LogKind.MONITOR if plan.trigger == "monitor" else LogKind.SPEECH
-                data = ({"origin": "recording plan", "alarm": "simulated physiology alarm"} if plan.trigger == "monitor"
+                data = ({"origin": "recording plan", "alarm": "simulated physiology alarm"} if plan.trigger == MONITOR
                         else {"origin": "recording plan", "utterance": "stop, pull back"})
-                loop.trigger(kind, {**data, "path_mm": round(status.path_s_mm, 1)})
+                loop.trigger(plan.trigger, {**data, "path_mm": round(status.path_s_mm, 1)})
                 triggered_at = obs.step
             elif status.at_target:
                 outcome = "reached target" if plan.kind == FORWARD else "reached target before the trigger"

@@ -6,13 +6,22 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 from teleop.control_loop import ControlLoop
 from teleop.devices import make_device
 from teleop.devices.config import DeviceConfig, ExpertDeviceConfig, KeyboardConfig
 from teleop.events import ControlEvent
+from teleop.pacing import RateKeeper
 from teleop.session_writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.viewer import PanelState, TeleopWindow
+
+# what the hand-off key can give control to: name -> factory(options) -> (control
+# source, its trigger supervisor or None for direct triggers). The policy layer adds
+# "policy" (the EndoLIFT runtime and trigger supervisor) when it is imported.
+AUTOPILOTS: dict[str, Callable[[dict], tuple]] = {
+    "expert": lambda options: (make_device(ExpertDeviceConfig()), None),
+}
 
 KEYS_HELP = ("W/S advance/retract, arrows bend\n"
              "Q/E speed, space hold, N new episode\n"
@@ -26,7 +35,8 @@ class TeleopConfig:
     phantom_seed: int = 0
     seed: int = 0                       # first episode's reset seed (+1 per new episode)
     device: DeviceConfig = field(default_factory=KeyboardConfig)   # keyboard, gamepad or script
-    autopilot: str | None = None        # "expert": the hand-off key gives control to the expert
+    autopilot: str | None = None        # a name in AUTOPILOTS ("expert", "policy"): what the hand-off key gives control to
+    autopilot_options: dict = field(default_factory=dict)   # passed to its factory (e.g. the checkpoint)
     record: str | None = None           # session file to record into
     steps: int | None = None            # stop after this many control steps
     screenshot: str | None = None       # PNG of the window at the end
@@ -47,7 +57,12 @@ def run_teleop(cfg: TeleopConfig) -> dict:
     from twin.sim import Twin
 
     device = make_device(cfg.device)          # a bad input script fails before anything is built
-    autopilot = make_device(ExpertDeviceConfig()) if cfg.autopilot == "expert" else None
+    autopilot, supervisor = None, None
+    if cfg.autopilot is not None:
+        if cfg.autopilot not in AUTOPILOTS:
+            from teleop.errors import DeviceError
+            raise DeviceError(f"unknown autopilot {cfg.autopilot!r}; known: {', '.join(sorted(AUTOPILOTS))}")
+        autopilot, supervisor = AUTOPILOTS[cfg.autopilot](cfg.autopilot_options)
     twin = Twin(cfg.phantom, phantom_seed=cfg.phantom_seed)
     writer = None
     window = None
@@ -58,11 +73,13 @@ def run_teleop(cfg: TeleopConfig) -> dict:
             Path(cfg.record).parent.mkdir(parents=True, exist_ok=True)
             writer = SessionWriter.create(cfg.record, SessionMeta.from_twin(twin, cfg.phantom_seed), cfg.recorder)
         device.connect()
-        loop = ControlLoop(twin, device, autopilot=autopilot, writer=writer)
+        if autopilot is not None:
+            autopilot.connect()
+        loop = ControlLoop(twin, device, autopilot=autopilot, writer=writer, supervisor=supervisor)
         seed = cfg.seed
         loop.start_episode(seed)
-        period = 1.0 / twin.cfg.physics.control_hz
-        next_t, rate, last = time.perf_counter(), 0.0, None
+        pace = RateKeeper(twin.cfg.physics.control_hz)
+        rate, last = 0.0, None
         running = True
         while running:
             for ev in pygame.event.get():
@@ -92,13 +109,7 @@ def run_teleop(cfg: TeleopConfig) -> dict:
                                          _speed(device), KEYS_HELP))
             if cfg.steps is not None and steps >= cfg.steps:
                 running = False
-            # hold the control rate; a late step stays late (its wall time says so), no catching up
-            next_t += period
-            delay = next_t - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                next_t = time.perf_counter()
+            pace.wait()
         if cfg.screenshot:
             Path(cfg.screenshot).parent.mkdir(parents=True, exist_ok=True)
             window.screenshot(cfg.screenshot)
@@ -108,6 +119,8 @@ def run_teleop(cfg: TeleopConfig) -> dict:
         if writer is not None:
             writer.finalize()
         device.disconnect()
+        if autopilot is not None:
+            autopilot.disconnect()
         twin.close()
         pygame.display.quit()
     return {"steps": steps, "recorded_steps": writer.num_steps if writer else 0,

@@ -1,6 +1,6 @@
 """Task checks of the closed-loop protocol: navigation success (tip in a target
-region), retraction success (tip back in the start region), stuck detection and the
-count of wrong-direction axial steps."""
+region), retraction success (tip back in the start region, or withdrawn behind it along
+the lumen), stuck detection and the count of wrong-direction axial steps."""
 
 from __future__ import annotations
 
@@ -24,7 +24,8 @@ class TaskStatus:
     path_s_mm: float            # tip's arc length along the path to the active target
     off_center_mm: float        # tip distance from that centerline
     at_target: bool
-    at_start: bool
+    at_start: bool              # tip inside the start sphere
+    retracted: bool             # at_start, or withdrawn behind the start region along the path
     stuck: bool
     wrong_direction_steps: int
 
@@ -46,6 +47,10 @@ class TaskMonitor:
         self.cfg = cfg or TaskConfig()
         self.target = target
         self.path = phantom.path_to(target)
+        # a retraction that withdraws past the start sphere with the tip bent against the
+        # wall has still withdrawn: arc length back to the far side of the start region
+        s0, _ = self.path.project(phantom.start.center)
+        self._retracted_s = s0 + phantom.start.radius
         self.wrong_direction_steps = 0
         self._window: deque[tuple[float, float]] = deque(maxlen=self.cfg.stuck_window_steps)
 
@@ -60,5 +65,6 @@ class TaskMonitor:
             progress = abs(self._window[-1][0] - self._window[0][0]) * 1e3
             commanded = sum(a for _, a in self._window)
             stuck = commanded >= self.cfg.stuck_min_command_units and progress < self.cfg.stuck_min_progress_mm
+        at_start = self.phantom.start.contains(tip_pos_m)
         return TaskStatus(s * 1e3, off * 1e3, self.phantom.targets[self.target].contains(tip_pos_m),
-                          self.phantom.start.contains(tip_pos_m), stuck, self.wrong_direction_steps)
+                          at_start, at_start or s <= self._retracted_s, stuck, self.wrong_direction_steps)

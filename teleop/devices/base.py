@@ -32,6 +32,7 @@ class DeviceOutput:
     action: np.ndarray                                        # [3] motor units
     events: list[ControlEvent] = field(default_factory=list)
     active: bool = False      # the operator is giving input (a takeover while the autopilot drives)
+    log: list = field(default_factory=list)   # (LogKind, dict) entries for the session's event log
 
 
 class Device(ABC):

@@ -77,7 +77,8 @@ class ScriptConfig:
     and gamepad mappings on the session's nominal clock (steps / control rate), so a
     human-style run reproduces headless, step for step. See docs/teleop.md."""
 
-    path: str = ""
+    path: str = ""                   # JSON file of events, or
+    events: tuple = ()               # the same events inline (dicts), when path is empty
     type: str = "script"
     keyboard: KeyboardConfig = field(default_factory=KeyboardConfig)
     gamepad: GamepadConfig = field(default_factory=GamepadConfig)

@@ -34,16 +34,20 @@ def load_script(path: str | Path) -> list[dict]:
     events = doc.get("events") if isinstance(doc, dict) else doc
     if not isinstance(events, list):
         raise DeviceError(f"input script {p}: expected a list of events or {{\"events\": [...]}}")
+    return check_events(events, f"input script {p}")
+
+
+def check_events(events: list, p: str) -> list[dict]:
     for i, ev in enumerate(events):
         if not isinstance(ev, dict) or not isinstance(ev.get("t"), (int, float)) or ev["t"] < 0:
-            raise DeviceError(f"input script {p}, event {i}: needs a time 't' >= 0 in seconds: {ev!r}")
+            raise DeviceError(f"{p}, event {i}: needs a time 't' >= 0 in seconds: {ev!r}")
         kinds = [k for k in ("key", "axis", "button") if k in ev]
         if len(kinds) != 1:
-            raise DeviceError(f"input script {p}, event {i}: needs exactly one of key, axis, button: {ev!r}")
+            raise DeviceError(f"{p}, event {i}: needs exactly one of key, axis, button: {ev!r}")
         if kinds[0] == "axis" and not (isinstance(ev.get("value"), (int, float)) and -1 <= ev["value"] <= 1):
-            raise DeviceError(f"input script {p}, event {i}: an axis event needs a value in [-1, 1]: {ev!r}")
+            raise DeviceError(f"{p}, event {i}: an axis event needs a value in [-1, 1]: {ev!r}")
         if kinds[0] != "axis" and not isinstance(ev.get("down", True), bool):
-            raise DeviceError(f"input script {p}, event {i}: 'down' must be true or false: {ev!r}")
+            raise DeviceError(f"{p}, event {i}: 'down' must be true or false: {ev!r}")
     return sorted(events, key=lambda ev: ev["t"])
 
 
@@ -51,7 +55,7 @@ def load_script(path: str | Path) -> list[dict]:
 class ScriptedDevice(Device):
     def __init__(self, config: ScriptConfig):
         super().__init__(config)
-        self.events = load_script(config.path)
+        self.events = load_script(config.path) if config.path else check_events(list(config.events), "input events")
         self.keys = KeyMapping(config.keyboard)
         self.pad = PadMapping(config.gamepad)
         self._next = 0
