@@ -35,7 +35,8 @@ def _policy(path, variant=None):
 def handoff_main(args) -> int:
     from tqdm import tqdm
 
-    from endolift.handoff import HandoffConfig, run_handoff
+    from endolift.handoff import HandoffConfig, handoff_rows, run_handoff
+    from teleop.contact_sheet import steps_sheet
     from endolift.timeline import timeline_figure
     from endolift.trigger_report import format_table
 
@@ -54,18 +55,19 @@ def handoff_main(args) -> int:
         report = run_handoff(cfg, policy, args.out, window=not args.headless, progress=progress)
     finally:
         bar.close()
-    out = report["session"].rsplit("/", 1)[0]
-    report["timeline"] = str(timeline_figure(report["session"], f"{out}/vitals.csv", f"{out}/handoff_timeline.png"))
+    out = Path(args.out)
+    report["timeline"] = str(timeline_figure(report["session"], out / "vitals.csv", out / "handoff_timeline.png"))
+    report["sheet"] = str(steps_sheet(report["session"], handoff_rows(report), out / "handoff_sheet.png"))
     if not args.no_video:
         from teleop.session_video import session_video
-        report["video"] = str(session_video(report["session"], f"{out}/handoff.mp4", progress=not args.quiet))
+        report["video"] = str(session_video(report["session"], out / "handoff.mp4", progress=not args.quiet))
     if args.json:
         keep = {k: v for k, v in report.items() if k != "config"}
         print(json.dumps(keep, ensure_ascii=False))
     else:
         print(format_table(report))
-        print(f"outcome: {report['outcome']}; session {report['session']}; "
-              f"timeline {report['timeline']}" + (f"; video {report['video']}" if "video" in report else ""))
+        print(f"outcome: {report['outcome']}; session {report['session']}; timeline {report['timeline']}; "
+              f"frames {report['sheet']}" + (f"; video {report['video']}" if "video" in report else ""))
     return 0 if report["success"] else 1
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import csv
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from endolift.runtime import LOCKSTEP, PROCESS, PolicyRuntime, RuntimeConfig
@@ -77,6 +77,8 @@ class _Director:
         self.retractions: list[dict] = []
         self.ended: str | None = None
         self.asked_at: float | None = None      # when the last resume request was made
+        self.handoff_step: int | None = None    # session row of the first policy step
+        self.start_mm = 0.0                     # path position when the retraction began
 
     def after_step(self, obs) -> None:
         t, loop, cfg = obs.time_s, self.loop, self.cfg
@@ -84,7 +86,7 @@ class _Director:
         if self.phase != "operator" and not loop.autopilot_in_control:
             self.ended = "control went back to the operator"
         elif self.phase == "operator" and loop.autopilot_in_control:
-            self.phase, self.since = "navigate", t
+            self.phase, self.since, self.handoff_step = "navigate", t, obs.step - 1
         elif self.phase == "navigate" and (t - self.since >= cfg.triggers[self.next_trigger].after_s
                                            or status.at_target):
             plan = cfg.triggers[self.next_trigger]
@@ -123,8 +125,8 @@ class _Director:
 
 def run_handoff(cfg: HandoffConfig, policy, out_dir: str | Path, *, window: bool = False,
                 progress=None) -> dict:
-    """Run the scenario; write handoff.h5, handoff_report.json, vitals.csv (and the
-    pictures through `write_media`). Returns the report."""
+    """Run the scenario; write handoff.h5, handoff_report.json and vitals.csv. Returns
+    the report (the pictures are drawn from the session afterwards)."""
     from twin.sim import Twin
 
     out = Path(out_dir)
@@ -132,7 +134,7 @@ def run_handoff(cfg: HandoffConfig, policy, out_dir: str | Path, *, window: bool
     if session.exists():
         raise SessionError(f"{session} exists; refusing to overwrite a recording (use another --out)")
     out.mkdir(parents=True, exist_ok=True)
-    runtime_cfg = RuntimeConfig(**{**asdict(cfg.runtime), "inference": PROCESS if cfg.realtime else LOCKSTEP})
+    runtime_cfg = replace(cfg.runtime, inference=PROCESS if cfg.realtime else LOCKSTEP)
     supervisor = TriggerSupervisor(cfg.supervisor, seed=cfg.seed)
     operator = ScriptedDevice(ScriptConfig(events=_operator_events(cfg)))
     runtime = PolicyRuntime(policy, runtime_cfg)
@@ -178,9 +180,22 @@ def run_handoff(cfg: HandoffConfig, policy, out_dir: str | Path, *, window: bool
     report = trigger_report(session)
     inf = sorted(runtime.stats["inference_s"])
     report.update(outcome=director.ended, phantom=cfg.phantom, seed=cfg.seed, session=str(session),
+                  handoff_step=director.handoff_step,
                   realtime=cfg.realtime, plans=runtime.stats["plans"],
+                  chunk_exhausted_steps=runtime.stats["exhausted_steps"],
                   inference_ms_p50=1e3 * inf[len(inf) // 2] if inf else None,
                   inference_ms_max=1e3 * inf[-1] if inf else None,
                   config=json.loads(json.dumps(asdict(cfg), default=str)))
     (out / "handoff_report.json").write_text(json.dumps(report, indent=2, ensure_ascii=False))
     return report
+
+
+def handoff_rows(report: dict) -> list[int]:
+    """Session rows worth a picture: the operator's last step, then around the first
+    switch to urgent retraction (two before, the switch, 1 s and 3 s after)."""
+    n = report["control_steps"]
+    if not report["switches"]:
+        return sorted({0, n // 3, 2 * n // 3, n - 1})
+    k = report["switches"][0]["step"]
+    rows = [max(report.get("handoff_step", 0) - 1, 0), max(k - 2, 0), max(k - 1, 0), k, k + 20, k + 60]
+    return sorted({min(r, n - 1) for r in rows})

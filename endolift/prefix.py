@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import warnings
+
 import torch
 from torch import nn
 
@@ -79,7 +81,9 @@ class Backbone(nn.Module):
                               f"says {cfg.image_size}/{cfg.patch_size}")
         self.image_token_id = vlm.config.image_token_id
         lora = LoraConfig(r=cfg.lora_rank, lora_alpha=cfg.lora_alpha, lora_dropout=0.0, target_modules=LORA_TARGETS)
-        self.vlm = get_peft_model(vlm, lora)          # freezes the base, adds the adapters
+        with warnings.catch_warnings():   # peft asks transformers a deprecated question on every build
+            warnings.filterwarnings("ignore", message=".*is_gradient_checkpointing.*", category=FutureWarning)
+            self.vlm = get_peft_model(vlm, lora)      # freezes the base, adds the adapters
         if cfg.train_vision:       # a random-init tower has nothing to keep: it learns in full
             inner = self.vlm.base_model.model.model
             for module in (inner.vision_tower, inner.multi_modal_projector):

@@ -20,6 +20,7 @@ hand control back to the operator."""
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -100,7 +101,8 @@ class PolicyRuntime(Device):
     def start_episode(self, twin) -> None:
         self._clear(None)
         while self.executor.busy:           # a plan for the last episode is not for this one
-            self.executor.poll()
+            if self.executor.poll() is None:
+                time.sleep(0.005)
 
     def get_action(self, ctx: ControlContext) -> DeviceOutput:
         step, log = ctx.obs.step, []

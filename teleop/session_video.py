@@ -4,6 +4,7 @@ alone, so the same picture comes from any session, twin or real."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import cv2
@@ -33,8 +34,8 @@ def _event_text(e: dict) -> str:
 
 
 def _ascii(text: str) -> str:
-    """OpenCV's fonts draw ASCII only."""
-    return text.encode("ascii", "replace").decode().replace("?", "") if not text.isascii() else text
+    """OpenCV's fonts draw ASCII only: other scripts (a Chinese utterance) show as [...]."""
+    return re.sub(r"[^\x00-\x7f]+", "[...]", text)
 
 
 def session_video(path: str | Path, out: str | Path, fps: float | None = None, progress: bool = True) -> Path:

@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 
 from endolift.cli import main
-from endolift.handoff import HandoffConfig, TriggerPlan, run_handoff
+from endolift.handoff import HandoffConfig, TriggerPlan, handoff_rows, run_handoff
 from endolift.policy import SHIPPED, Policy
 from endolift.timeline import timeline_figure
 from endolift.trigger_report import format_table, trigger_report
+from teleop.contact_sheet import steps_sheet
 from teleop.session_reader import SessionReader
 from teleop.session_video import session_video
 from teleop.supervision import SPEECH
@@ -36,6 +37,8 @@ def test_the_scenario_hands_off_switches_and_retracts(demo):
         source, mode = r.column("source"), r.column("mode")
         kinds = [e["kind"] for e in r.events()]
     assert source[0] == "teleop" and source[-1] == "policy"
+    k = rep["handoff_step"]
+    assert source[k - 1] == "teleop" and source[k] == "policy" and set(source[k:]) == {"policy"}
     assert kinds.index("handoff") < kinds.index("speech") < len(kinds) - 1
     assert mode[-1] == "retract" and rep["outcome"] == "all planned retractions done"
     assert rep["trials"] == 1 and rep["retractions"][0]["retracted"] and rep["success"]
@@ -66,6 +69,10 @@ def test_video_and_timeline_show_the_session(demo):
     ok, first = cap.read()
     cap.release()
     assert ok and first.shape == (480 + 96, 480, 3) and frames == rep["control_steps"]
+    rows = handoff_rows(rep)
+    assert rows[0] == rep["handoff_step"] - 1 and rep["switches"][0]["step"] in rows
+    sheet = cv2.imread(str(steps_sheet(out / "handoff.h5", rows, out / "sheet.png")))
+    assert sheet.shape[1] == 240 * len(rows)
     png = timeline_figure(out / "handoff.h5", out / "vitals.csv", out / "timeline.png")
     img = cv2.imread(str(png))
     assert img is not None and img.shape[1] > 1000 and img.std() > 10
@@ -100,3 +107,26 @@ def test_an_existing_demo_is_not_overwritten(demo, capsys):
     assert rc == 2 and "exists; refusing to overwrite" in err[-1]
     assert (out / "handoff.h5").stat().st_size == size
     assert np.isfinite(size)
+
+
+def test_teleop_hands_off_to_the_policy_and_takes_over(tmp_path, capsys):
+    script = tmp_path / "drive.json"
+    script.write_text(json.dumps({"events": [
+        {"t": 0.0, "key": "w", "down": True}, {"t": 0.5, "key": "w", "down": False},
+        {"t": 0.55, "key": "p"}, {"t": 0.6, "key": "p", "down": False},
+        {"t": 1.5, "key": "v"}, {"t": 1.55, "key": "v", "down": False},
+        {"t": 2.5, "key": "s", "down": True}, {"t": 2.75, "key": "s", "down": False}]}))
+    rec = tmp_path / "t.h5"
+    assert main(["teleop", "--device", "script", "--script", str(script), "--autopilot", "policy",
+                 "--steps", "60", "--record", str(rec)]) == 0
+    with SessionReader(rec) as r:
+        source, takeover = r.column("source"), r.column("human_takeover")
+        kinds = [e["kind"] for e in r.events()]
+    assert source[10] == "teleop" and source[20] == "policy" and source[-1] == "teleop"
+    assert takeover.sum() == 1 and source[int(np.flatnonzero(takeover)[0]) - 1] == "policy"
+    # V went through the supervisor's speech path before the switch
+    assert kinds.index("handoff") < kinds.index("speech") < kinds.index("takeover")
+    assert "instruction" in kinds[kinds.index("speech"):]
+    assert main(["teleop", "--device", "script", "--script", str(script), "--autopilot", "nobody",
+                 "--steps", "5"]) == 2
+    assert "unknown autopilot 'nobody'" in capsys.readouterr().err
