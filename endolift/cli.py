@@ -16,6 +16,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="endolift-twin", description=(
         "Digital twin of a bidirectional flexible-endoscope robot (feeding unit + two-axis bending tip) "
         "in colon, lung and stomach phantoms, with a 480x480 tip camera."))
+    parser.add_argument("--calibration", metavar="FILE",
+                        help="motor calibration fitted to a robot (endolift-twin calibrate): every twin uses it")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     bench = sub.add_parser("bench", help="speed measurements, printed as JSON")
     bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
@@ -35,6 +37,10 @@ def main(argv: list[str] | None = None) -> int:
     from twin.errors import TwinError
 
     try:
+        if args.calibration:
+            from twin.calibration import ENV, load_calibration
+            load_calibration(args.calibration)                   # a bad file fails here, in one line
+            os.environ[ENV] = os.path.abspath(args.calibration)  # worker processes inherit it
         return int(args.func(args) or 0)
     except TwinError as e:
         print(f"error: {e}", file=sys.stderr)

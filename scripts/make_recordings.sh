@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Regenerate the committed regression sessions in recordings/ (a few MB in all):
 # per phantom, one forward and one triggered-retraction expert episode without frames,
-# and a short scripted teleop session with frames.
+# a short scripted teleop session with frames, and a real-style session imported from
+# MP4 + CSV (scripts/make_real_recording.py).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rm -f recordings/*.h5 recordings/*.json
@@ -11,4 +12,5 @@ for phantom in colon lung stomach; do
 done
 endolift-twin teleop --phantom colon --device script --script docs/examples/teleop_script.json --steps 4 \
     --record recordings/colon_teleop_frames.h5 --compression blosc-zstd-bitshuffle
+python3 scripts/make_real_recording.py
 ls -la recordings

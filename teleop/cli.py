@@ -66,6 +66,76 @@ def replay_main(args) -> int:
     return 0 if report.ok else 1
 
 
+def import_main(args) -> int:
+    from teleop.real_import import import_mp4_csv
+    from teleop.real_session import write_real
+
+    s = import_mp4_csv(args.mp4, args.csv, phantom=args.phantom or "", start_depth_mm=args.start_depth_mm,
+                       start_bend_deg=tuple(args.start_bend_deg), control_hz=args.control_hz, robot=args.robot)
+    write_real(args.out, s)
+    for note in s.notes:
+        print(f"note: {note}", file=sys.stderr)
+    print(json.dumps({"session": args.out, "frames": len(s.camera_t), "commands": len(s.command_t),
+                      "notes": s.notes}))
+    return 0
+
+
+def _compare_one(path, out, args) -> dict:
+    from teleop.compare import Drive, SearchConfig, compare
+    from teleop.real_session import read_real
+    from twin.calibration import active_calibration
+
+    calib = active_calibration()
+    drive = Drive(latency_ms=calib["latency_ms"]) if calib else Drive()
+    s = read_real(path)
+    for note in s.notes:
+        print(f"note: {path}: {note}", file=sys.stderr)
+    return compare(s, out, args.phantom, drive, None if args.no_search else SearchConfig(), video=not args.no_video,
+                   progress=not args.quiet)
+
+
+def compare_main(args) -> int:
+    from pathlib import Path
+
+    src = Path(args.session)
+    if src.is_dir():
+        files = sorted(src.glob("*.h5"))
+        if not files:
+            raise SessionError(f"{src} holds no .h5 sessions")
+        reports = [{"session": f.name, **_compare_one(f, Path(args.out) / f.stem, args)} for f in files]
+        keys = ("frames_compared", "ssim_mean", "lumen_center_error_px", "estimated_latency_ms", "axial_scale",
+                "bend_scale")
+        summary = [{"session": r["session"], **{k: r[k] for k in keys}, "dropped_frames": r["timing"]["dropped_frames"]}
+                   for r in reports]
+        Path(args.out, "summary.json").write_text(json.dumps(summary, indent=2))
+        if args.json:
+            print(json.dumps({"sessions": summary}))
+        else:
+            cols = ("session",) + keys + ("dropped_frames",)
+            print("  ".join(cols))
+            for row in summary:
+                print("  ".join(f"{row[c]:.3g}" if isinstance(row[c], float) else str(row[c]) for c in cols))
+        return 0
+    rep = _compare_one(src, args.out, args)
+    if args.json:
+        print(json.dumps(rep))
+    else:
+        print(f"{rep['frames_compared']} frames: SSIM {rep['ssim_mean']:.3f}, lumen centre error "
+              f"{rep['lumen_center_error_px']:.1f} px (median); estimated latency {rep['estimated_latency_ms']} ms, "
+              f"axial scale {rep['axial_scale']}, bending scale {rep['bend_scale']}; report {rep['html']}")
+    return 0
+
+
+def calibrate_main(args) -> int:
+    from teleop.calibrate import calibrate
+
+    calib = calibrate(args.sessions, args.phantom, args.out, progress=not args.quiet)
+    short = {k: calib[k] for k in ("mm_per_unit", "deg_per_unit", "latency_ms")}
+    print(json.dumps({**short, "file": args.out,
+                      "ssim": [(f["ssim_before"], f["ssim_after"]) for f in calib["fitted_on"]]}))
+    return 0
+
+
 def bench_record_main(args) -> int:
     from teleop.bench import bench_record
 
@@ -125,6 +195,36 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=replay_main)
+
+    p = sub.add_parser("import", help="an MP4 of the tip camera + a CSV of the host loop -> a real-robot session (.h5)")
+    p.add_argument("--mp4", required=True)
+    p.add_argument("--csv", required=True, help="frame_time_s,command_time_s,M1,M2,M3,M4[,instruction,source,human_takeover]")
+    p.add_argument("--out", required=True, help="real-robot session file to write (.h5)")
+    p.add_argument("--phantom", help="phantom the session was recorded in")
+    p.add_argument("--start-depth-mm", type=float, default=0.0)
+    p.add_argument("--start-bend-deg", type=float, nargs=2, default=(0.0, 0.0), metavar=("UD", "LR"))
+    p.add_argument("--control-hz", type=float, default=20.0)
+    p.add_argument("--robot", default="", help="free text: which robot")
+    p.set_defaults(func=import_main)
+
+    p = sub.add_parser("compare", help="play a real-robot session through the twin: side-by-side video, axis plots, "
+                                       "similarity, latency and scale")
+    p.add_argument("session", help="real-robot session (.h5), or a folder of them (one summary table)")
+    p.add_argument("--out", required=True, help="folder for compare.mp4, axes.png, compare.html, compare.json")
+    p.add_argument("--phantom", help="default: the one the file names")
+    p.add_argument("--no-search", action="store_true", help="skip the latency/scale search")
+    p.add_argument("--no-video", action="store_true")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=compare_main)
+
+    p = sub.add_parser("calibrate", help="fit mm/deg per motor unit and latency to real sessions; writes a "
+                                         "calibration file for --calibration")
+    p.add_argument("sessions", nargs="+", help="real-robot sessions (.h5)")
+    p.add_argument("--phantom", help="default: the one each file names")
+    p.add_argument("--out", required=True, help="calibration file to write (.json)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=calibrate_main)
 
     p = bench_sub.add_parser("record", help="recorder write rate with 480x480 frames (frames_per_s, mb_per_min)")
     p.add_argument("--phantom", default="colon")

@@ -11,6 +11,13 @@ step and the quantity that drifted, e.g.
 
     episode 1, step 137: tip position drifted 0.412 mm from the recording (tolerance 0 mm)
 
+A real-robot session (`teleop.real_session`) is driven through the twin as `compare`
+does, with its recorded latency and scales (attribute `regression_drive`), and fails
+when the twin's mean frame similarity falls below the floor it was stored with
+(attribute `regression_ssim_min`):
+
+    colon_real.h5: the twin's mean SSIM against the real frames is 0.41, below its floor 0.95
+
 Installed with endolift-twin (entry point `pytest11`), inactive until configured."""
 
 from __future__ import annotations
@@ -54,6 +61,14 @@ class SessionFile(pytest.File):
 
 class ReplayItem(pytest.Item):
     def runtest(self):
+        import h5py
+
+        from teleop.real_session import REAL_FORMAT
+
+        with h5py.File(self.path, "r") as f:
+            real = f.attrs.get("format") == REAL_FORMAT
+        if real:
+            return self._run_real()
         from teleop.replay import replay_session
 
         cfg = self.config
@@ -62,6 +77,25 @@ class ReplayItem(pytest.Item):
         if not report.ok:
             raise ReplayDrift(report.first_drift.describe())
         self.user_properties.append(("max_tip_dev_mm", report.max_tip_dev_mm))
+
+    def _run_real(self):
+        import json
+
+        import h5py
+
+        from teleop.compare import Drive, frame_scores, replay
+        from teleop.real_session import read_real
+        from twin.sim import Twin
+
+        with h5py.File(self.path, "r") as f:
+            floor = float(f.attrs.get("regression_ssim_min", 0.0))
+            drive = Drive(**json.loads(f.attrs.get("regression_drive", "{}")))
+        s = read_real(self.path)
+        with Twin(s.phantom) as twin:
+            ssim = float(frame_scores(s, replay(twin, s, drive)["frames"])[0].mean())
+        self.user_properties.append(("ssim_mean", ssim))
+        if ssim < floor:
+            raise ReplayDrift(f"the twin's mean SSIM against the real frames is {ssim:.3f}, below its floor {floor:.3f}")
 
     def repr_failure(self, excinfo):
         from teleop.errors import SessionError

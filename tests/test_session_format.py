@@ -127,9 +127,14 @@ def test_reader_refuses_a_newer_major_version_and_a_missing_dataset(session, tmp
 
 
 def test_committed_recordings_read_through_the_current_reader():
-    files = sorted((ROOT / "recordings").glob("*.h5"))
+    from teleop.real_session import read_real
+
+    everything = sorted((ROOT / "recordings").glob("*.h5"))
+    assert sum(f.stat().st_size for f in everything) < 10e6
+    real = [f for f in everything if "real" in f.name]
+    files = [f for f in everything if f not in real]
     assert {f.name.split("_")[0] for f in files} == {"colon", "lung", "stomach"}
-    assert sum(f.stat().st_size for f in files) < 8e6
+    assert real and all(read_real(f).notes == [] for f in real)
     for f in files:
         with SessionReader(f) as r:           # checks every entry of the schema
             assert r.complete and r.num_steps > 0 and r.num_episodes >= 1

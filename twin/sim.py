@@ -22,6 +22,7 @@ import numpy as np
 from twin.quiet import c_output_silenced, pybullet as pb
 
 from twin.camera import TipCamera
+from twin.calibration import default_config
 from twin.config import TwinConfig
 from twin.errors import ActionError, TwinError
 from twin.phantoms import Phantom, build_phantom, load_custom
@@ -90,7 +91,7 @@ class Twin:
     def __init__(self, phantom: Phantom | str = "colon", config: TwinConfig | None = None, *,
                  render: bool = True, phantom_seed: int = 0, phantom_params: dict | None = None,
                  use_egl: bool = True):
-        self.cfg = config or TwinConfig()
+        self.cfg = config or default_config()     # the nominal twin, or the one calibrated to a robot
         self.phantom = phantom if isinstance(phantom, Phantom) else build_phantom(phantom, phantom_seed, phantom_params)
         self.render_enabled = render
         self.client = None

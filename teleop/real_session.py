@@ -1,0 +1,139 @@
+"""Real-robot sessions: the schema of what the platform logs, and its writer and reader.
+
+The real host loop runs at 20 Hz, but its streams are not one table: camera frames and
+motor commands carry their own timestamps (inference is asynchronous, frames jitter
+and drop), so a real session keeps them apart and `compare` aligns them:
+
+    camera/timestamp   float64 (N,)           s, session clock      when the frame was captured
+    camera/rgb         uint8   (N, 480, 480, 3)                      tip-camera frames
+    commands/timestamp float64 (M,)           s, session clock      when the targets were sent
+    commands/motors    float64 (M, 4)         motor units           M1..M4 targets (serial bridge)
+    commands/action_norm float32 (M, 3)       -                     policy's normalized action (NaN: not the policy)
+    commands/instruction str (M,)             -                     active instruction ('' if none)
+    commands/source    str     (M,)           -                     teleop, policy, ...
+    commands/human_takeover bool (M,)         -                     the operator took over at this command
+    events/timestamp, events/kind, events/data (JSON)               triggers, switches, takeovers
+
+Root attributes: format 'endolift-real-session', format_version 'MAJOR.MINOR',
+control_hz, phantom (name, or '' when unknown), start_depth_mm, start_bend_deg [ud, lr],
+robot (free text). A reader refuses another format or a newer major version, and
+imports a truncated session up to where its streams stop agreeing, saying so."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from teleop.errors import SessionError
+
+REAL_FORMAT = "endolift-real-session"
+REAL_VERSION = "1.0"
+CAMERA = ("camera/timestamp", "camera/rgb")
+COMMANDS = ("commands/timestamp", "commands/motors", "commands/action_norm", "commands/instruction",
+            "commands/source", "commands/human_takeover")
+
+
+@dataclass
+class RealSession:
+    camera_t: np.ndarray                  # (N,) s
+    frames: np.ndarray                    # (N, H, W, 3) uint8 (or an h5py dataset read lazily)
+    command_t: np.ndarray                 # (M,) s
+    motors: np.ndarray                    # (M, 4) motor units
+    instruction: np.ndarray               # (M,) str
+    source: np.ndarray                    # (M,) str
+    human_takeover: np.ndarray            # (M,) bool
+    action_norm: np.ndarray | None = None  # (M, 3); NaN rows where the policy did not drive
+    events: list[dict] = field(default_factory=list)     # {timestamp, kind, data}
+    control_hz: float = 20.0
+    phantom: str = ""
+    start_depth_mm: float = 0.0
+    start_bend_deg: tuple[float, float] = (0.0, 0.0)
+    robot: str = ""
+    notes: list[str] = field(default_factory=list)      # what the reader had to cut
+
+
+def write_real(path: str | Path, s: RealSession) -> Path:
+    path = Path(path)
+    if path.exists():
+        raise SessionError(f"{path} exists; refusing to overwrite a session")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    strs = h5py.string_dtype()
+    m = len(s.command_t)
+    with h5py.File(path, "w") as f:
+        f.attrs.update(format=REAL_FORMAT, format_version=REAL_VERSION, control_hz=s.control_hz, phantom=s.phantom,
+                       start_depth_mm=s.start_depth_mm, start_bend_deg=np.asarray(s.start_bend_deg, float),
+                       robot=s.robot)
+        f["camera/timestamp"] = np.asarray(s.camera_t, float)
+        f.create_dataset("camera/rgb", data=np.asarray(s.frames, np.uint8), chunks=(1, *np.shape(s.frames)[1:]),
+                         compression="gzip", compression_opts=4, shuffle=True)
+        f["commands/timestamp"] = np.asarray(s.command_t, float)
+        f["commands/motors"] = np.asarray(s.motors, float)
+        an = s.action_norm if s.action_norm is not None else np.full((m, 3), np.nan)
+        f["commands/action_norm"] = np.asarray(an, np.float32)
+        f.create_dataset("commands/instruction", data=[str(x) for x in s.instruction], dtype=strs)
+        f.create_dataset("commands/source", data=[str(x) for x in s.source], dtype=strs)
+        f["commands/human_takeover"] = np.asarray(s.human_takeover, bool)
+        f["events/timestamp"] = np.array([e["timestamp"] for e in s.events], float)
+        f.create_dataset("events/kind", data=[e["kind"] for e in s.events], dtype=strs)
+        f.create_dataset("events/data", data=[json.dumps(e.get("data", {})) for e in s.events], dtype=strs)
+    return path
+
+
+def _increasing_prefix(t: np.ndarray) -> int:
+    """Length of the leading run of finite, strictly increasing times."""
+    bad = np.flatnonzero(~np.isfinite(t) | np.concatenate([[False], np.diff(t) <= 0]))
+    return int(bad[0]) if bad.size else len(t)
+
+
+def read_real(path: str | Path) -> RealSession:
+    """The whole session in memory (frames included); see the module doc for the checks."""
+    path = Path(path)
+    if not path.is_file():
+        raise SessionError(f"{path} does not exist")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        raise SessionError(f"{path} is not a real-robot session (HDF5 cannot open it: {e})") from None
+    with f:
+        if f.attrs.get("format") != REAL_FORMAT:
+            raise SessionError(f"{path} is not a real-robot session (format {f.attrs.get('format')!r}, "
+                               f"expected {REAL_FORMAT!r})")
+        version = str(f.attrs.get("format_version", "?"))
+        if version.split(".")[0] != REAL_VERSION.split(".")[0]:
+            raise SessionError(f"{path}: real-session schema version {version} is not supported "
+                               f"(this reader: {REAL_VERSION})")
+        missing = [k for k in CAMERA + COMMANDS if k not in f]
+        if missing:
+            raise SessionError(f"{path}: missing {', '.join(missing)}")
+        notes = []
+        cam_t, cmd_t = f["camera/timestamp"][:], f["commands/timestamp"][:]
+        n = min(len(cam_t), f["camera/rgb"].shape[0], _increasing_prefix(cam_t))
+        m = min([len(cmd_t), _increasing_prefix(cmd_t)] + [f[k].shape[0] for k in COMMANDS[1:]])
+        if n < max(len(cam_t), f["camera/rgb"].shape[0]):
+            notes.append(f"camera streams stop agreeing at frame {n} (of {max(len(cam_t), f['camera/rgb'].shape[0])}):"
+                         f" imported up to there")
+        if m < len(cmd_t):
+            notes.append(f"command streams stop agreeing at command {m} (of {len(cmd_t)}): imported up to there")
+        if n == 0 or m == 0:
+            raise SessionError(f"{path}: no usable {'frames' if n == 0 else 'commands'} (streams cannot be aligned)")
+        cam_t, cmd_t = cam_t[:n], cmd_t[:m]
+        if cam_t[-1] < cmd_t[0] or cmd_t[-1] < cam_t[0]:
+            raise SessionError(f"{path}: camera ({cam_t[0]:.2f}-{cam_t[-1]:.2f} s) and commands "
+                               f"({cmd_t[0]:.2f}-{cmd_t[-1]:.2f} s) do not overlap in time: streams cannot be aligned")
+        dec = lambda d: np.array([x.decode() if isinstance(x, bytes) else str(x) for x in d[:m]])   # noqa: E731
+        ev_t = f["events/timestamp"][:] if "events/timestamp" in f else np.zeros(0)
+        events = [{"timestamp": float(t), "kind": k.decode() if isinstance(k, bytes) else str(k),
+                   "data": json.loads(d)} for t, k, d in zip(ev_t, f["events/kind"][:], f["events/data"][:])] \
+            if "events/kind" in f else []
+        a = f.attrs
+        return RealSession(cam_t, f["camera/rgb"][:n], cmd_t, f["commands/motors"][:m].astype(float),
+                           dec(f["commands/instruction"]), dec(f["commands/source"]),
+                           f["commands/human_takeover"][:m].astype(bool), f["commands/action_norm"][:m], events,
+                           float(a.get("control_hz", 20.0)), str(a.get("phantom", "")),
+                           float(a.get("start_depth_mm", 0.0)), tuple(np.asarray(a.get("start_bend_deg", (0, 0)),
+                                                                                 float)), str(a.get("robot", "")),
+                           notes)

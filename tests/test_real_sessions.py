@@ -1,0 +1,168 @@
+"""Real-robot sessions against the twin: sessions built in the twin with known
+distortions (150 ms command latency, 10 % axial scale error, timestamp jitter, dropped
+frames, truncation, the MP4 + CSV layout), imported, compared and calibrated."""
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from endolift.cli import main
+from teleop.calibrate import calibrate
+from teleop.compare import Drive, SearchConfig, compare, frame_scores, lumen_center, replay, timing
+from teleop.errors import SessionError
+from teleop.real_import import export_mp4_csv, import_mp4_csv
+from teleop.real_like import Distortion, make_real_like
+from teleop.real_session import read_real, write_real
+from twin.calibration import ENV
+from twin.sim import Twin
+
+SEARCH = SearchConfig(max_latency_ms=250.0, scales=(0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2), frame_stride=3)
+TRUE = Distortion(latency_ms=150.0, axial_scale=1.1, jitter_ms=5.0, drop_rate=0.1, seed=4)
+
+
+@pytest.fixture(scope="module")
+def distorted(tmp_path_factory):
+    s = make_real_like("colon", 60, TRUE)
+    path = write_real(tmp_path_factory.mktemp("real") / "colon_real.h5", s)
+    return s, path
+
+
+def test_round_trip_and_what_the_log_holds(distorted):
+    s, path = distorted
+    r = read_real(path)
+    assert r.phantom == "colon" and r.notes == [] and r.frames.shape[1:] == (480, 480, 3)
+    assert np.array_equal(r.motors, s.motors) and np.array_equal(r.camera_t, s.camera_t)
+    t = timing(r)
+    assert t["commands"] == 60 and t["frames"] == len(s.camera_t) < 61          # some frames were dropped
+    assert t["dropped_frames"] == 61 - len(s.camera_t)
+    assert 3.0 < t["command_jitter_ms"] < 12.0                                   # 5 ms sd on each stamp
+
+
+def test_compare_recovers_latency_and_scale(distorted, tmp_path):
+    s, _ = distorted
+    rep = compare(s, tmp_path, search=SEARCH, video=True, progress=False)
+    assert abs(rep["estimated_latency_ms"] - 150.0) <= 50.0
+    assert abs(rep["axial_scale"] - 1.1) <= 0.05 * 1.1
+    assert rep["frames_compared"] == len(s.camera_t)
+    assert rep["search"]["score_ssim"] > rep["ssim_mean"]          # the fitted twin looks more like the robot
+    for key in ("video", "plot", "html"):
+        assert (tmp_path / rep[key].split("/")[-1]).stat().st_size > 500
+    assert json.loads((tmp_path / "compare.json").read_text())["axial_scale"] == rep["axial_scale"]
+
+
+def test_a_faithful_session_matches_the_twin_exactly():
+    s = make_real_like("colon", 25, Distortion())
+    with Twin("colon") as twin:
+        rep = replay(twin, s, Drive())
+    ssim, lumen = frame_scores(s, rep["frames"])
+    assert ssim.min() > 0.999 and lumen.max() < 1e-6
+
+
+def test_calibration_brings_the_disagreement_down(distorted, tmp_path, monkeypatch):
+    s, path = distorted
+    calib = calibrate([path], None, tmp_path / "calib.json", SEARCH, progress=False)
+    assert abs(calib["latency_ms"] - 150.0) <= 50.0
+    assert calib["mm_per_unit"] == pytest.approx(0.05 * 1.1, rel=0.05)
+    monkeypatch.setenv(ENV, str(tmp_path / "calib.json"))
+    with Twin("colon") as twin:                                     # every twin now uses the calibration
+        assert twin.cfg.scope.mm_per_unit == pytest.approx(calib["mm_per_unit"])
+        after = frame_scores(s, replay(twin, s, Drive(latency_ms=calib["latency_ms"]))["frames"])
+    monkeypatch.delenv(ENV)
+    with Twin("colon") as twin:
+        before = frame_scores(s, replay(twin, s, Drive())["frames"])
+    assert after[0].mean() > before[0].mean() + 0.1
+    assert np.median(after[1]) < np.median(before[1])
+
+
+def test_mp4_and_csv_import(distorted, tmp_path):
+    s, _ = distorted
+    mp4, csv = export_mp4_csv(s, tmp_path / "tip.mp4", tmp_path / "loop.csv")
+    r = import_mp4_csv(mp4, csv, phantom="colon", start_depth_mm=s.start_depth_mm, start_bend_deg=s.start_bend_deg)
+    assert r.notes == [] and len(r.camera_t) == len(s.camera_t) and len(r.command_t) == 60
+    assert np.allclose(r.motors, s.motors, atol=1e-5) and np.allclose(r.camera_t, s.camera_t, atol=1e-5)
+    assert np.abs(r.frames.astype(int) - s.frames.astype(int)).mean() < 6          # MP4 is lossy, not wrong
+    # a CSV cut mid-line imports the rows before it, and says so
+    text = csv.read_text().splitlines()
+    cut = tmp_path / "cut.csv"
+    cut.write_text("\n".join(text[:31]) + "\n" + text[31][:12] + "\n")
+    r = import_mp4_csv(mp4, cut, phantom="colon")
+    assert len(r.command_t) <= 30 and len(r.camera_t) <= 30 and "row 32" in r.notes[0]
+    # an MP4 shorter than its CSV: up to the last frame, with a note
+    short = tmp_path / "short.mp4"
+    export_mp4_csv(read_real_like_prefix(s, 20), short, tmp_path / "unused.csv")
+    r = import_mp4_csv(short, csv, phantom="colon")
+    assert len(r.camera_t) == 20 and "ends after 20" in r.notes[0]
+
+
+def read_real_like_prefix(s, n):
+    from dataclasses import replace
+    return replace(s, camera_t=s.camera_t[:n], frames=s.frames[:n])
+
+
+def test_bad_files_are_one_line_errors(distorted, tmp_path, capsys):
+    s, path = distorted
+    twin_session = next(p for p in __import__("pathlib").Path("recordings").glob("colon_seed1_part0.h5"))
+    with pytest.raises(SessionError, match="is not a real-robot session"):
+        read_real(twin_session)
+    (tmp_path / "junk.h5").write_bytes(b"junk")
+    with pytest.raises(SessionError, match="HDF5 cannot open it"):
+        read_real(tmp_path / "junk.h5")
+    v2 = tmp_path / "v2.h5"
+    v2.write_bytes(path.read_bytes())
+    with h5py.File(v2, "a") as f:
+        f.attrs["format_version"] = "2.0"
+    with pytest.raises(SessionError, match="schema version 2.0 is not supported"):
+        read_real(v2)
+    apart = tmp_path / "apart.h5"
+    write_real(apart, read_real_like_prefix(s, len(s.camera_t)).__class__(**{**s.__dict__, "command_t": s.command_t + 100}))
+    with pytest.raises(SessionError, match="streams cannot be aligned"):
+        read_real(apart)
+    with pytest.raises(SessionError, match="refusing to overwrite"):
+        write_real(path, s)
+    rc = main(["compare", str(tmp_path / "junk.h5"), "--out", str(tmp_path / "o")])
+    assert rc == 2 and capsys.readouterr().err.strip().count("\n") == 0
+    bad = tmp_path / "calib.json"
+    bad.write_text(json.dumps({"format": "endolift-twin-calibration", "mm_per_unit": -1, "deg_per_unit": 0.02,
+                               "latency_ms": 0}))
+    rc = main(["--calibration", str(bad), "snapshot", "--out", str(tmp_path / "x.png")])
+    assert rc == 2 and "mm_per_unit must be a positive number" in capsys.readouterr().err
+
+
+def test_a_truncated_session_imports_up_to_where_it_breaks(distorted, tmp_path):
+    s, path = distorted
+    cut = tmp_path / "cut.h5"
+    cut.write_bytes(path.read_bytes())
+    with h5py.File(cut, "a") as f:           # the recorder died: frames stop at 30, timestamps went on
+        rgb = f["camera/rgb"][:30]
+        del f["camera/rgb"]
+        f["camera/rgb"] = rgb
+        m = f["commands/motors"][:40]
+        del f["commands/motors"]
+        f["commands/motors"] = m
+    r = read_real(cut)
+    assert len(r.camera_t) == 30 and len(r.command_t) == 40 and len(r.notes) == 2
+    assert "imported up to there" in r.notes[0]
+
+
+def test_compare_cli_on_a_folder_and_its_json(distorted, tmp_path, capsys):
+    _, path = distorted
+    folder = tmp_path / "sessions"
+    folder.mkdir()
+    (folder / "a_real.h5").write_bytes(path.read_bytes())
+    assert main(["compare", str(folder / "a_real.h5"), "--out", str(tmp_path / "one"), "--no-search", "--no-video",
+                 "--json", "--quiet"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    for key in ("frames_compared", "estimated_latency_ms", "axial_scale", "lumen_center_error_px"):
+        assert key in rep
+    assert main(["compare", str(folder), "--out", str(tmp_path / "all"), "--no-search", "--no-video", "--json",
+                 "--quiet"]) == 0
+    summary = json.loads(capsys.readouterr().out)["sessions"]
+    assert [row["session"] for row in summary] == ["a_real.h5"] and (tmp_path / "all" / "summary.json").is_file()
+
+
+def test_lumen_centre_finds_the_dark_region():
+    img = np.full((480, 480, 3), 200, np.uint8)
+    img[300:360, 60:120] = 5
+    assert np.allclose(lumen_center(img), [90, 330], atol=12)
