@@ -166,3 +166,16 @@ def test_lumen_centre_finds_the_dark_region():
     img = np.full((480, 480, 3), 200, np.uint8)
     img[300:360, 60:120] = 5
     assert np.allclose(lumen_center(img), [90, 330], atol=12)
+
+
+def test_replay_plugin_holds_real_sessions_to_their_floor(pytester):
+    src = __import__("pathlib").Path(__file__).resolve().parents[1] / "recordings" / "colon_real_latency150_scale110.h5"
+    suite = pytester.mkdir("sessions")
+    (suite / "ok_real.h5").write_bytes(src.read_bytes())
+    (suite / "strict_real.h5").write_bytes(src.read_bytes())
+    with h5py.File(suite / "strict_real.h5", "a") as f:
+        f.attrs["regression_ssim_min"] = 0.9999          # more than the twin reproduces through MP4 compression
+    pytester.makeini("[pytest]\nreplay_sessions = sessions\n")
+    result = pytester.runpytest("-p", "no:cacheprovider")
+    result.assert_outcomes(passed=1, failed=1)
+    result.stdout.fnmatch_lines(["*strict_real.h5: the twin's mean SSIM against the real frames is 0.99*, below its floor 1.000*"])
