@@ -142,6 +142,7 @@ def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, dri
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with Twin(name) as twin:
+        scope = twin.cfg.scope            # nominal, or calibrated (--calibration)
         rep = replay(twin, s, drive)
         ssim, lumen = frame_scores(s, rep["frames"])
         est = estimate(twin, s, search, progress) if search is not None else None
@@ -152,7 +153,7 @@ def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, dri
               "estimated_latency_ms": est["latency_ms"] if est else None,
               "axial_scale": est["axial_scale"] if est else None,
               "bend_scale": est["bend_scale"] if est else None, "search": est}
-    report["plot"] = str(axis_plot(s, rep, ssim, lumen, out / "axes.png"))
+    report["plot"] = str(axis_plot(s, rep, ssim, lumen, scope, out / "axes.png"))
     if video:
         report["video"] = str(side_by_side(s, rep["frames"], ssim, out / "compare.mp4", progress))
     (out / "compare.json").write_text(json.dumps(report, indent=2))
@@ -160,14 +161,12 @@ def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, dri
     return report
 
 
-def axis_plot(s: RealSession, rep: dict, ssim: np.ndarray, lumen: np.ndarray, out: Path) -> Path:
+def axis_plot(s: RealSession, rep: dict, ssim: np.ndarray, lumen: np.ndarray, sc, out: Path) -> Path:
+    """sc: the twin's ScopeConfig (motor units -> mm and degrees)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from twin.config import ScopeConfig
-
-    sc = ScopeConfig()
     t = (np.arange(rep["steps"]) + 1) / s.control_hz
     tgt = rep["target"]
     fig, ax = plt.subplots(4, 1, figsize=(10, 9), sharex=True)

@@ -52,7 +52,9 @@ def make_real_like(phantom: str, steps: int, d: Distortion, reset_seed: int = 0)
             obs = robot.step(act)
             frames.append(obs.rgb)
             frame_t.append((k + 1) / hz)
-    jit = lambda n: np.clip(rng.normal(0, d.jitter_ms / 1e3, n), -0.02, 0.02) if d.jitter_ms else np.zeros(n)  # noqa
+    def jit(n: int) -> np.ndarray:
+        return np.clip(rng.normal(0, d.jitter_ms / 1e3, n), -0.02, 0.02) if d.jitter_ms else np.zeros(n)
+
     keep = np.ones(len(frames), bool)
     keep[1:] = rng.random(len(frames) - 1) >= d.drop_rate
     cam_t = np.asarray(frame_t)[keep] + jit(int(keep.sum()))
