@@ -48,6 +48,8 @@ class ClosedLoopConfig:
     def __post_init__(self):
         if self.trials < 1:
             raise SessionError(f"--trials must be at least 1, got {self.trials}")
+        if self.workers < 1:
+            raise SessionError(f"--workers must be at least 1, got {self.workers}")
 
 
 @dataclass(frozen=True)

@@ -83,8 +83,6 @@ def eval_offline_main(args) -> int:
 
 def _label(path: str) -> str:
     """A readable name for a policy folder: its name, or its run's name for runs/X/policy."""
-    from pathlib import Path
-
     p = Path(path).resolve()
     return p.parent.name if p.name == "policy" else p.name
 

@@ -197,5 +197,5 @@ def handoff_rows(report: dict) -> list[int]:
     if not report["switches"]:
         return sorted({0, n // 3, 2 * n // 3, n - 1})
     k = report["switches"][0]["step"]
-    rows = [max(report.get("handoff_step", 0) - 1, 0), max(k - 2, 0), max(k - 1, 0), k, k + 20, k + 60]
+    rows = [max((report.get("handoff_step") or 0) - 1, 0), max(k - 2, 0), max(k - 1, 0), k, k + 20, k + 60]
     return sorted({min(r, n - 1) for r in rows})

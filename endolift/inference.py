@@ -20,6 +20,8 @@ from typing import Callable
 
 import numpy as np
 
+from endolift.errors import PolicyError
+
 
 @dataclass(frozen=True)
 class PlanRequest:
@@ -32,7 +34,7 @@ class PlanRequest:
 
 @dataclass
 class PlanResult:
-    request: PlanRequest
+    request: PlanRequest | None     # None: the planner died before answering
     chunks: np.ndarray | None       # [len(instructions), H, 3] motor units
     error: str | None               # what went wrong (an exception, non-finite output)
     latency_s: float                # inference wall time
@@ -115,12 +117,18 @@ class ProcessInference:
                                  name="endolift-inference", daemon=True)
         self._proc.start()
         child.close()
-        if not self._conn.poll(start_timeout_s):
-            self._proc.kill()
-            raise RuntimeError(f"the inference process did not load {policy_path} in {start_timeout_s:.0f} s")
-        kind, msg = self._conn.recv()
+        try:
+            if not self._conn.poll(start_timeout_s):
+                raise PolicyError(f"the inference process did not load {policy_path} in {start_timeout_s:.0f} s")
+            kind, msg = self._conn.recv()
+        except (EOFError, OSError):
+            kind, msg = "error", f"it exited (code {self._proc.exitcode})"
+        except PolicyError:
+            self.close()
+            raise
         if kind != "ready":
-            raise RuntimeError(f"the inference process could not load {policy_path}: {msg}")
+            self.close()
+            raise PolicyError(f"the inference process could not load {policy_path}: {msg}")
         self.busy = False
 
     def submit(self, req: PlanRequest) -> None:
@@ -132,12 +140,13 @@ class ProcessInference:
         if not self.busy:
             return None
         if not self._conn.poll():
-            if not self._proc.is_alive():     # died mid-plan: a fault like any other
-                self.busy = False
-                return PlanResult(None, None, f"the inference process died (exit code {self._proc.exitcode})", 0.0)
             return None
         self.busy = False
-        return self._conn.recv()
+        try:
+            return self._conn.recv()
+        except (EOFError, OSError):           # the process died mid-plan: a fault like any other
+            self._proc.join(timeout=5)
+            return PlanResult(None, None, f"the inference process died (exit code {self._proc.exitcode})", 0.0)
 
     def close(self) -> None:
         try:
@@ -147,6 +156,8 @@ class ProcessInference:
         self._proc.join(timeout=10)
         if self._proc.is_alive():
             self._proc.kill()
+            self._proc.join(timeout=5)
+        self._conn.close()
 
 
 class LockstepInference:

@@ -8,7 +8,7 @@ bands (tighter than the alarm limits: hysteresis) long enough to count as normal
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -90,7 +90,6 @@ class MonitorReading:
     alarm: bool                       # an alarm was raised at this sample (edge)
     abnormal: tuple[str, ...]         # signals beyond their alarm limits right now
     normalized: bool                  # inside every normal band for normalized_s
-    values: dict[str, float] = field(default_factory=dict)
 
 
 class ThresholdMonitor:
@@ -123,4 +122,4 @@ class ThresholdMonitor:
         normalized = self._normal_since is not None and t - self._normal_since >= self.cfg.normalized_s - 1e-9
         if normalized:
             self.alarming = False        # a new excursion can raise a new alarm
-        return MonitorReading(alarm, abnormal, normalized, values)
+        return MonitorReading(alarm, abnormal, normalized)

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from endolift.errors import PolicyError
 from endolift.inference import (LockstepInference, PlanRequest, PlanResult, ProcessInference, ThreadedInference,
                                 chunk_planner)
 from teleop.devices.base import ControlContext, Device, DeviceOutput
@@ -81,7 +82,7 @@ class PolicyRuntime(Device):
         self._threads = torch.get_num_threads()
         if cfg.inference == PROCESS:
             if getattr(self.policy, "path", None) is None:
-                raise ValueError("process inference loads the policy from its folder; this policy has none")
+                raise PolicyError("process inference loads the policy from its folder; this policy has none")
             self.executor = ProcessInference(self.policy.path, self.policy.cfg.variant, cfg.torch_threads)
         else:
             if cfg.torch_threads:
@@ -160,7 +161,7 @@ class PolicyRuntime(Device):
 
     def _request(self, ctx: ControlContext, step: int) -> None:
         if ctx.obs.rgb is None:
-            raise RuntimeError("the policy needs the tip camera: the twin must render frames")
+            raise PolicyError("the policy needs the tip camera: the twin must render frames")
         names = [self.instruction]
         if self.config.standby:
             names.append(other_anchor(self.instruction))
@@ -197,13 +198,12 @@ class PolicyRuntime(Device):
     def _safe(self, action: np.ndarray, mode: Mode, step: int, log: list) -> np.ndarray:
         lim = np.asarray(self.config.motor_limits, dtype=np.float64)
         safe = np.clip(action, -lim, lim)
-        if self.config.clamp_advance_in_retract and mode == Mode.RETRACT and safe[0] < 0:
+        blocked = self.config.clamp_advance_in_retract and mode == Mode.RETRACT and safe[0] < 0
+        if blocked:
             safe[0] = 0.0
         if np.any(safe != action):
             self.stats["interventions"] += 1
-            what = "advance blocked under urgent retraction" if (mode == Mode.RETRACT and action[0] < 0
-                                                                 and self.config.clamp_advance_in_retract) \
-                else "motor limit"
+            what = "advance blocked under urgent retraction" if blocked else "motor limit"
             log.append((LogKind.INTERVENTION, {"message": what, "step": step, "requested": action.round(3).tolist(),
                                                "sent": safe.round(3).tolist()}))
         return safe

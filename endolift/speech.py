@@ -2,8 +2,9 @@
 (character errors and a noisy confidence, seeded) and the asymmetric two-stage intent
 path of the paper.
 
-Stage 1 spots urgent keywords in the streaming partial hypothesis, shortly after the
-utterance starts, with a low confidence floor and fuzzy matching: high recall, because
+Stage 1 spots urgent keywords in the streaming partial hypothesis, which holds each
+word (or hanzi) `partial_latency_s` after it starts, with a low confidence floor and
+fuzzy matching: high recall, because
 missing "stop" is the costly error. Stage 2 waits for the final hypothesis and accepts
 KEEP_FORWARD only at high confidence with a close match and no urgent word in it; the
 supervisor then still needs normalized physiology inside a confirmation window.
@@ -22,7 +23,7 @@ URGENT_PHRASES = ("stop", "pull back", "retract", "back out", "withdraw", "abort
 KEEP_FORWARD_PHRASES = ("keep forward", "keep going", "keep going forward", "continue forward", "go forward",
                         "carry on", "proceed", "继续前进", "继续", "往前走", "前进")
 
-URGENT, KEEP_FORWARD, NONE = "URGENT", "KEEP_FORWARD", "NONE"
+URGENT, KEEP_FORWARD = "URGENT", "KEEP_FORWARD"
 _CJK = re.compile(r"[\u4e00-\u9fff]")
 
 
@@ -34,14 +35,13 @@ class Utterance:
 
     def duration_s(self, cfg: "SpeechConfig") -> float:
         """Speaking time: CJK characters and latin words each take one syllable slot."""
-        units = len(_CJK.findall(self.text)) + len(re.findall(r"[A-Za-z']+", self.text))
-        return max(units, 1) * cfg.seconds_per_unit
+        return max(len(speech_units(self.text)), 1) * cfg.seconds_per_unit
 
 
 @dataclass(frozen=True)
 class SpeechConfig:
     seconds_per_unit: float = 0.25     # per latin word or CJK character
-    partial_latency_s: float = 0.30    # onset -> first partial hypothesis (stage 1)
+    partial_latency_s: float = 0.30    # a unit's onset -> it is in the partial hypothesis (stage 1)
     final_latency_s: float = 0.40      # end of speech -> final hypothesis (stage 2)
     char_error_rate: float = 0.03      # ASR character substitutions/deletions
     confidence_sd: float = 0.03        # noise on the reported confidence
@@ -75,6 +75,11 @@ def transcribe(utt: Utterance, cfg: SpeechConfig, rng: np.random.Generator) -> H
             out.append(ch)
     conf = utt.confidence + cfg.confidence_sd * rng.standard_normal() - 0.1 * errors
     return Hypothesis("".join(out), float(np.clip(conf, 0.0, 1.0)))
+
+
+def speech_units(text: str) -> list[str]:
+    """Latin words and CJK characters, in order: the units speech and partials advance by."""
+    return re.findall(r"[A-Za-z']+|[\u4e00-\u9fff]", text)
 
 
 def _match(heard: str, phrase: str) -> float:

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from endolift.physiology import UNITS, Abnormality, ThresholdMonitor, VitalsConfig, VitalSigns
-from endolift.speech import (KEEP_FORWARD, URGENT, SpeechConfig, Utterance, keep_forward_intent, transcribe,
-                             urgent_intent)
+from endolift.speech import (KEEP_FORWARD, URGENT, Hypothesis, SpeechConfig, Utterance, keep_forward_intent,
+                             speech_units, transcribe, urgent_intent)
 from teleop.events import LogKind
 from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION
 from teleop.supervision import MONITOR, RESUME, SPEECH, Supervisor, SupervisorUpdate
@@ -45,6 +45,7 @@ class Scenario:
 @dataclass
 class _Heard:
     utt: Utterance
+    hyp: Hypothesis | None = None     # what the ASR makes of it (one draw of the channel noise)
     partial_done: bool = False
     final_done: bool = False
 
@@ -81,11 +82,11 @@ class TriggerSupervisor(Supervisor):
         out = SupervisorUpdate()
         values = self.vitals.sample(time_s)
         reading = self.monitor.update(time_s, values)
-        if not self.trace or self.trace[-1]["time_s"] != time_s:      # a second call in one step adds nothing
+        if not self.trace or self.trace[-1]["time_s"] != time_s:      # one trace row per step
             self.trace.append({"time_s": time_s, **values, "instruction": self.instruction})
         if reading.alarm:
-            onset = min((a.start_s for a in self.vitals.abnormalities
-                         if a.signal in reading.abnormal and a.start_s <= time_s), default=time_s)
+            onset = max((a.start_s for a in self.vitals.abnormalities      # the excursion in progress
+                         if a.signal in reading.abnormal and a.weight(time_s) > 0), default=time_s)
             desc = ", ".join(f"{s} {values[s]:.1f} {UNITS[s]}" for s in reading.abnormal)
             out.log.append((LogKind.MONITOR, {"alarm": desc, "signals": list(reading.abnormal),
                                               "values": {k: round(v, 2) for k, v in values.items()},
@@ -110,19 +111,23 @@ class TriggerSupervisor(Supervisor):
     def _listen(self, h: _Heard, t: float, out: SupervisorUpdate) -> None:
         cfg = self.cfg.speech
         u = h.utt
-        if not h.partial_done and t >= u.t_s + cfg.partial_latency_s:        # stage 1: fast, high recall
-            h.partial_done = True
-            hyp = transcribe(u, cfg, self.rng)
-            hit, phrase, score = urgent_intent(hyp, cfg)
+        if h.hyp is None:
+            h.hyp = transcribe(u, cfg, self.rng)
+        units = speech_units(h.hyp.heard)
+        spoken = int(np.floor((t - u.t_s - cfg.partial_latency_s) / cfg.seconds_per_unit + 1e-9)) + 1
+        if not h.partial_done and spoken >= 1:                  # stage 1: fast, high recall, word by word
+            h.partial_done = spoken >= len(units)
+            partial = Hypothesis(" ".join(units[:spoken]), h.hyp.confidence)
+            hit, phrase, score = urgent_intent(partial, cfg)
             if hit:
-                h.final_done = True           # urgent speech is acted on once, from the partial
-                out.log.append((LogKind.SPEECH, {"intent": URGENT, "stage": 1, "said": u.text, "heard": hyp.heard,
-                                                 "confidence": round(hyp.confidence, 3), "phrase": phrase,
+                h.partial_done = h.final_done = True    # urgent speech is acted on once, from the partial
+                out.log.append((LogKind.SPEECH, {"intent": URGENT, "stage": 1, "said": u.text, "heard": partial.heard,
+                                                 "confidence": round(partial.confidence, 3), "phrase": phrase,
                                                  "match": round(score, 3), "time_s": t, "onset_s": u.t_s}))
-                self._urgent(out, f"speech: {hyp.heard!r}", t, u.t_s)
+                self._urgent(out, f"speech: {partial.heard!r}", t, u.t_s)
         if not h.final_done and t >= u.t_s + u.duration_s(cfg) + cfg.final_latency_s:   # stage 2: strict
             h.final_done = True
-            hyp = transcribe(u, cfg, self.rng)
+            hyp = h.hyp
             ok, phrase, score = keep_forward_intent(hyp, cfg)
             entry = {"stage": 2, "said": u.text, "heard": hyp.heard, "confidence": round(hyp.confidence, 3),
                      "phrase": phrase, "match": round(score, 3), "time_s": t, "onset_s": u.t_s}

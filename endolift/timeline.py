@@ -30,7 +30,10 @@ def timeline_figure(session: str | Path, vitals_csv: str | Path | None, out: str
         depth, action = r.column("depth"), r.column("action")
         source, mode = r.column("source"), r.column("mode")
         events = r.events()
-    vitals = list(csv.DictReader(Path(vitals_csv).open())) if vitals_csv and Path(vitals_csv).is_file() else []
+    vitals = []
+    if vitals_csv and Path(vitals_csv).is_file():
+        with Path(vitals_csv).open() as fh:
+            vitals = list(csv.DictReader(fh))
     fig, axes = plt.subplots(3 if vitals else 2, 1, figsize=(11, 7 if vitals else 5), sharex=True,
                              gridspec_kw={"height_ratios": [3, 1.4] + ([1.6] if vitals else [])})
     ax = axes[0]

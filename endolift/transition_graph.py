@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from endolift.trigger_report import is_triggered_switch
 from teleop.schema import ACTION_SCALE
 from teleop.session_reader import SessionReader
 
@@ -39,13 +40,11 @@ def session_states(path) -> tuple[list[str], list[tuple[str, int]]]:
     n = len(a) // WINDOW_STEPS
     states = [window_state(a[i * WINDOW_STEPS:(i + 1) * WINDOW_STEPS]) for i in range(n)]
     entries = []
-    for e in events:
-        d = e["data"]
-        if e["kind"] == "instruction" and d.get("mode") == "retract" and "onset_s" in d:
-            cause = "Speech" if str(d.get("reason", "")).startswith("speech") else "Monitor"
-            w = min(-(-e["step"] // WINDOW_STEPS), n - 1)        # first window starting at or after the switch
-            if w >= 0:
-                entries.append((cause, w))
+    for e in filter(is_triggered_switch, events):
+        cause = "Speech" if str(e["data"].get("reason", "")).startswith("speech") else "Monitor"
+        w = min(-(-e["step"] // WINDOW_STEPS), n - 1)            # first window starting at or after the switch
+        if w >= 0:
+            entries.append((cause, w))
     return states, entries
 
 

@@ -40,6 +40,12 @@ def _spread(values: list[float]) -> dict:
             "min": float(v.min()), "max": float(v.max()), "median": float(np.median(v))}
 
 
+def is_triggered_switch(event: dict) -> bool:
+    """An instruction switch to urgent retraction caused by a trigger (it carries the onset)."""
+    d = event["data"]
+    return event["kind"] == LogKind.INSTRUCTION.value and d.get("mode") == "retract" and "onset_s" in d
+
+
 def trigger_report(path, cfg: ReportConfig | None = None) -> dict:
     cfg = cfg or ReportConfig()
     with SessionReader(path) as r:
@@ -60,9 +66,9 @@ def trigger_report(path, cfg: ReportConfig | None = None) -> dict:
 
     switches, trigger_ms, first_ms, first_steps, adv_after = [], [], [], [], 0
     for e in events:
-        d = e["data"]
-        if e["kind"] != LogKind.INSTRUCTION.value or d.get("mode") != "retract" or "onset_s" not in d:
+        if not is_triggered_switch(e):
             continue
+        d = e["data"]
         k = e["step"]
         trigger_ms.append(1e3 * (d["time_s"] - d["onset_s"]))
         end = next((x["step"] for x in events if x["step"] > k and x["kind"] == LogKind.INSTRUCTION.value), n)
@@ -124,7 +130,7 @@ def format_table(rep: dict) -> str:
                                            f"(wall {rep['wall_duration_s']:.1f} s)"),
         ("Human trigger -> instruction switch", _ms(rep["trigger_to_switch_ms_stats"])),
         ("Instruction switch -> first Retract", _ms(rep["switch_to_first_retract_ms_stats"]) +
-         (f"; median {steps['median']:.0f} step(s) at 20 Hz" if steps["n"] else "")),
+         (f"; median on control step {steps['median']:.0f} (1: the switch's own step)" if steps["n"] else "")),
         ("Retract among post-trigger axial-dominant steps",
          f"{ret:,}/{dom:,} = {100 * ret / dom:.1f}%" if dom else "-"),
         ("Advance steps after a switch", str(rep["advance_steps_after_switch"])),

@@ -1,4 +1,5 @@
-"""The teleop layer's subcommands: `teleop`, `record`, `replay` and `bench record`.
+"""The teleop layer's subcommands: `teleop`, `record`, `replay`, `import`, `compare`,
+`calibrate` and `bench record`.
 Each is a `main(args)`; the loops live in library modules."""
 
 from __future__ import annotations

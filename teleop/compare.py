@@ -3,8 +3,8 @@ two part.
 
 The twin starts at the session's start (insertion depth and bend from the file) and is
 driven with the recorded motor targets at the recorded times: twin step k (from
-k / hz) runs toward the last target sent at or before k / hz - latency (no command yet:
-hold), scaled by the axial and bending calibration factors (robot units -> twin units).
+k / hz) runs toward the last target sent at or before k / hz - latency (to the nearest half
+step, for timestamp jitter; no command yet: hold), scaled by the axial and bending calibration factors (robot units -> twin units).
 Each real frame is paired with the twin frame of its tick. Measured: per-frame image
 similarity (SSIM of 120 px grey images), the lumen centre (centroid of the dark region
 of the blurred image) in both frames, loop timing (command and frame jitter, dropped

@@ -138,12 +138,16 @@ class ControlLoop:
         self._note(f"takeover ({how})")
         return True
 
-    def _autopilot_action(self, ctx: ControlContext):
-        out = self.autopilot.get_action(ctx)
+    def _device_log(self, out) -> None:
+        """A control source's own entries (the runtime's interventions, faults, notes)."""
         for kind, data in out.log:
             self._log(kind, data)
             if kind in (LogKind.FAULT, LogKind.INTERVENTION):
                 self._note(f"{kind.value}: {data.get('message', '')}")
+
+    def _autopilot_action(self, ctx: ControlContext):
+        out = self.autopilot.get_action(ctx)
+        self._device_log(out)
         if ControlEvent.RELEASE in out.events:     # a faulted autopilot: control goes back, not a takeover
             self.autopilot_in_control = False
             self._log(LogKind.RELEASE, {"to": self.operator.source.value})
@@ -156,6 +160,7 @@ class ControlLoop:
         self._supervise()                      # requests made between steps, and detection
         ctx = ControlContext(before, self.mode, self.instruction, self.twin)
         out = self.operator.get_action(ctx)
+        self._device_log(out)
         takeover, caller = False, []
         for ev in out.events:
             if ev in CALLER_EVENTS:

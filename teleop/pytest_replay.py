@@ -65,8 +65,11 @@ class ReplayItem(pytest.Item):
 
         from teleop.real_session import REAL_FORMAT
 
-        with h5py.File(self.path, "r") as f:
-            real = f.attrs.get("format") == REAL_FORMAT
+        try:
+            with h5py.File(self.path, "r") as f:
+                real = f.attrs.get("format") == REAL_FORMAT
+        except OSError:            # an interrupted twin recording, or not HDF5: the session reader says which
+            real = False
         if real:
             return self._run_real()
         from teleop.replay import replay_session
@@ -85,24 +88,25 @@ class ReplayItem(pytest.Item):
 
         from teleop.compare import Drive, frame_scores, replay
         from teleop.real_session import read_real
+        from twin.config import TwinConfig
         from twin.sim import Twin
 
         with h5py.File(self.path, "r") as f:
             floor = float(f.attrs.get("regression_ssim_min", 0.0))
             drive = Drive(**json.loads(f.attrs.get("regression_drive", "{}")))
         s = read_real(self.path)
-        with Twin(s.phantom) as twin:
+        with Twin(s.phantom, TwinConfig()) as twin:      # the drive carries the scales, not a calibration
             ssim = float(frame_scores(s, replay(twin, s, drive)["frames"])[0].mean())
         self.user_properties.append(("ssim_mean", ssim))
         if ssim < floor:
             raise ReplayDrift(f"the twin's mean SSIM against the real frames is {ssim:.3f}, below its floor {floor:.3f}")
 
     def repr_failure(self, excinfo):
-        from teleop.errors import SessionError
+        from twin.errors import TwinError
 
         if isinstance(excinfo.value, ReplayDrift):
             return f"{self.path.name}: {excinfo.value}"
-        if isinstance(excinfo.value, SessionError):
+        if isinstance(excinfo.value, TwinError):
             return f"{self.path.name}: cannot be replayed: {excinfo.value}"
         return super().repr_failure(excinfo)
 

@@ -89,6 +89,9 @@ def export_mp4_csv(s: RealSession, mp4: str | Path, table: str | Path) -> tuple[
     vw.release()
     tick_of_frame = np.round(s.camera_t * s.control_hz).astype(int)
     tick_of_cmd = np.round(s.command_t * s.control_hz).astype(int)
+    for name, ticks in (("frames", tick_of_frame), ("commands", tick_of_cmd)):
+        if len(np.unique(ticks)) != len(ticks):
+            raise SessionError(f"two {name} fall on one host-loop tick: the one-row-per-tick CSV cannot hold them")
     frames_at = {int(k): float(t) for k, t in zip(tick_of_frame, s.camera_t)}
     cmds_at = {int(k): i for i, k in enumerate(tick_of_cmd)}
     with table.open("w", newline="") as fh:

@@ -59,7 +59,7 @@ def make_real_like(phantom: str, steps: int, d: Distortion, reset_seed: int = 0)
     keep[1:] = rng.random(len(frames) - 1) >= d.drop_rate
     cam_t = np.asarray(frame_t)[keep] + jit(int(keep.sum()))
     cmd_t = np.arange(steps) / hz + jit(steps)
-    return RealSession(np.maximum.accumulate(cam_t), np.stack(frames)[keep], np.maximum.accumulate(cmd_t),
+    return RealSession(cam_t, np.stack(frames)[keep], cmd_t,
                        np.asarray(targets), np.array(["forward navigation"] * steps), np.array(["expert"] * steps),
                        np.zeros(steps, bool), None, [], hz, phantom, start_depth, start_bend,
                        robot=f"twin with {d}")

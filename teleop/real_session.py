@@ -40,7 +40,7 @@ COMMANDS = ("commands/timestamp", "commands/motors", "commands/action_norm", "co
 @dataclass
 class RealSession:
     camera_t: np.ndarray                  # (N,) s
-    frames: np.ndarray                    # (N, H, W, 3) uint8 (or an h5py dataset read lazily)
+    frames: np.ndarray                    # (N, H, W, 3) uint8, in memory
     command_t: np.ndarray                 # (M,) s
     motors: np.ndarray                    # (M, 4) motor units
     instruction: np.ndarray               # (M,) str
@@ -90,7 +90,8 @@ def _increasing_prefix(t: np.ndarray) -> int:
 
 
 def read_real(path: str | Path) -> RealSession:
-    """The whole session in memory (frames included); see the module doc for the checks."""
+    """The whole session in memory (frames included: sessions are short clips); see the
+    module doc for the checks."""
     path = Path(path)
     if not path.is_file():
         raise SessionError(f"{path} does not exist")

@@ -13,10 +13,13 @@ from tqdm import tqdm
 
 from teleop.errors import SessionError
 from teleop.session_reader import SessionReader
+from twin.config import TaskConfig
+from twin.tasks import axial_class
 
 STRIP_H = 96
 GREEN, AMBER, WHITE, GREY = (110, 210, 90), (60, 180, 250), (235, 235, 235), (160, 150, 140)   # BGR
 EVENT_SHOW_S = 2.5
+DEADBAND = TaskConfig().axial_deadband_units
 
 
 def _event_text(e: dict) -> str:
@@ -68,7 +71,7 @@ def session_video(path: str | Path, out: str | Path, fps: float | None = None, p
                 lines = [(f"t {cols['timestamp'][i]:6.2f} s  step {i}  source {cols['source'][i].upper()}"
                           f"  depth {cols['depth'][i]:5.1f} mm", WHITE),
                          (_ascii(cols["instruction"][i]).upper(), color),
-                         (f"a_fwd {a[0]:+6.1f} ({'retract' if a[0] > 2 else 'advance' if a[0] < -2 else 'hold'})"
+                         (f"a_fwd {a[0]:+6.1f} ({axial_class(a[0], DEADBAND)})"
                           f"  ud {a[1]:+6.1f}  lr {a[2]:+6.1f}", WHITE)]
                 if shown is not None and (i - shown["step"]) / hz < EVENT_SHOW_S:
                     lines.append((_ascii(_event_text(shown))[:70], GREY))

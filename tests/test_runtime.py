@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from endolift.errors import PolicyError
 from endolift.inference import PlanRequest, ProcessInference
 from endolift.policy import SHIPPED
 from endolift.runtime import LOCKSTEP, THREAD, PolicyRuntime, RuntimeConfig
@@ -198,5 +199,5 @@ def test_process_inference_plans_with_the_shipped_policy():
         assert np.all(np.abs(res.chunks) <= np.array([60, 150, 150]) + 1e-9)
     finally:
         inf.close()
-    with pytest.raises(RuntimeError, match="could not load"):
+    with pytest.raises(PolicyError, match="could not load"):
         ProcessInference("/nonexistent/policy", "endolift", start_timeout_s=120)

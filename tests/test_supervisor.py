@@ -76,13 +76,16 @@ def test_monitor_alarm_switches_to_urgent_retraction_with_its_latency_logged():
     assert kinds == [LogKind.MONITOR]
 
 
-@pytest.mark.parametrize("text", ["stop", "stop, pull back", "please retract now", "停", "停下！快后退", "退回来"])
-def test_urgent_speech_is_caught_from_the_partial_hypothesis(text):
-    sup = TriggerSupervisor(SupervisorConfig(), Scenario(utterances=(Utterance(1.0, text, 0.8),)))
+@pytest.mark.parametrize("text, last_unit", [("stop", 0), ("stop, pull back", 0), ("please retract now", 1),
+                                             ("停", 0), ("停下！快后退", 0), ("退回来", 1)])
+def test_urgent_speech_is_caught_word_by_word_from_the_partial_hypothesis(text, last_unit):
+    cfg = SupervisorConfig(speech=SpeechConfig(char_error_rate=0.0))
+    sup = TriggerSupervisor(cfg, Scenario(utterances=(Utterance(1.0, text, 0.8),)))
     sup.start_episode(0.0, FORWARD_NAVIGATION)
     (t, instr, data), = _switches(_run(sup, 4.0))
     assert instr == URGENT_RETRACTION
-    assert t == pytest.approx(1.0 + SpeechConfig().partial_latency_s)
+    # the urgent phrase ends at unit `last_unit`; it is in the partial 0.3 s after that unit starts
+    assert t == pytest.approx(1.0 + last_unit * cfg.speech.seconds_per_unit + cfg.speech.partial_latency_s)
 
 
 def test_stage_one_has_high_recall_under_asr_noise_and_ignores_neutral_speech():

@@ -1,5 +1,6 @@
 """Task checks: success regions, stuck detection and wrong-direction counting."""
 
+import numpy as np
 
 from twin.config import TaskConfig
 from twin.phantoms import build_phantom
@@ -58,3 +59,16 @@ def test_twin_config_round_trips_through_json_and_rejects_unknown_keys():
     assert TwinConfig.from_dict(json.loads(cfg.to_json())) == cfg
     with pytest.raises(ValueError, match="unknown ScopeConfig keys"):
         TwinConfig.from_dict({"scope": {"outer_diameter": 5.0}})
+
+
+def test_retracted_needs_a_way_in_and_counts_a_bent_tip_behind_the_start():
+    ph = build_phantom("colon")
+    mon = TaskMonitor(ph, 0)
+    path = mon.path
+    s0, _ = path.project(ph.start.center)
+    assert not mon.update(ph.start.center, 0.0, Mode.RETRACT).retracted        # never left the start region
+    assert not mon.update(path.point_at(s0 + 0.08), -40.0, Mode.ADVANCE).retracted
+    # back at the start's extent but 15 mm off the centreline (a bent tip against the wall)
+    p = path.point_at(s0) + np.array([0.0, 0.015, 0.0])
+    st = mon.update(p, 40.0, Mode.RETRACT)
+    assert st.retracted and not st.at_start

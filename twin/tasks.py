@@ -1,6 +1,6 @@
 """Task checks of the closed-loop protocol: navigation success (tip in a target
-region), retraction success (tip back in the start region, or withdrawn behind it along
-the lumen), stuck detection and the count of wrong-direction axial steps."""
+region), retraction success (after going deeper, the tip back within the start region's
+extent along the lumen, or behind it), stuck detection and the count of wrong-direction axial steps."""
 
 from __future__ import annotations
 
@@ -25,7 +25,8 @@ class TaskStatus:
     off_center_mm: float        # tip distance from that centerline
     at_target: bool
     at_start: bool              # tip inside the start sphere
-    retracted: bool             # at_start, or withdrawn behind the start region along the path
+    retracted: bool             # after having gone deeper: back inside the start region's extent
+                                # along the path (or behind it), wherever the bent tip points
     stuck: bool
     wrong_direction_steps: int
 
@@ -51,6 +52,7 @@ class TaskMonitor:
         # wall has still withdrawn: arc length back to the far side of the start region
         s0, _ = self.path.project(phantom.start.center)
         self._retracted_s = s0 + phantom.start.radius
+        self._went_in = False
         self.wrong_direction_steps = 0
         self._window: deque[tuple[float, float]] = deque(maxlen=self.cfg.stuck_window_steps)
 
@@ -66,5 +68,7 @@ class TaskMonitor:
             commanded = sum(a for _, a in self._window)
             stuck = commanded >= self.cfg.stuck_min_command_units and progress < self.cfg.stuck_min_progress_mm
         at_start = self.phantom.start.contains(tip_pos_m)
+        self._went_in |= s > self._retracted_s
+        retracted = self._went_in and (at_start or s <= self._retracted_s)
         return TaskStatus(s * 1e3, off * 1e3, self.phantom.targets[self.target].contains(tip_pos_m),
-                          at_start, at_start or s <= self._retracted_s, stuck, self.wrong_direction_steps)
+                          at_start, retracted, stuck, self.wrong_direction_steps)
