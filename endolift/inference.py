@@ -134,13 +134,19 @@ class ProcessInference:
     def submit(self, req: PlanRequest) -> None:
         assert not self.busy, "one planning request at a time"
         self.busy = True
-        self._conn.send(req)
+        try:
+            self._conn.send(req)
+        except (BrokenPipeError, OSError):    # already dead: the next poll reports it
+            pass
 
     def poll(self, step: int | None = None) -> PlanResult | None:
         if not self.busy:
             return None
         if not self._conn.poll():
-            return None
+            if self._proc.is_alive():
+                return None
+            self.busy = False
+            return PlanResult(None, None, f"the inference process died (exit code {self._proc.exitcode})", 0.0)
         self.busy = False
         try:
             return self._conn.recv()

@@ -197,6 +197,13 @@ def test_process_inference_plans_with_the_shipped_policy():
             time.sleep(0.01)
         assert res.error is None and res.chunks.shape == (2, 32, 3) and np.all(np.isfinite(res.chunks))
         assert np.all(np.abs(res.chunks) <= np.array([60, 150, 150]) + 1e-9)
+        inf._proc.kill()                       # the planner dies: the next plan is a fault, not a traceback
+        inf._proc.join(timeout=10)
+        inf.submit(PlanRequest(1, rgb, CANONICAL, np.zeros(3), 1))
+        deadline = time.monotonic() + 30
+        while (res := inf.poll()) is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert res.chunks is None and "inference process died" in res.error and not inf.busy
     finally:
         inf.close()
     with pytest.raises(PolicyError, match="could not load"):
