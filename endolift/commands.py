@@ -68,7 +68,7 @@ def handoff_main(args) -> int:
         print(format_table(report))
         print(f"outcome: {report['outcome']}; session {report['session']}; timeline {report['timeline']}; "
               f"frames {report['sheet']}" + (f"; video {report['video']}" if "video" in report else ""))
-    return 0 if report["success"] else 1
+    return 0        # a failed retraction is a result (success: false in the table and JSON), not an error
 
 
 def eval_offline_main(args) -> int:

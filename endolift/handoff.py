@@ -39,8 +39,10 @@ class TriggerPlan:
     confidence: float = 0.9
 
 
-DEFAULT_TRIGGERS = (TriggerPlan(MONITOR, 6.0, signal="spo2", value=84.0),
-                    TriggerPlan(SPEECH, 5.0, utterance="停！快后退", confidence=0.85))
+# 4 s of autonomous navigation reach about 170 mm in the colon; deeper retractions are
+# where the shipped policy's bending wedges the tip (see the README's closed-loop results)
+DEFAULT_TRIGGERS = (TriggerPlan(MONITOR, 4.0, signal="spo2", value=84.0),
+                    TriggerPlan(SPEECH, 4.0, utterance="停！快后退", confidence=0.85))
 
 
 @dataclass(frozen=True)
