@@ -109,6 +109,8 @@ class TriggerSupervisor(Supervisor):
         return out
 
     def _listen(self, h: _Heard, t: float, out: SupervisorUpdate) -> None:
+        if h.partial_done and h.final_done:
+            return
         cfg = self.cfg.speech
         u = h.utt
         if h.hyp is None:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop.compare import Drive, SearchConfig, estimate, frame_scores, replay
+from teleop.compare import Drive, SearchConfig, estimate, replay, ssim_scores
 from teleop.errors import SessionError
 from teleop.real_session import read_real
 from twin.calibration import FORMAT
@@ -29,7 +29,7 @@ def calibrate(paths: list[str | Path], phantom: str | None, out: str | Path,
             raise SessionError(f"{p} names no phantom; pass --phantom NAME")
         with Twin(name) as twin:
             base = twin.cfg.scope
-            before = float(frame_scores(s, replay(twin, s, Drive())["frames"])[0].mean())
+            before = float(ssim_scores(s, replay(twin, s, Drive())["frames"]).mean())
             est = estimate(twin, s, search, progress)
         fits.append({"session": str(p), "phantom": name, "latency_ms": est["latency_ms"],
                      "mm_per_unit": base.mm_per_unit * est["axial_scale"],

@@ -101,10 +101,17 @@ def replay(twin, s: RealSession, drive: Drive, frame_rows: np.ndarray | None = N
     return {"depth_mm": depth, "bend_deg": bend, "target": target, "frames": frames, "steps": n}
 
 
+def ssim_scores(s: RealSession, twin_frames: dict[int, np.ndarray], real_grey: dict | None = None) -> np.ndarray:
+    """Per paired frame, in row order; `real_grey` (row -> small_grey) spares recomputing
+    the real side when one session is scored against many replays."""
+    grey = real_grey or {r: small_grey(s.frames[r]) for r in twin_frames}
+    return np.array([structural_similarity(grey[r], small_grey(twin_frames[r]), data_range=255)
+                     for r in sorted(twin_frames)])
+
+
 def frame_scores(s: RealSession, twin_frames: dict[int, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     rows = sorted(twin_frames)
-    ssim = np.array([structural_similarity(small_grey(s.frames[r]), small_grey(twin_frames[r]), data_range=255)
-                     for r in rows])
+    ssim = ssim_scores(s, twin_frames)
     lumen = np.array([np.linalg.norm(lumen_center(s.frames[r]) - lumen_center(twin_frames[r])) for r in rows])
     return ssim, lumen
 
@@ -115,11 +122,12 @@ def estimate(twin, s: RealSession, cfg: SearchConfig, progress: bool = False) ->
     rows = np.arange(0, len(s.camera_t), cfg.frame_stride)
     lat_grid = np.arange(0.0, cfg.max_latency_ms + 1e-9, 1e3 / s.control_hz)
     cache: dict[Drive, float] = {}
+    real_grey = {int(r): small_grey(s.frames[r]) for r in rows}
     bar = tqdm(desc="calibration search", unit="replay", disable=not progress)
 
     def score(d: Drive) -> float:
         if d not in cache:
-            cache[d] = float(frame_scores(s, replay(twin, s, d, rows)["frames"])[0].mean())
+            cache[d] = float(ssim_scores(s, replay(twin, s, d, rows)["frames"], real_grey).mean())
             bar.update(1)
         return cache[d]
 

@@ -37,19 +37,23 @@ def episode_rows(reader: SessionReader, index: int) -> list[int]:
     return sorted(set(picks))
 
 
-def _tile(r: SessionReader, row: int, first_line: str) -> np.ndarray:
-    mode = r.column("mode")[row]
-    a = r.column("action")[row]
-    return _thumb(r.frame(row), [first_line, r.column("instruction")[row],
+def _captions(r: SessionReader) -> dict[str, np.ndarray]:
+    """The columns tiles are captioned from, read once per sheet."""
+    return {k: r.column(k) for k in ("mode", "action", "instruction", "source")}
+
+
+def _tile(r: SessionReader, cols: dict, row: int, first_line: str) -> np.ndarray:
+    a = cols["action"][row]
+    return _thumb(r.frame(row), [first_line, cols["instruction"][row],
                                  f"a_fwd {a[0]:+.0f}  a_ud {a[1]:+.0f}  a_lr {a[2]:+.0f}"],
-                  (60, 70, 235) if mode == "retract" else (90, 210, 110))
+                  (60, 70, 235) if cols["mode"][row] == "retract" else (90, 210, 110))
 
 
 def steps_sheet(path: str | Path, rows: list[int], out: str | Path) -> Path:
     """One row of frames at the given session rows, captioned with step and source."""
     with SessionReader(path) as r:
-        source = r.column("source")
-        tiles = [_tile(r, k, f"step {k}, {source[k]}") for k in rows]
+        cols = _captions(r)
+        tiles = [_tile(r, cols, k, f"step {k}, {cols['source'][k]}") for k in rows]
     out = Path(out)
     cv2.imwrite(str(out), np.hstack(tiles))
     return out
@@ -58,9 +62,10 @@ def steps_sheet(path: str | Path, rows: list[int], out: str | Path) -> Path:
 def session_sheet(path: str | Path, out: str | Path, max_episodes: int = 6) -> Path:
     rows = []
     with SessionReader(path) as r:
+        cols = _captions(r)
         for e in range(min(r.num_episodes, max_episodes)):
             start = r.episode(e).start
-            tiles = [_tile(r, start + t, f"episode {e}, step {t}") for t in episode_rows(r, e)]
+            tiles = [_tile(r, cols, start + t, f"episode {e}, step {t}") for t in episode_rows(r, e)]
             tiles += [np.zeros_like(tiles[0])] * (5 - len(tiles))
             rows.append(np.hstack(tiles))
     out = Path(out)

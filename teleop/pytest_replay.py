@@ -86,7 +86,7 @@ class ReplayItem(pytest.Item):
 
         import h5py
 
-        from teleop.compare import Drive, frame_scores, replay
+        from teleop.compare import Drive, replay, ssim_scores
         from teleop.real_session import read_real
         from twin.config import TwinConfig
         from twin.sim import Twin
@@ -96,7 +96,7 @@ class ReplayItem(pytest.Item):
             drive = Drive(**json.loads(f.attrs.get("regression_drive", "{}")))
         s = read_real(self.path)
         with Twin(s.phantom, TwinConfig()) as twin:      # the drive carries the scales, not a calibration
-            ssim = float(frame_scores(s, replay(twin, s, drive)["frames"])[0].mean())
+            ssim = float(ssim_scores(s, replay(twin, s, drive)["frames"]).mean())
         self.user_properties.append(("ssim_mean", ssim))
         if ssim < floor:
             raise ReplayDrift(f"the twin's mean SSIM against the real frames is {ssim:.3f}, below its floor {floor:.3f}")
