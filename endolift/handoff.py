@@ -21,7 +21,7 @@ from teleop.control_loop import ControlLoop
 from teleop.devices.config import ScriptConfig
 from teleop.devices.script import ScriptedDevice
 from teleop.errors import SessionError
-from teleop.pacing import RateKeeper
+from teleop.pacing import RateKeeper, RateMeter
 from teleop.session_writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.supervision import MONITOR, RESUME, SPEECH
 from twin.tasks import Mode, TaskMonitor
@@ -152,14 +152,16 @@ def run_handoff(cfg: HandoffConfig, policy, out_dir: str | Path, *, window: bool
             if window:
                 from teleop.viewer import PanelState, TeleopWindow
                 view = TeleopWindow(twin, title="EndoLIFT hand-off")
-            pace = RateKeeper(twin.cfg.physics.control_hz)
+            pace, rate = RateKeeper(twin.cfg.physics.control_hz), RateMeter()
             while director.ended is None:
                 obs = loop.step().obs
                 director.after_step(obs)
                 if progress is not None:
                     progress(obs, director.phase)
                 if view is not None:
-                    view.draw(loop, PanelState(twin.phantom.name, 0.0, writer.num_steps, str(session), "-",
+                    if view.closed():
+                        director.ended = "window closed"
+                    view.draw(loop, PanelState(twin.phantom.name, rate.tick(), writer.num_steps, str(session), "-",
                                                "scripted operator, EndoLIFT autopilot"))
                 if cfg.realtime:
                     pace.wait()

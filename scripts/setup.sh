@@ -2,8 +2,15 @@
 # Installs what EndoLIFT Twin needs on a fresh Debian/Ubuntu machine: the system
 # libraries open3d and PyBullet's EGL renderer load (via apt, as root or with sudo),
 # then the Python packages (torch from the CPU build, the project in editable mode).
+# --test adds what the tests need: pytest, and Xvfb + xdotool for the window tests.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+test_extra=0
+case "${1:-}" in
+  "") ;;
+  --test) test_extra=1 ;;
+  *) echo "setup: unknown option ${1} (the only one is --test)" >&2; exit 2 ;;
+esac
 
 missing=()
 have_lib() { ldconfig -p | grep -q "$1"; }
@@ -12,6 +19,10 @@ have_lib 'libgomp.so.1' || missing+=(libgomp1)             # open3d
 have_lib 'libEGL.so.1' || missing+=(libegl1)               # PyBullet EGL renderer
 have_lib 'libEGL_mesa.so.0' || missing+=(libegl-mesa0 libgl1-mesa-dri)   # Mesa llvmpipe (CPU OpenGL)
 have_lib 'libGL.so.1' || missing+=(libgl1)
+if ((test_extra)); then
+  command -v Xvfb >/dev/null || missing+=(xvfb)             # a real X display for the window tests
+  command -v xdotool >/dev/null || missing+=(xdotool)       # key presses sent as X events
+fi
 if ((${#missing[@]})); then
   sudo=""; [ "$(id -u)" -eq 0 ] || sudo="sudo"
   echo "setup: installing system packages: ${missing[*]}"
@@ -24,5 +35,6 @@ PY=${PYTHON:-python3}
 # unpinned torch would pull a multi-GB CUDA build.
 "$PY" -c 'import torch, sys; sys.exit(torch.__version__.split("+")[0] != "2.13.0")' 2>/dev/null \
   || "$PY" -m pip install -q --root-user-action=ignore torch==2.13.0
-"$PY" -m pip install -q --root-user-action=ignore -e ".[test]"
+extra=""; ((test_extra)) && extra="[test]"
+"$PY" -m pip install -q --root-user-action=ignore -e ".$extra"
 echo "setup: done"

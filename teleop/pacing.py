@@ -21,3 +21,21 @@ class RateKeeper:
             time.sleep(delay)
         else:
             self.next_t = time.perf_counter()
+
+
+class RateMeter:
+    """The achieved loop rate, smoothed: `tick()` once per step returns it in Hz (0.0
+    until two steps were seen)."""
+
+    def __init__(self, smoothing: float = 0.9):
+        self.smoothing = smoothing
+        self.hz = 0.0
+        self._last: float | None = None
+
+    def tick(self) -> float:
+        now = time.perf_counter()
+        if self._last is not None and now > self._last:
+            inst = 1.0 / (now - self._last)
+            self.hz = inst if self.hz == 0.0 else self.smoothing * self.hz + (1 - self.smoothing) * inst
+        self._last = now
+        return self.hz

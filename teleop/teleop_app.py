@@ -3,7 +3,6 @@ script in the teleop window at the 20 Hz control rate, optionally recording."""
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -12,7 +11,7 @@ from teleop.control_loop import ControlLoop
 from teleop.devices import make_device
 from teleop.devices.config import DeviceConfig, ExpertDeviceConfig, KeyboardConfig
 from teleop.events import ControlEvent
-from teleop.pacing import RateKeeper
+from teleop.pacing import RateKeeper, RateMeter
 from teleop.session_writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.viewer import PanelState, TeleopWindow
 
@@ -79,7 +78,7 @@ def run_teleop(cfg: TeleopConfig) -> dict:
         seed = cfg.seed
         loop.start_episode(seed)
         pace = RateKeeper(twin.cfg.physics.control_hz)
-        rate, last = 0.0, None
+        rate = RateMeter()
         running = True
         while running:
             for ev in pygame.event.get():
@@ -101,11 +100,7 @@ def run_teleop(cfg: TeleopConfig) -> dict:
                     else:
                         seed += 1
                         loop.resume_recording(seed)
-            now = time.perf_counter()
-            if last is not None:       # smoothed achieved control rate
-                rate = 1.0 / (now - last) if rate == 0.0 else 0.9 * rate + 0.1 / (now - last)
-            last = now
-            window.draw(loop, PanelState(twin.phantom.name, rate, writer.num_steps if writer else 0, cfg.record,
+            window.draw(loop, PanelState(twin.phantom.name, rate.tick(), writer.num_steps if writer else 0, cfg.record,
                                          _speed(device), KEYS_HELP))
             if cfg.steps is not None and steps >= cfg.steps:
                 running = False

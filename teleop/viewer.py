@@ -4,6 +4,7 @@ state, the last events). Drawing only: it reads the loop's state, it changes not
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,6 +33,12 @@ class TeleopWindow:
         import pygame
 
         self.pg = pygame
+        # The window only blits pixels, but SDL presents them on X11 through an OpenGL
+        # (GLX) renderer by default. libglvnd lets a thread have a GLX or an EGL context
+        # current, not both, and the tip camera's EGL renderer lives on this thread: the
+        # first present then dies with BadAccess (X_GLXMakeCurrent). SDL's software
+        # framebuffer (XShm) uses no GL at all.
+        os.environ["SDL_FRAMEBUFFER_ACCELERATION"] = "0"
         pygame.display.init()     # no pygame.init(): the mixer would probe for sound cards
         pygame.font.init()
         self.size = twin.cfg.camera.width_px
@@ -88,6 +95,11 @@ class TeleopWindow:
         for text in panel.keys_help.split("\n"):
             line(text, DIM, self.small, gap=16)
         pg.display.flip()
+
+    def closed(self) -> bool:
+        """Drain the window's events (so the desktop sees it respond); True once the
+        user closed it. For callers whose input does not come from this window."""
+        return any(ev.type == self.pg.QUIT for ev in self.pg.event.get())
 
     def screenshot(self, path: str) -> None:
         self.pg.image.save(self.screen, path)

@@ -17,3 +17,16 @@ def colon_twin():
     twin = Twin("colon")
     yield twin
     twin.close()
+
+
+@pytest.fixture(scope="session")
+def x_display():
+    """A real X server (Xvfb); the test is skipped, with the reason, where none starts."""
+    from xdisplay import XDisplay
+
+    try:
+        display = XDisplay()
+    except (RuntimeError, OSError) as e:
+        pytest.skip(f"no X server: {e}")
+    yield display
+    display.close()

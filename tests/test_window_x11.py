@@ -1,0 +1,102 @@
+"""The teleop window and the hand-off demo on a real X display (Xvfb with Mesa), with
+the tip camera's EGL renderer in the same process, run as a person runs them: the
+window is found on the screen, key presses arrive as X events, the screenshot is what
+the X server shows. The screenshots are kept in the test's folder."""
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from teleop.replay import replay_session
+from teleop.session_reader import SessionReader
+from teleop.viewer import DIM
+
+
+def _cli(*args):
+    return [sys.executable, "-m", "endolift.cli", *args]
+
+
+def _finish(proc, timeout=120):
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        pytest.fail(f"did not end within {timeout} s: {err[-2000:]}")
+    assert proc.returncode == 0, err[-2000:]
+    return out
+
+
+def _looks_like_the_window(img):
+    assert img.shape == (480, 2 * 480 + 340, 3)
+    tip, outside, panel = img[:, :480], img[:, 480:960], img[:, 960:]
+    assert tip.mean() > 30 and tip.std() > 15                       # a lit lumen, not a black frame
+    assert (outside.min(axis=2) > 220).sum() > 100                   # the tube in the outside view
+    assert (panel.max(axis=2) > 120).sum() > 2000                    # the status panel's text
+
+
+def _shows(panel, text, color, font_px=22) -> bool:
+    """Whether the panel (RGB) shows `text` exactly as the window draws it."""
+    import cv2
+    import pygame
+
+    from teleop.viewer import BG
+
+    pygame.font.init()
+    label = pygame.font.Font(None, font_px).render(text, True, color, BG)
+    template = np.ascontiguousarray(pygame.surfarray.array3d(label).swapaxes(0, 1))
+    score = cv2.matchTemplate(panel, template, cv2.TM_SQDIFF_NORMED).min()
+    return score < 1e-3
+
+
+def test_keyboard_drives_the_scope_in_a_real_window_and_the_session_replays(x_display, tmp_path):
+    rec = tmp_path / "teleop.h5"
+    proc = subprocess.Popen(_cli("teleop", "--phantom", "colon", "--record", str(rec)), env=x_display.env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        window = x_display.wait_window(proc)
+        x_display.focus(window)
+        time.sleep(0.5)
+        x_display.hold("w", 2.0)                 # advance
+        x_display.hold("Right", 1.0)             # bend right
+        img = x_display.screenshot(tmp_path / "teleop_window.png", window)
+        x_display.xdotool("key", "Escape")       # quit
+    finally:
+        out = _finish(proc)
+    assert json.loads(out.strip().splitlines()[-1])["recorded_steps"] > 40
+    _looks_like_the_window(img)
+    with SessionReader(rec) as s:
+        a, depth, bend = s.column("action"), s.column("depth"), s.column("bend")
+        assert set(s.column("source")) == {"teleop"}
+    advancing, bending_right = a[:, 0] < 0, a[:, 2] > 0
+    assert advancing.sum() >= 25 and bending_right.sum() >= 12 and not np.any(a[:, 0] > 0)
+    first_bend = np.flatnonzero(bending_right)[0]
+    assert np.flatnonzero(advancing)[-1] < first_bend             # W released before the arrow went down
+    assert depth[first_bend] - depth[0] > 15.0                     # mm: the scope went in
+    assert bend[-1, 1] - bend[first_bend - 1, 1] > 3.0             # deg: and the tip bent right
+    report = replay_session(rec, frames=True)
+    assert report.ok and report.max_tip_dev_mm == 0.0
+
+
+def test_handoff_demo_runs_live_in_a_real_window(x_display, tmp_path):
+    out_dir = tmp_path / "handoff"
+    proc = subprocess.Popen(_cli("handoff", "--phantom", "colon", "--out", str(out_dir), "--json"),
+                            env=x_display.env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        window = x_display.wait_window(proc)
+        time.sleep(5.0)                          # past the hand-off at 2.5 s: the policy drives
+        img = x_display.screenshot(tmp_path / "handoff_window.png", window)
+    finally:
+        out = _finish(proc, timeout=300)
+    _looks_like_the_window(img)
+    header = img[:40, 960:]
+    assert _shows(header, "colon", DIM)             # the matcher reads the panel's header ...
+    assert not _shows(header, "0.0 Hz", DIM)        # ... which shows the measured rate, not a literal 0
+    report = json.loads(out)
+    with SessionReader(out_dir / "handoff.h5") as s:
+        assert s.complete and {"teleop", "policy"} <= set(s.column("source"))
+    assert report["realtime"] and report["trials"] == 2
