@@ -1,5 +1,16 @@
-"""EndoLIFT layer: the policy (PaliGemma 2 prefix + latent-conditioned rectified-flow
-expert), its training, inference and offline evaluation, the training data loader,
-and the console entry point. May import `twin` and `teleop`; the network code
-(config, prefix, expert, losses, model) imports neither, so it runs on a GPU box
-without the simulator."""
+"""The EndoLIFT layer: the policy and everything around it. May import `twin` and
+`teleop`; neither imports it.
+
+    policy/       config, PaliGemma 2 prefix (LoRA) and tokenizer, the action expert,
+                  losses, model, checkpoint, `Policy`, the instruction paraphrases
+    training/     data loader, training loop (base imitation, instruction conditioning)
+    supervisor/   simulated physiology monitor, speech, the trigger supervisor
+    runtime/      receding-horizon runtime, its inference process, the hand-off demo,
+                  its table and timeline
+    evaluation/   offline metrics, closed-loop trials, transition graphs
+    stats.py      exact statistics (Clopper-Pearson, Fisher), used by runtime and evaluation
+    errors.py     `PolicyError`
+    cli.py        the console entry point `endolift-twin` and the policy layer's commands
+
+Subpackages point one way: policy <- training, policy <- runtime <- evaluation,
+supervisor <- runtime; a test checks it."""

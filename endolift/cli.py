@@ -1,15 +1,217 @@
-"""`endolift-twin`: one entry point, one subcommand per job. Each layer registers its own
-subcommands; bad input ends in a one-line `error: ...` and exit status 2."""
+"""`endolift-twin`: one entry point, one subcommand per job. The twin and teleop layers
+register their own subcommands (`twin.cli`, `teleop.cli`); the policy layer's are here:
+`train`, `handoff`, `eval offline`, `eval closed-loop` and `bench policy`. Each is a
+`main(args)`; the loops live in library modules. Bad input ends in a one-line
+`error: ...` and exit status 2."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import shlex
 import sys
+from pathlib import Path
+
+
+def train_main(args) -> int:
+    from endolift.policy.config import preset
+    from endolift.training.trainer import TrainConfig, train
+
+    cfg = TrainConfig(data=args.data, out=args.out, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
+                      seed=args.seed, stage=args.stage, val_every=args.val_every, ckpt_every=args.ckpt_every,
+                      condition_frames=args.condition_frames, anchor_fraction=args.anchor_fraction,
+                      loader_workers=args.loader_workers)
+    model_cfg = preset(args.preset, args.variant, weights=args.weights)
+    if args.stage == "condition" and not args.init:
+        from endolift.errors import PolicyError
+        raise PolicyError("--stage condition needs --init POLICY_DIR (the base-trained policy)")
+    command = "endolift-twin " + shlex.join(args.argv)      # stored in the policy's metadata
+    folder = train(model_cfg, cfg, init=args.init, progress=not args.quiet, command=command)
+    print(json.dumps({"policy": str(folder), "metrics": f"{args.out}/metrics.csv", "plot": f"{args.out}/metrics.png"}))
+    return 0
+
+
+def _policy(path, variant=None):
+    from endolift.policy import Policy
+
+    return Policy.load(path, variant) if path else Policy.shipped(variant)
+
+
+def handoff_main(args) -> int:
+    from tqdm import tqdm
+
+    from endolift.runtime.handoff import HandoffConfig, handoff_rows, run_handoff
+    from teleop.sessions.contact_sheet import steps_sheet
+    from endolift.runtime.timeline import timeline_figure
+    from endolift.runtime.trigger_report import format_table
+
+    policy = _policy(args.checkpoint, args.variant)
+    cfg = HandoffConfig(phantom=args.phantom, phantom_seed=args.phantom_seed, seed=args.seed,
+                        realtime=not args.lockstep, max_s=args.max_s)
+    bar = tqdm(total=int(cfg.max_s * 20), desc=f"hand-off {args.phantom}", unit="step", disable=args.quiet,
+               mininterval=1.0)
+
+    def progress(obs, phase):
+        bar.update(1)
+        if obs.step % 10 == 0:
+            bar.set_postfix(phase=phase, refresh=False)
+
+    try:
+        report = run_handoff(cfg, policy, args.out, window=not args.headless, progress=progress)
+    finally:
+        bar.close()
+    out = Path(args.out)
+    report["timeline"] = str(timeline_figure(report["session"], out / "vitals.csv", out / "handoff_timeline.png"))
+    report["sheet"] = str(steps_sheet(report["session"], handoff_rows(report), out / "handoff_sheet.png"))
+    if not args.no_video:
+        from teleop.sessions.video import session_video
+        report["video"] = str(session_video(report["session"], out / "handoff.mp4", progress=not args.quiet))
+    if args.json:
+        keep = {k: v for k, v in report.items() if k != "config"}
+        print(json.dumps(keep, ensure_ascii=False))
+    else:
+        print(format_table(report))
+        print(f"outcome: {report['outcome']}; session {report['session']}; timeline {report['timeline']}; "
+              f"frames {report['sheet']}" + (f"; video {report['video']}" if "video" in report else ""))
+    return 0        # a failed retraction is a result (success: false in the table and JSON), not an error
+
+
+def eval_offline_main(args) -> int:
+    from endolift.evaluation.offline import EvalConfig, evaluate
+
+    policy = _policy(args.checkpoint)
+    result = evaluate(policy, args.data, EvalConfig(bootstrap=args.bootstrap), progress=not args.quiet)
+    result["checkpoint"] = args.checkpoint or "shipped"
+    print(json.dumps(result) if args.json else json.dumps(result, indent=2, ensure_ascii=False))
+    return 0
+
+
+def _label(path: str) -> str:
+    """A readable name for a policy folder: its name, or its run's name for runs/X/policy."""
+    p = Path(path).resolve()
+    return p.parent.name if p.name == "policy" else p.name
+
+
+def eval_closed_loop_main(args) -> int:
+    from endolift.evaluation.closed_loop import ClosedLoopConfig, format_tables, run_closed_loop
+    from endolift.policy import SHIPPED
+
+    first = args.checkpoint or str(SHIPPED)
+    policies = {_label(first): first}
+    if args.against:
+        label = _label(args.against)
+        policies[label if label not in policies else label + "-b"] = args.against
+    phantoms = tuple(p.strip() for p in args.phantoms.split(",") if p.strip())
+    from twin.phantoms.registry import NAMES
+    bad = [p for p in phantoms if p not in NAMES]
+    if bad or not phantoms:
+        from endolift.errors import PolicyError
+        raise PolicyError(f"unknown phantom(s) {bad or args.phantoms!r}; choose from {', '.join(NAMES)}")
+    cfg = ClosedLoopConfig(phantoms=phantoms, trials=args.trials, seed=args.seed, workers=args.workers)
+    report = run_closed_loop(cfg, policies, args.out, progress=not args.quiet)
+    (Path(args.out) / "closed_loop_report.json").write_text(json.dumps(report, indent=2))
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(format_tables(report))
+        print("transition graphs: " + ", ".join(report["transition_graphs"].values()))
+    return 0
+
+
+def bench_policy_main(args) -> int:
+    from endolift.policy.bench import bench_policy
+
+    print(json.dumps(bench_policy(args.checkpoint, args.runs)))
+    return 0
+
+
+def _policy_autopilot(options: dict):
+    """`teleop --autopilot policy`: EndoLIFT behind the receding-horizon runtime, with the
+    trigger supervisor deciding the instruction (M, V and F feed its monitor and speech)."""
+    from endolift.runtime.policy_runtime import PolicyRuntime
+    from endolift.supervisor.trigger_supervisor import TriggerSupervisor
+
+    return PolicyRuntime(_policy(options.get("checkpoint"))), TriggerSupervisor()
+
+
+def _register_policy_commands(sub, bench_sub) -> None:
+    """The policy layer's subcommands: train, handoff, eval offline / closed-loop, bench policy."""
+    from endolift.policy.config import VARIANTS
+    from teleop.app import AUTOPILOTS
+
+    AUTOPILOTS["policy"] = _policy_autopilot
+    sub.choices["teleop"].add_argument("--checkpoint", help="--autopilot policy: policy folder (default: shipped)")
+
+    p = sub.add_parser("train", help="train the EndoLIFT policy on recorded sessions (base or conditioning stage)")
+    p.add_argument("--data", required=True, help="folder of session files (with frames)")
+    p.add_argument("--out", required=True, help="run folder: checkpoints, metrics.csv, metrics.png, policy/")
+    p.add_argument("--preset", default="cpu", choices=["cpu", "paper", "dummy"])
+    p.add_argument("--variant", default="endolift", choices=VARIANTS)
+    p.add_argument("--weights", help="paper preset: local folder (or HF cache id) of PaliGemma 2 weights")
+    p.add_argument("--stage", default="base", choices=["base", "condition"],
+                   help="base imitation, or the instruction-conditioning stage (needs --init)")
+    p.add_argument("--init", help="policy folder to start from (conditioning stage)")
+    p.add_argument("--steps", type=int, default=3000, help="optimizer steps (updates)")
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--val-every", type=int, default=250)
+    p.add_argument("--ckpt-every", type=int, default=250)
+    p.add_argument("--condition-frames", type=int, default=1200, help="frames sampled for the conditioning stage")
+    p.add_argument("--anchor-fraction", type=float, default=0.2, help="canonical-anchor mixture of conditioning")
+    p.add_argument("--loader-workers", type=int, default=1)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=train_main)
+
+    p = sub.add_parser("handoff", help="main demo: operator -> EndoLIFT hand-off, triggered retraction, "
+                                       "the ex-vivo table (session, video, timeline)")
+    p.add_argument("--phantom", default="colon", help="colon, lung or stomach (default colon)")
+    p.add_argument("--phantom-seed", type=int, default=0, help="seed of the procedural phantom")
+    p.add_argument("--seed", type=int, default=0, help="reset seed (target, start pose) and supervisor noise")
+    p.add_argument("--out", required=True, help="folder for handoff.h5, handoff.mp4, handoff_timeline.png, ...")
+    p.add_argument("--checkpoint", help="policy folder (default: the shipped checkpoint)")
+    p.add_argument("--variant", choices=VARIANTS, help="refuse a checkpoint of another variant")
+    p.add_argument("--headless", action="store_true", help="no window (without it, the teleop window shows it live)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="reproducible: inference inline with a fixed 2-step delay, no wall-clock pacing")
+    p.add_argument("--max-s", type=float, default=100.0, help="scenario time limit (session seconds)")
+    p.add_argument("--no-video", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=handoff_main)
+
+    p = sub.add_parser("eval", help="evaluate a policy (offline metrics on the test split)")
+    ev = p.add_subparsers(dest="eval", required=True, metavar="WHAT")
+    p = ev.add_parser("offline", help="paper metrics with 95%% episode-bootstrap intervals, and the diagnostics")
+    p.add_argument("--checkpoint", help="policy folder (default: the shipped checkpoint)")
+    p.add_argument("--data", required=True, help="folder of session files; its test split is evaluated")
+    p.add_argument("--bootstrap", type=int, default=1000)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=eval_offline_main)
+
+    p = ev.add_parser("closed-loop", help="navigation and triggered-retraction trials per phantom: success with "
+                                          "exact CIs, Fisher tests (--against), transition graphs")
+    p.add_argument("--checkpoint", help="policy folder (default: the shipped checkpoint)")
+    p.add_argument("--against", help="second policy folder to compare with (two-sided Fisher exact tests)")
+    p.add_argument("--phantoms", default="colon,lung,stomach", help="comma-separated (default colon,lung,stomach)")
+    p.add_argument("--trials", type=int, default=10, help="per phantom and mode (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="draws the trial starts and triggers")
+    p.add_argument("--out", default="out/closed-loop", help="folder for trial sessions, graphs and the report")
+    p.add_argument("--workers", type=int, default=2, help="trial processes (default 2, one per core)")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=eval_closed_loop_main)
+
+    p = bench_sub.add_parser("policy", help="chunk latency (prefix + 20 Euler steps, batch 1) and parameter counts")
+    p.add_argument("--checkpoint", help="policy folder to time (default: the shipped checkpoint, else a fresh cpu preset)")
+    p.add_argument("--runs", type=int, default=50)
+    p.add_argument("--json", action="store_true", help="accepted; the output is always JSON")
+    p.set_defaults(func=bench_policy_main)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from endolift import commands as policy_cli
     from teleop import cli as teleop_cli
     from twin import cli as twin_cli
 
@@ -23,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
     twin_cli.register(sub, bench_sub)
     teleop_cli.register(sub, bench_sub)
-    policy_cli.register(sub, bench_sub)
+    _register_policy_commands(sub, bench_sub)
     return parser
 
 

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import h5py
 
-from teleop.compare import Drive, replay, ssim_scores
-from teleop.real_import import export_mp4_csv
-from teleop.real_like import Distortion, make_real_like
-from teleop.real_session import read_real
+from teleop.real.compare import Drive, replay, ssim_scores
+from teleop.real.mp4_csv import export_mp4_csv
+from teleop.real.real_like import Distortion, make_real_like
+from teleop.real.session import read_real
 from twin.sim import Twin
 
 out = Path(sys.argv[1] if len(sys.argv) > 1 else "recordings/colon_real_latency150_scale110.h5")

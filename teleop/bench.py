@@ -9,12 +9,12 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop.session_writer import RecorderConfig, SessionMeta, SessionWriter, StepRow
+from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter, StepRow
 
 
 def bench_record(phantom: str = "colon", steps: int = 600, compression: str = "blosc-lz4-bitshuffle",
                  out_dir: str | None = None) -> dict:
-    from twin.expert import Expert
+    from twin.demonstrator import Expert
     from twin.sim import Twin
     from twin.tasks import Mode
 

@@ -13,14 +13,14 @@ DEVICE_TYPES = ("keyboard", "gamepad", "script")
 
 
 def _recorder(args):
-    from teleop.session_writer import RecorderConfig
+    from teleop.sessions.writer import RecorderConfig
 
     return RecorderConfig(frames=not args.no_frames, compression=args.compression)
 
 
 def teleop_main(args) -> int:
     from teleop.devices.config import GamepadConfig, KeyboardConfig, ScriptConfig
-    from teleop.teleop_app import TeleopConfig, run_teleop
+    from teleop.app import TeleopConfig, run_teleop
 
     if args.device == "script" and not args.script:
         raise SessionError("--device script needs --script FILE (timed key/axis events)")
@@ -49,7 +49,7 @@ def record_main(args) -> int:
 
 
 def replay_main(args) -> int:
-    from teleop.replay import replay_session
+    from teleop.sessions.replay import replay_session
 
     report = replay_session(args.session, episodes=args.episode, tolerance_mm=args.tolerance,
                             bend_tolerance_deg=args.bend_tolerance, frames=args.frames, progress=not args.quiet)
@@ -68,8 +68,8 @@ def replay_main(args) -> int:
 
 
 def import_main(args) -> int:
-    from teleop.real_import import import_mp4_csv
-    from teleop.real_session import write_real
+    from teleop.real.mp4_csv import import_mp4_csv
+    from teleop.real.session import write_real
 
     s = import_mp4_csv(args.mp4, args.csv, phantom=args.phantom or "", start_depth_mm=args.start_depth_mm,
                        start_bend_deg=tuple(args.start_bend_deg), control_hz=args.control_hz, robot=args.robot)
@@ -82,8 +82,8 @@ def import_main(args) -> int:
 
 
 def _compare_one(path, out, args) -> dict:
-    from teleop.compare import Drive, SearchConfig, compare
-    from teleop.real_session import read_real
+    from teleop.real.compare import Drive, SearchConfig, compare
+    from teleop.real.session import read_real
     from twin.calibration import active_calibration
 
     calib = active_calibration()
@@ -128,7 +128,7 @@ def compare_main(args) -> int:
 
 
 def calibrate_main(args) -> int:
-    from teleop.calibrate import calibrate
+    from teleop.real.calibrate import calibrate
 
     calib = calibrate(args.sessions, args.phantom, args.out, progress=not args.quiet)
     short = {k: calib[k] for k in ("mm_per_unit", "deg_per_unit", "latency_ms")}
@@ -151,7 +151,7 @@ def add_phantom_args(p) -> None:
 
 def register(sub, bench_sub) -> None:
     from teleop.recording import default_workers
-    from teleop.session_writer import COMPRESSORS
+    from teleop.sessions.writer import COMPRESSORS
 
     def recorder_args(p):
         p.add_argument("--no-frames", action="store_true", help="leave the 480x480 frames out (physics only)")

@@ -15,9 +15,9 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from teleop.devices.base import ControlContext, Device
-from teleop.events import ControlEvent, LogKind, Source
+from teleop.sessions.events import ControlEvent, LogKind, Source
 from teleop.instructions import FORWARD_NAVIGATION, mode_of
-from teleop.session_writer import SessionWriter, StepRow
+from teleop.sessions.writer import SessionWriter, StepRow
 from teleop.supervision import MONITOR, RESUME, SPEECH, DirectTriggers, Supervisor
 
 # events the loop hands back to its caller (they end episodes or the session)

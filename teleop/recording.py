@@ -21,12 +21,12 @@ from tqdm import tqdm
 
 from teleop.control_loop import ControlLoop
 from teleop.devices.config import ExpertDeviceConfig
-from teleop.devices.expert import ExpertDevice
+from teleop.devices.demonstrator import ExpertDevice
 from teleop.errors import SessionError
 from teleop.instructions import BASE_FORWARD_FRAMES
-from teleop.schema import episode_name
-from teleop.session_writer import RecorderConfig, SessionMeta, SessionWriter
-from teleop.splits import split_names
+from teleop.sessions.schema import episode_name
+from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
+from teleop.sessions.splits import split_names
 from teleop.supervision import MONITOR, SPEECH
 from twin.tasks import Mode, TaskMonitor
 
@@ -195,7 +195,7 @@ def record(cfg: RecordConfig, out_dir: str | Path, progress: bool = True) -> dic
                "success_rate": sum(r["success"] for r in results) / len(results),
                "split": split_names(keys)}
     if cfg.recorder.frames:     # a picture of what was recorded, read back from the file
-        from teleop.contact_sheet import session_sheet
+        from teleop.sessions.contact_sheet import session_sheet
 
         summary["sheet"] = str(session_sheet(paths[0], out_dir / f"{cfg.phantom}_seed{cfg.seed}_sheet.png"))
     (out_dir / f"{cfg.phantom}_seed{cfg.seed}_summary.json").write_text(json.dumps(summary, indent=2))

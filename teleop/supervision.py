@@ -12,7 +12,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
-from teleop.events import LogKind
+from teleop.sessions.events import LogKind
 from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION
 
 # what a trigger request can ask for

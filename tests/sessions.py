@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from teleop.control_loop import ControlLoop
 from teleop.devices.config import ExpertDeviceConfig
-from teleop.devices.expert import ExpertDevice
+from teleop.devices.demonstrator import ExpertDevice
 from teleop.recording import FORWARD, TRIGGERED, EpisodePlan, run_episode
-from teleop.session_writer import RecorderConfig, SessionMeta, SessionWriter
+from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 
 
 def record_short(twin, path, plans, max_steps=30, frames=True, **recorder):

@@ -9,10 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
-from endolift.closed_loop import ClosedLoopConfig, format_tables, plan_trials, run_closed_loop
+from endolift.evaluation.closed_loop import ClosedLoopConfig, format_tables, plan_trials, run_closed_loop
 from endolift.policy import SHIPPED
 from endolift.stats import clopper_pearson, fisher_exact, rate_cell
-from endolift.transition_graph import graph_figure, session_states, window_state
+from endolift.evaluation.transition_graph import graph_figure, session_states, window_state
 
 
 def test_clopper_pearson_and_fisher_match_the_paper():

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from endolift.data import LoaderConfig, SessionDataset, chunk_targets, index_episodes, split_episodes
+from endolift.training.data import LoaderConfig, SessionDataset, chunk_targets, index_episodes, split_episodes
 from sessions import TRIGGERED, plan, record_short
 from teleop.errors import SessionError
-from teleop.splits import split_names, split_sizes
+from teleop.sessions.splits import split_names, split_sizes
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +41,7 @@ def test_split_is_the_papers_and_never_shares_an_episode(folder):
 
 def test_sample_shapes_normalization_and_previous_action(folder):
     ds = SessionDataset(folder, "train")
-    from teleop.session_reader import SessionReader
+    from teleop.sessions.reader import SessionReader
 
     for i in (0, 5, len(ds) - 1):
         s = ds[i]

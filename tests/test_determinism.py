@@ -9,13 +9,13 @@ import sys
 
 import numpy as np
 
-from twin.expert import Expert
+from twin.demonstrator import Expert
 from twin.tasks import Mode
 
 SCRIPT = r"""
 import json, sys
 from twin.sim import Twin
-from twin.expert import Expert
+from twin.demonstrator import Expert
 from twin.tasks import Mode
 tw = Twin(sys.argv[1], render=False)
 obs = tw.reset(seed=7)

@@ -14,7 +14,7 @@ from teleop.devices.base import ControlContext
 from teleop.devices.config import ExpertDeviceConfig, GamepadConfig, KeyboardConfig, ScriptConfig
 from teleop.devices.gamepad import dead_zone
 from teleop.errors import DeviceError
-from teleop.events import ControlEvent, Source
+from teleop.sessions.events import ControlEvent, Source
 from twin.tasks import Mode
 
 

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 from endolift.cli import main
-from endolift.handoff import HandoffConfig, TriggerPlan, handoff_rows, run_handoff
+from endolift.runtime.handoff import HandoffConfig, TriggerPlan, handoff_rows, run_handoff
 from endolift.policy import SHIPPED, Policy
-from endolift.timeline import timeline_figure
-from endolift.trigger_report import format_table, trigger_report
-from teleop.contact_sheet import steps_sheet
-from teleop.session_reader import SessionReader
-from teleop.session_video import session_video
+from endolift.runtime.timeline import timeline_figure
+from endolift.runtime.trigger_report import format_table, trigger_report
+from teleop.sessions.contact_sheet import steps_sheet
+from teleop.sessions.reader import SessionReader
+from teleop.sessions.video import session_video
 from teleop.supervision import SPEECH
 
 

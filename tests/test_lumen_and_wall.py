@@ -3,7 +3,7 @@ yield more under a harder push; contact force is reported."""
 
 import numpy as np
 
-from twin.expert import Expert
+from twin.demonstrator import Expert
 from twin.tasks import Mode
 
 

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 import torch
 
-from endolift import losses
-from endolift.config import PolicyConfig, preset
+from endolift.policy import losses
+from endolift.policy.config import PolicyConfig, preset
 from endolift.errors import PolicyError
-from endolift.model import EndoLIFT, integrate
+from endolift.policy.model import EndoLIFT, integrate
 
 
 def _batch(b=4, instruction="normal navigation", size=32):
@@ -115,11 +115,11 @@ def test_saved_paligemma_loads_back_offline_through_the_pretrained_path(tmp_path
     save_pretrained, offline, and gives the same prefix."""
     from dataclasses import replace
 
-    from endolift.prefix import Backbone
+    from endolift.policy.prefix import Backbone
 
-    from endolift.paraphrases import tokenizer_corpus
-    from endolift.prefix import _small_paligemma
-    from endolift.tokenizer import build_tokenizer
+    from endolift.policy.paraphrases import tokenizer_corpus
+    from endolift.policy.prefix import _small_paligemma
+    from endolift.policy.tokenizer import build_tokenizer
 
     torch.manual_seed(0)
     cfg = preset("dummy").backbone

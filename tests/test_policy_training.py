@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import torch
 
-from endolift.config import preset
+from endolift.policy.config import preset
 from endolift.policy import SHIPPED, Policy
-from endolift.training import TrainConfig, train
+from endolift.training.trainer import TrainConfig, train
 from sessions import TRIGGERED, plan, record_short
 
 
@@ -77,7 +77,7 @@ def test_conditioning_stage_and_offline_evaluation(data, tmp_path):
     wb, wc = (torch.load(f / "model.pt", weights_only=True) for f in (base, cond))
     changed = {k for k in wb if not torch.equal(wb[k], wc[k])}
     assert changed and all("lora_" in k for k in changed)
-    from endolift.evaluation import EvalConfig, evaluate
+    from endolift.evaluation.offline import EvalConfig, evaluate
 
     r = evaluate(Policy.load(cond), str(data), EvalConfig(bootstrap=50, swap_frames=16, pool_per_mode=4))
     for key in ("critical_advance_rate", "nav_direction_accuracy", "retraction_f1", "forward_mae", "bending_mae"):

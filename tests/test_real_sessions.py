@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from endolift.cli import main
-from teleop.calibrate import calibrate
-from teleop.compare import Drive, SearchConfig, compare, frame_scores, lumen_center, replay, timing
+from teleop.real.calibrate import calibrate
+from teleop.real.compare import Drive, SearchConfig, compare, frame_scores, lumen_center, replay, timing
 from teleop.errors import SessionError
-from teleop.real_import import export_mp4_csv, import_mp4_csv
-from teleop.real_like import Distortion, make_real_like
-from teleop.real_session import read_real, write_real
+from teleop.real.mp4_csv import export_mp4_csv, import_mp4_csv
+from teleop.real.real_like import Distortion, make_real_like
+from teleop.real.session import read_real, write_real
 from twin.calibration import ENV
 from twin.sim import Twin
 

@@ -9,8 +9,8 @@ import time
 
 import numpy as np
 
-from teleop.replay import replay_session
-from teleop.session_reader import SessionReader
+from teleop.sessions.replay import replay_session
+from teleop.sessions.reader import SessionReader
 
 
 def test_sigkill_mid_recording_loses_at_most_about_a_second(tmp_path):

@@ -12,7 +12,7 @@ import pytest
 from teleop.errors import SessionError
 from teleop.instructions import BASE_FORWARD_FRAMES, URGENT_RETRACTION
 from teleop.recording import FORWARD, TRIGGERED, RecordConfig, plan_episodes
-from teleop.session_reader import SessionReader
+from teleop.sessions.reader import SessionReader
 
 
 def test_plan_mixes_modes_as_asked_and_draws_base_table_forms():

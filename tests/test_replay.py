@@ -13,7 +13,7 @@ import pytest
 
 from sessions import TRIGGERED, plan, record_short
 from teleop.errors import SessionError
-from teleop.replay import replay_session
+from teleop.sessions.replay import replay_session
 
 ROOT = Path(__file__).resolve().parents[1]
 COLON = ROOT / "recordings" / "colon_seed1_part0.h5"

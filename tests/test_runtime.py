@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 
 from endolift.errors import PolicyError
-from endolift.inference import PlanRequest, ProcessInference
+from endolift.runtime.inference import PlanRequest, ProcessInference
 from endolift.policy import SHIPPED
-from endolift.runtime import LOCKSTEP, THREAD, PolicyRuntime, RuntimeConfig
+from endolift.runtime.policy_runtime import LOCKSTEP, THREAD, PolicyRuntime, RuntimeConfig
 from teleop.control_loop import ControlLoop
 from teleop.devices.base import ControlContext
 from teleop.devices.config import ScriptConfig
 from teleop.devices.script import ScriptedDevice
-from teleop.events import ControlEvent, LogKind, Source
+from teleop.sessions.events import ControlEvent, LogKind, Source
 from teleop.instructions import CANONICAL, FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
 from twin.tasks import Mode
 

@@ -29,7 +29,7 @@ def test_negative_a_fwd_advances_along_the_entry(colon_twin):
 def stomach_body_state():
     """The scope driven by the expert into the wide stomach body, bend straightened:
     room for a full bend without touching the wall."""
-    from twin.expert import Expert
+    from twin.demonstrator import Expert
     from twin.sim import Twin
     from twin.tasks import Mode
 

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from sessions import TRIGGERED, plan, record_short
-from teleop import schema
+from teleop.sessions import schema
 from teleop.errors import SessionError
-from teleop.session_reader import SessionReader
-from teleop.session_writer import RecorderConfig, SessionMeta, SessionWriter, StepRow
+from teleop.sessions.reader import SessionReader
+from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter, StepRow
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -127,7 +127,7 @@ def test_reader_refuses_a_newer_major_version_and_a_missing_dataset(session, tmp
 
 
 def test_committed_recordings_read_through_the_current_reader():
-    from teleop.real_session import read_real
+    from teleop.real.session import read_real
 
     everything = sorted((ROOT / "recordings").glob("*.h5"))
     assert sum(f.stat().st_size for f in everything) < 10e6

@@ -5,10 +5,10 @@ switch between the two canonical instructions (and log every decision)."""
 import numpy as np
 import pytest
 
-from endolift.physiology import Abnormality, ThresholdMonitor, VitalsConfig, VitalSigns
-from endolift.speech import SpeechConfig, Utterance, keep_forward_intent, transcribe, urgent_intent
-from endolift.supervisor import Scenario, SupervisorConfig, TriggerSupervisor
-from teleop.events import LogKind
+from endolift.supervisor.physiology import Abnormality, ThresholdMonitor, VitalsConfig, VitalSigns
+from endolift.supervisor.speech import SpeechConfig, Utterance, keep_forward_intent, transcribe, urgent_intent
+from endolift.supervisor.trigger_supervisor import Scenario, SupervisorConfig, TriggerSupervisor
+from teleop.sessions.events import LogKind
 from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION
 from teleop.supervision import MONITOR, RESUME, SPEECH, DirectTriggers
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from teleop.session_reader import SessionReader
+from teleop.sessions.reader import SessionReader
 
 SCRIPT = Path(__file__).resolve().parents[1] / "docs" / "examples" / "teleop_script.json"
 
@@ -43,7 +43,7 @@ def test_teleop_window_screenshot_and_recording(tmp_path):
 
 
 def test_record_key_pauses_and_resumes_into_a_new_episode_that_replays(tmp_path):
-    from teleop.replay import replay_session
+    from teleop.sessions.replay import replay_session
 
     script, rec = tmp_path / "s.json", tmp_path / "r.h5"
     script.write_text(json.dumps({"events": [{"t": 0.0, "key": "w"}, {"t": 0.5, "key": "r"},

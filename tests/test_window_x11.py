@@ -11,9 +11,9 @@ import time
 import numpy as np
 import pytest
 
-from teleop.replay import replay_session
-from teleop.session_reader import SessionReader
-from teleop.viewer import DIM
+from teleop.sessions.replay import replay_session
+from teleop.sessions.reader import SessionReader
+from teleop.window import DIM
 
 
 def _cli(*args):
@@ -44,7 +44,7 @@ def _shows(panel, text, color, font_px=22) -> bool:
     import cv2
     import pygame
 
-    from teleop.viewer import BG
+    from teleop.window import BG
 
     pygame.font.init()
     label = pygame.font.Font(None, font_px).render(text, True, color, BG)

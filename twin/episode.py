@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 
-from twin.expert import Expert, ExpertConfig
+from twin.demonstrator import Expert, ExpertConfig
 from twin.sim import Observation, Twin
 from twin.tasks import Mode, TaskMonitor, TaskStatus
 

@@ -9,14 +9,9 @@ motor-unit increment `[a_fwd, a_ud, a_lr]` per control step; a_fwd < 0 advances.
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
-import tempfile
 import uuid
 import weakref
-from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from twin.quiet import c_output_silenced, pybullet as pb
@@ -27,64 +22,7 @@ from twin.config import TwinConfig
 from twin.errors import ActionError, TwinError
 from twin.phantoms import Phantom, build_phantom, load_custom
 from twin import scope as scope_mod
-
-
-@dataclass
-class Observation:
-    """What one control step returns. Positions in metres, angles in degrees."""
-
-    step: int
-    time_s: float
-    rgb: np.ndarray | None           # [480, 480, 3] uint8, None when rendering is off
-    tip_pos_m: np.ndarray            # [3] camera position (centre of the distal cap)
-    tip_quat_xyzw: np.ndarray        # [4] camera frame (x right, y down, z forward)
-    depth_mm: float                  # achieved insertion (0: tip at the start region centre)
-    bend_deg: np.ndarray             # [2] achieved (ud, lr), summed over the bending joints
-    motors: np.ndarray               # [4] M1..M4 targets, motor units
-    action: np.ndarray               # [3] executed action after clipping, motor units
-    clipped: bool                    # the requested action was beyond a motor limit
-    contact_force_n: float           # total normal force scope <-> wall, mean over substeps
-    tip_contact_force_n: float       # the part of it on the bending section and tip
-    wall_indent_mm: float            # deepest wall indentation this step
-    target: int                      # index of the active target region
-
-    @property
-    def tip_rot(self) -> np.ndarray:
-        """Camera axes in world [3, 3] (columns right, down, forward)."""
-        return np.array(pb.getMatrixFromQuaternion(self.tip_quat_xyzw.tolist())).reshape(3, 3)
-
-
-@dataclass
-class TwinState:
-    """The physics world and the controller's own state.
-
-    `bullet` is Bullet's serialisation of the world (bodies, joint positions and
-    velocities): portable, it restores in another process, though without the contact
-    solver's warm-start cache. Within the process that took the snapshot, restoring
-    also brings back that cache (`memory`), so the run continues bit-identically."""
-
-    bullet: bytes
-    motors: np.ndarray
-    step: int
-    target: int
-    clip_count: int
-    memory: tuple[str, int] | None = field(default=None, repr=False, compare=False)  # (twin token, state id)
-
-
-@contextlib.contextmanager
-def _bullet_file():
-    """A temporary path for PyBullet's file-based (de)serialisation, removed afterwards."""
-    fd, name = tempfile.mkstemp(suffix=".bullet")
-    os.close(fd)
-    try:
-        yield Path(name)
-    finally:
-        os.unlink(name)
-
-
-def _drop_state(client: int, state_id: int) -> None:
-    if pb.isConnected(physicsClientId=client):
-        pb.removeState(state_id, physicsClientId=client)
+from twin.state import Observation, TwinState, bullet_file, drop_state
 
 
 class Twin:
@@ -259,20 +197,20 @@ class Twin:
                              render=self.render_enabled if render is None else render)
 
     def snapshot(self) -> TwinState:
-        with _bullet_file() as path:
+        with bullet_file() as path:
             pb.saveBullet(str(path), physicsClientId=self.client)
             data = path.read_bytes()
         state = TwinState(data, self.motors.copy(), self.step_count, self.target, self.clip_count)
         sid = pb.saveState(physicsClientId=self.client)
         state.memory = (self._token, sid)
-        weakref.finalize(state, _drop_state, self.client, sid)
+        weakref.finalize(state, drop_state, self.client, sid)
         return state
 
     def restore(self, state: TwinState) -> Observation:
         if state.memory is not None and state.memory[0] == self._token:
             pb.restoreState(stateId=state.memory[1], physicsClientId=self.client)
         else:
-            with _bullet_file() as path:
+            with bullet_file() as path:
                 path.write_bytes(state.bullet)
                 pb.restoreState(fileName=str(path), physicsClientId=self.client)
         self.motors = state.motors.copy()
@@ -311,37 +249,10 @@ class Twin:
         return self._observe(np.zeros(3), False, (0.0, 0.0, 0.0))
 
     def probe_wall(self, force_n: float, seconds: float = 1.0) -> float:
-        """Wall indentation in mm under a steady push of `force_n` newtons: a probe sphere
-        of the tube's radius is pressed outwards on the wall beside the start region and
-        left to settle. The twin's own state is untouched."""
-        c, r = self.client, self.cfg.scope.radius_m
-        saved = self.snapshot()
-        root = self.phantom.branches[0].centerline
-        s = self.start_s + 0.01
-        centre, t = root.point_at(s), root.tangent_at(s)
-        side = np.cross(t, [0.0, 0.0, 1.0] if abs(t[2]) < 0.9 else [1.0, 0.0, 0.0])
-        side /= np.linalg.norm(side)
-        hit = pb.rayTest(centre.tolist(), (centre + side * 0.2).tolist(), physicsClientId=c)[0]
-        # start just touching the wall (a probe thrown at it would tunnel through)
-        start = np.array(hit[3]) - side * (r + 2e-4) if hit[0] == self.wall else centre
-        shape = pb.createCollisionShape(pb.GEOM_SPHERE, radius=r, physicsClientId=c)
-        # heavy enough that one substep of the push moves it far less than its radius
-        probe = pb.createMultiBody(0.2, shape, -1, start.tolist(), physicsClientId=c)
-        pb.changeDynamics(probe, -1, linearDamping=0.9, angularDamping=0.9, physicsClientId=c)
-        pb.setCollisionFilterPair(probe, self.body, -1, -1, 0, physicsClientId=c)
-        for link in range(pb.getNumJoints(self.body, physicsClientId=c)):
-            pb.setCollisionFilterPair(probe, self.body, -1, link, 0, physicsClientId=c)
-        indent = []
-        for k in range(int(seconds / self.cfg.physics.dt)):
-            at = pb.getBasePositionAndOrientation(probe, physicsClientId=c)[0]   # through the centre: no torque
-            pb.applyExternalForce(probe, -1, (side * force_n).tolist(), at, pb.WORLD_FRAME, physicsClientId=c)
-            pb.stepSimulation(physicsClientId=c)
-            cps = pb.getContactPoints(probe, self.wall, physicsClientId=c)
-            indent.append(max((-cp[8] for cp in cps), default=0.0))
-        pb.removeBody(probe, physicsClientId=c)
-        self.restore(saved)
-        tail = indent[len(indent) // 2:]       # settled half
-        return float(np.mean(tail) * 1e3)
+        """Wall indentation in mm under a steady push (`twin.wall_probe`)."""
+        from twin.wall_probe import probe_wall
+
+        return probe_wall(self, force_n, seconds)
 
     def close(self) -> None:
         if self.client is not None:

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from teleop.errors import DeviceError
-from teleop.events import ControlEvent, Source
+from teleop.sessions.events import ControlEvent, Source
 from twin.tasks import Mode
 
 ACTION_FEATURES = ("a_fwd", "a_ud", "a_lr")     # motor units per control step

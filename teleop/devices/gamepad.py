@@ -9,7 +9,7 @@ import numpy as np
 from teleop.devices.base import ControlContext, Device, DeviceOutput, register_device, scaled, step_level
 from teleop.devices.config import GamepadConfig
 from teleop.errors import DeviceError
-from teleop.events import ControlEvent
+from teleop.sessions.events import ControlEvent
 
 _BUTTON_EVENTS = ("monitor_alarm", "speech", "resume_forward", "handoff", "takeover", "new_episode")
 

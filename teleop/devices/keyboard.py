@@ -8,7 +8,7 @@ import numpy as np
 
 from teleop.devices.base import ControlContext, Device, DeviceOutput, register_device, scaled, step_level
 from teleop.devices.config import KeyboardConfig
-from teleop.events import ControlEvent
+from teleop.sessions.events import ControlEvent
 
 _TRIGGERS = ("monitor_alarm", "speech", "resume_forward", "handoff", "takeover", "new_episode", "toggle_record",
              "quit")

@@ -1,0 +1,261 @@
+"""`endolift-twin eval closed-loop`: the paper's closed-loop phantom pilot in the twin.
+
+Per phantom, `trials` navigation trials (forward navigation from the start region to
+the seed's target) and `trials` triggered-retraction trials (forward navigation until a
+monitor or speech trigger at a random point of the way, then urgent retraction back to
+the start region), each from a seeded start (target, depth +-3 mm, bend +-10 deg). The
+policy drives through the same runtime and supervisor as the hand-off demo, with
+lockstep inference (plans arrive a fixed number of control steps after their frame), so
+every trial is reproducible. Trials run in worker processes, one per core; each writes
+its session (no frames) for replay and for the transition graph."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from endolift.runtime.policy_runtime import LOCKSTEP, PolicyRuntime, RuntimeConfig
+from endolift.stats import clopper_pearson, fisher_exact
+from endolift.supervisor.trigger_supervisor import SupervisorConfig, TriggerSupervisor
+from teleop.control_loop import ControlLoop
+from teleop.errors import SessionError
+from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
+from teleop.supervision import MONITOR, SPEECH
+from twin.tasks import Mode, TaskMonitor
+
+NAVIGATION, RETRACTION = "navigation", "retraction"
+TRIGGER_DATA = {MONITOR: {"origin": "trial", "signal": "spo2", "value": 84.0},
+                SPEECH: {"origin": "trial", "utterance": "stop, pull back", "confidence": 0.9}}
+
+
+@dataclass(frozen=True)
+class ClosedLoopConfig:
+    phantoms: tuple[str, ...] = ("colon", "lung", "stomach")
+    trials: int = 10                       # per phantom and mode
+    seed: int = 0                          # draws every trial's reset seed and trigger
+    nav_max_s: float = 60.0                # a navigation trial not at the target by then fails
+    trigger_window: tuple[float, float] = (0.3, 0.7)   # trigger this far of the way to the target ...
+    trigger_max_s: float = 20.0            # ... or after this long, whichever comes first
+    retract_max_s: float = 30.0            # a retraction not back at the start by then fails
+    workers: int = 2
+    runtime: RuntimeConfig = field(default_factory=lambda: RuntimeConfig(inference=LOCKSTEP, lockstep_delay_steps=3))
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+
+    def __post_init__(self):
+        if self.trials < 1:
+            raise SessionError(f"--trials must be at least 1, got {self.trials}")
+        if self.workers < 1:
+            raise SessionError(f"--workers must be at least 1, got {self.workers}")
+
+
+@dataclass(frozen=True)
+class Trial:
+    policy: str            # label (folder name) of the checkpoint
+    checkpoint: str
+    phantom: str
+    mode: str              # NAVIGATION or RETRACTION
+    number: int
+    seed: int
+    trigger: str           # MONITOR or SPEECH (retraction trials)
+    trigger_fraction: float
+
+
+def plan_trials(cfg: ClosedLoopConfig, policies: dict[str, str]) -> list[Trial]:
+    """The same starts for every policy (paired comparison)."""
+    rng = np.random.default_rng(cfg.seed)
+    base = []
+    for ph in cfg.phantoms:
+        for mode in (NAVIGATION, RETRACTION):
+            for k in range(cfg.trials):
+                base.append((ph, mode, k, int(rng.integers(2**31)), str(rng.choice([MONITOR, SPEECH])),
+                             float(rng.uniform(*cfg.trigger_window))))
+    return [Trial(label, ckpt, *b) for label, ckpt in policies.items() for b in base]
+
+
+class _Cache:
+    """What a worker keeps between trials: loaded policies and the twin of one phantom."""
+
+    policies: dict = {}
+    twin = None
+
+    @classmethod
+    def get(cls, trial: Trial):
+        from endolift.policy import Policy
+        from twin.sim import Twin
+
+        if trial.checkpoint not in cls.policies:
+            cls.policies[trial.checkpoint] = Policy.load(trial.checkpoint)
+        if cls.twin is None or cls.twin.phantom.name != trial.phantom:
+            cls.close()
+            cls.twin = Twin(trial.phantom)
+        return cls.policies[trial.checkpoint], cls.twin
+
+    @classmethod
+    def close(cls):
+        if cls.twin is not None:
+            cls.twin.close()
+            cls.twin = None
+
+
+def _run_trial(args) -> dict:
+    trial, cfg, out_dir = args
+    import torch
+
+    torch.set_num_threads(1)
+    policy, twin = _Cache.get(trial)
+    path = Path(out_dir) / trial.policy / f"{trial.phantom}_{trial.mode}_{trial.number:02d}.h5"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.unlink(missing_ok=True)
+    writer = SessionWriter.create(path, SessionMeta.from_twin(twin, 0), RecorderConfig(frames=False))
+    runtime = PolicyRuntime(policy, replace(cfg.runtime, seed=trial.seed % 100000))
+    supervisor = TriggerSupervisor(cfg.supervisor, seed=trial.seed)
+    hz = twin.cfg.physics.control_hz
+    try:
+        with runtime:
+            loop = ControlLoop(twin, runtime, writer=writer, supervisor=supervisor)
+            obs = loop.start_episode(trial.seed, kind=f"closed_loop_{trial.mode}")
+            monitor = TaskMonitor(twin.phantom, twin.target, twin.cfg.task)
+            path_len = twin.paths[twin.target].length * 1e3
+            start_mm = monitor.update(obs.tip_pos_m, 0.0, Mode.ADVANCE).path_s_mm
+            trigger_mm = start_mm + trial.trigger_fraction * (path_len - start_mm)
+            outcome, triggered_at, switched_at = "timeout", None, None
+            limit = int(hz * (cfg.nav_max_s if trial.mode == NAVIGATION else cfg.trigger_max_s + cfg.retract_max_s))
+            for _ in range(limit):
+                obs = loop.step().obs
+                st = monitor.update(obs.tip_pos_m, obs.action[0], loop.mode)
+                if trial.mode == NAVIGATION:
+                    if st.at_target:
+                        outcome = "reached target"
+                        break
+                    continue
+                if triggered_at is None and (st.path_s_mm >= trigger_mm or obs.time_s >= cfg.trigger_max_s
+                                             or st.at_target):
+                    loop.trigger(trial.trigger, {**TRIGGER_DATA[trial.trigger], "path_mm": round(st.path_s_mm, 1)})
+                    triggered_at = obs.step
+                if switched_at is None and loop.mode == Mode.RETRACT:
+                    switched_at = obs.step
+                if switched_at is not None:
+                    if st.retracted:
+                        outcome = "back at start"
+                        break
+                    if (obs.step - switched_at) / hz > cfg.retract_max_s:
+                        break
+            success = outcome in ("reached target", "back at start")
+            loop.end_episode(success=success, outcome=outcome)
+    finally:
+        writer.finalize()
+    inf = runtime.stats["inference_s"]
+    return {**asdict(trial), "success": success, "outcome": outcome, "steps": int(obs.step),
+            "target": int(twin.target), "triggered_at_step": triggered_at, "switched_at_step": switched_at,
+            "wrong_direction_steps": st.wrong_direction_steps, "interventions": runtime.stats["interventions"],
+            "faults": runtime.stats["faults"], "inference_ms_median": 1e3 * float(np.median(inf)) if inf else None,
+            "session": str(path)}
+
+
+def run_closed_loop(cfg: ClosedLoopConfig, policies: dict[str, str], out_dir: str | Path,
+                    progress: bool = True) -> dict:
+    """policies: label -> checkpoint folder (one, or two for the comparison)."""
+    from endolift.policy import Policy
+    from twin.phantoms import build_phantom
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for ckpt in policies.values():
+        Policy.load(ckpt)                   # a bad checkpoint fails here, before any worker starts
+    for ph in cfg.phantoms:
+        build_phantom(ph, 0)                # fill the mesh cache once, not per worker
+    trials = plan_trials(cfg, policies)
+    jobs = [(t, cfg, str(out)) for t in trials]
+    bar = tqdm(total=len(jobs), desc="closed-loop trials", unit="trial", disable=not progress)
+    results = []
+    try:
+        if cfg.workers == 1:
+            for j in jobs:
+                results.append(_run_trial(j))
+                bar.update(1)
+        else:
+            with mp.get_context("spawn").Pool(cfg.workers) as pool:
+                # in phantom order, so a worker rarely rebuilds its twin
+                for res in pool.imap_unordered(_run_trial, jobs, chunksize=1):
+                    results.append(res)
+                    bar.update(1)
+                    bar.set_postfix(ok=sum(r["success"] for r in results), refresh=False)
+    finally:
+        bar.close()
+        _Cache.close()
+    results.sort(key=lambda r: (r["policy"], r["phantom"], r["mode"], r["number"]))
+    return summarize(results, cfg, list(policies), out)
+
+
+def summarize(results: list[dict], cfg: ClosedLoopConfig, labels: list[str], out: Path) -> dict:
+    cells = []
+    for label in labels:
+        for ph in cfg.phantoms:
+            for mode in (NAVIGATION, RETRACTION):
+                rs = [r for r in results if r["policy"] == label and r["phantom"] == ph and r["mode"] == mode]
+                k = sum(r["success"] for r in rs)
+                cells.append({"policy": label, "phantom": ph, "mode": mode, "successes": k, "trials": len(rs),
+                              "rate": k / len(rs), "ci95": list(clopper_pearson(k, len(rs)))})
+    overall = {}
+    for label in labels:
+        k = sum(c["successes"] for c in cells if c["policy"] == label)
+        n = sum(c["trials"] for c in cells if c["policy"] == label)
+        overall[label] = {"successes": k, "trials": n, "rate": k / n, "ci95": list(clopper_pearson(k, n))}
+    report = {"cells": cells, "overall": overall, "trials": results,
+              "config": {"phantoms": list(cfg.phantoms), "trials": cfg.trials, "seed": cfg.seed,
+                         "lockstep_delay_steps": cfg.runtime.lockstep_delay_steps,
+                         "execute_steps": cfg.runtime.execute_steps}}
+    if len(labels) == 2:
+        a, b = labels
+        cmp = []
+        for ph in cfg.phantoms:
+            for mode in (NAVIGATION, RETRACTION):
+                ca, cb = ([c for c in cells if c["policy"] == x and c["phantom"] == ph and c["mode"] == mode][0]
+                          for x in (a, b))
+                cmp.append({"phantom": ph, "mode": mode, "p": fisher_exact(ca["successes"], ca["trials"],
+                                                                          cb["successes"], cb["trials"])})
+        oa, ob = overall[a], overall[b]
+        cmp.append({"phantom": "all", "mode": "all",
+                    "p": fisher_exact(oa["successes"], oa["trials"], ob["successes"], ob["trials"])})
+        report["fisher"] = {"a": a, "b": b, "tests": cmp}
+    from endolift.evaluation.transition_graph import graph_figure, transition_counts
+
+    graphs = {}
+    for label in labels:
+        sessions = {ph: [r["session"] for r in results if r["policy"] == label and r["phantom"] == ph]
+                    for ph in cfg.phantoms}
+        counts = {ph: transition_counts(paths) for ph, paths in sessions.items()}
+        graphs[label] = str(graph_figure(counts, out / f"transition_graph_{label}.png", title=label))
+    report["transition_graphs"] = graphs
+    return report
+
+
+def format_tables(report: dict) -> str:
+    from endolift.stats import rate_cell
+
+    cells = report["cells"]
+    labels = list(report["overall"])
+    cols = [(c["phantom"], c["mode"]) for c in cells if c["policy"] == labels[0]]
+    head = ["policy"] + [f"{'Nav' if m == NAVIGATION else 'Ret'}-{p}" for p, m in cols] + ["overall"]
+    rows = []
+    for label in labels:
+        row = [label]
+        for p, m in cols:
+            c = [x for x in cells if x["policy"] == label and x["phantom"] == p and x["mode"] == m][0]
+            row.append(f"{rate_cell(c['successes'], c['trials'])} ({c['successes']}/{c['trials']})")
+        o = report["overall"][label]
+        row.append(f"{rate_cell(o['successes'], o['trials'])} ({o['successes']}/{o['trials']})")
+        rows.append(row)
+    widths = [max(len(str(r[i])) for r in [head] + rows) for i in range(len(head))]
+    lines = ["success % [exact 95% CI] (successes/trials)",
+             "  ".join(h.ljust(w) for h, w in zip(head, widths))]
+    lines += ["  ".join(str(v).ljust(w) for v, w in zip(r, widths)) for r in rows]
+    if "fisher" in report:
+        f = report["fisher"]
+        lines.append(f"two-sided Fisher exact, {f['a']} vs {f['b']}: " + ", ".join(
+            f"{t['mode'][:3]}-{t['phantom']} p={t['p']:.3g}" for t in f["tests"]))
+    return "\n".join(lines)

@@ -1,0 +1,198 @@
+"""Offline evaluation on the held-out test split (paper, "Policy-Level Evaluation" and
+"Mode-Interface and Instruction-Generalization Evaluation").
+
+Per valid frame-chunk-step pair (after the horizon mask) the predicted and target
+axial actions are classed advance / hold / retract with a hold band of |a_fwd| <=
+HOLD (normalized; 0.1 = 6 motor units = 0.3 mm per step). Metrics:
+  nav_direction_accuracy   three-way accuracy on forward-mode frames
+  retraction_precision / recall / f1   on the retract decision, all pairs
+  critical_advance_rate    true-retract target steps (retracting targets of retraction-mode
+                           frames) predicted as advance
+  forward_mae, bending_mae normalized units
+each with a 95 % episode-bootstrap interval. Diagnostics: instruction swap (image and
+state fixed), image shuffle, and the frozen 40-frame pool (20 advance-scene, 20
+retraction-scene frames, fixed state and noise seed): IFA, canonical paired flip and
+separation under the canonical anchors (or the literal bit for ModeFlag), and IFA on
+the 44 held-out commands."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from endolift.training.data import LoaderConfig, SessionDataset
+from endolift.policy.paraphrases import HELD_OUT
+from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
+from twin.tasks import Mode
+
+HOLD = 0.1
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    batch_size: int = 32
+    bootstrap: int = 1000
+    seed: int = 0
+    swap_frames: int = 256          # frames of the instruction-swap / shuffle diagnostics
+    pool_per_mode: int = 20
+
+
+def classes(a_fwd: np.ndarray) -> np.ndarray:
+    """-1 advance, 0 hold, +1 retract (a_fwd < 0 advances)."""
+    return np.where(a_fwd < -HOLD, -1, np.where(a_fwd > HOLD, 1, 0))
+
+
+def _predict(policy, images, instructions, states, seeds, bits=None) -> np.ndarray:
+    """[N, H, 3] normalized chunks, one fixed noise seed per frame."""
+    model = policy.model
+    noise = [model.frame_noise(s) for s in seeds]
+    x1 = torch.stack([n[0] for n in noise])
+    z = torch.stack([n[1] for n in noise]) if noise[0][1] is not None else None
+    out = model.sample_actions(torch.stack(list(images)), list(instructions), torch.stack(list(states)),
+                               None if bits is None else torch.as_tensor(bits), noise=(x1, z))
+    return out.clamp(-1, 1).numpy()
+
+
+def _batched(policy, images, instructions, states, seeds, bits, batch) -> np.ndarray:
+    parts = []
+    for k in range(0, len(images), batch):
+        parts.append(_predict(policy, images[k:k + batch], instructions[k:k + batch], states[k:k + batch],
+                              seeds[k:k + batch], None if bits is None else bits[k:k + batch]))
+    return np.concatenate(parts)
+
+
+def _text(policy, instructions):
+    """ModeFlag sees no text: the instruction becomes its bit."""
+    if policy.cfg.variant != "modeflag":
+        return list(instructions), None
+    return [""] * len(instructions), [int(mode_of(t) == Mode.RETRACT) for t in instructions]
+
+
+def _counts(pred: np.ndarray, target: np.ndarray, mask: np.ndarray, forward_frame: np.ndarray) -> dict:
+    """Sufficient statistics of one episode's pairs (summed across episodes for the metrics).
+    True-retract target steps are the retracting targets of retraction-mode frames: the
+    expert's own back-offs during navigation (forward mode) count towards navigation
+    direction accuracy, not towards the critical advance rate."""
+    p, t = classes(pred[..., 0])[mask], classes(target[..., 0])[mask]
+    fwd = np.broadcast_to(forward_frame[:, None], mask.shape)[mask]
+    err = np.abs(pred - target)[mask]
+    urgent = (t == 1) & ~fwd
+    return {"nav_n": int(fwd.sum()), "nav_ok": int((p[fwd] == t[fwd]).sum()),
+            "tp": int(((p == 1) & (t == 1)).sum()), "fp": int(((p == 1) & (t != 1)).sum()),
+            "fn": int(((p != 1) & (t == 1)).sum()), "crit": int((urgent & (p == -1)).sum()),
+            "true_retract": int(urgent.sum()), "crit_all": int(((t == 1) & (p == -1)).sum()),
+            "retract_all": int((t == 1).sum()), "pairs": int(mask.sum()),
+            "fwd_err": float(err[:, 0].sum()), "bend_err": float(err[:, 1:].sum())}
+
+
+def _metrics(c: dict) -> dict:
+    prec = c["tp"] / max(c["tp"] + c["fp"], 1)
+    rec = c["tp"] / max(c["tp"] + c["fn"], 1)
+    return {"nav_direction_accuracy": c["nav_ok"] / max(c["nav_n"], 1), "retraction_precision": prec,
+            "retraction_recall": rec, "retraction_f1": 2 * prec * rec / max(prec + rec, 1e-12),
+            "critical_advance_rate": c["crit"] / max(c["true_retract"], 1),
+            "critical_advance_rate_incl_navigation_backoffs": c["crit_all"] / max(c["retract_all"], 1),
+            "forward_mae": c["fwd_err"] / max(c["pairs"], 1), "bending_mae": c["bend_err"] / max(2 * c["pairs"], 1)}
+
+
+def _sum(counts: list[dict]) -> dict:
+    return {k: sum(c[k] for c in counts) for k in counts[0]}
+
+
+def evaluate(policy, data: str, cfg: EvalConfig = EvalConfig(), progress: bool = False) -> dict:
+    mc = policy.cfg
+    loader_cfg = LoaderConfig(horizon=mc.expert.horizon, image_size=mc.backbone.image_size,
+                              action_scale=mc.action_scale)
+    test = SessionDataset(data, "test", loader_cfg)
+    if len(test) == 0:
+        from endolift.errors import PolicyError
+        raise PolicyError(f"{data} has no test episodes (the 90/5/5 split needs at least 3 episodes)")
+    samples = [test[i] for i in tqdm(range(len(test)), desc="loading test split", disable=not progress)]
+    images = [s["image"] for s in samples]
+    states = [s["state"] for s in samples]
+    instr = [s["instruction"] for s in samples]
+    target = np.stack([s["actions"].numpy() for s in samples])
+    mask = np.stack([s["action_mask"].numpy() for s in samples])
+    episode = np.array([s["episode"] for s in samples])
+    forward = np.array([mode_of(t) == Mode.ADVANCE for t in instr])
+    seeds = np.arange(len(samples)) + cfg.seed * 1_000_000
+    texts, bits = _text(policy, instr)
+    pred = _batched(policy, images, texts, states, seeds, bits, cfg.batch_size)
+
+    per_episode = [_counts(pred[episode == e], target[episode == e], mask[episode == e], forward[episode == e])
+                   for e in sorted(set(episode))]
+    point = _metrics(_sum(per_episode))
+    rng = np.random.default_rng(cfg.seed)
+    boots = [_metrics(_sum([per_episode[i] for i in rng.integers(len(per_episode), size=len(per_episode))]))
+             for _ in range(cfg.bootstrap)]
+    result = {k: v for k, v in point.items()}
+    result["ci95"] = {k: [float(np.percentile([b[k] for b in boots], 2.5)),
+                          float(np.percentile([b[k] for b in boots], 97.5))] for k in point}
+    result.update({"test_episodes": len(per_episode), "test_frames": len(samples),
+                   "valid_pairs": int(mask.sum()), "forward_pairs": int(mask[forward].sum()),
+                   "true_retract_steps": int(_sum(per_episode)["true_retract"]), "hold_threshold": HOLD,
+                   "variant": mc.variant})
+
+    # instruction swap and image shuffle, on a fixed subset of frames
+    pick = np.random.default_rng(cfg.seed + 1).choice(len(samples), size=min(cfg.swap_frames, len(samples)),
+                                                      replace=False)
+    sub_img, sub_st = [images[i] for i in pick], [states[i] for i in pick]
+    sub_seed = seeds[pick]
+    anchors = {}
+    for name in (FORWARD_NAVIGATION, URGENT_RETRACTION):
+        t, b = _text(policy, [name] * len(pick))
+        anchors[name] = _batched(policy, sub_img, t, sub_st, sub_seed, b, cfg.batch_size)[..., 0].mean(1)
+    f, r = anchors[FORWARD_NAVIGATION], anchors[URGENT_RETRACTION]
+    result["instruction_swap"] = {"shift": float((r - f).mean()),
+                                  "correct_sign_fraction": float(((f < 0).mean() + (r > 0).mean()) / 2),
+                                  "flip_fraction": float(((f < 0) & (r > 0)).mean()), "frames": len(pick)}
+    perm = np.random.default_rng(cfg.seed + 2).permutation(len(pick))
+    t, b = _text(policy, [instr[i] for i in pick])
+    shuffled = _batched(policy, [sub_img[k] for k in perm], t, sub_st, sub_seed, b, cfg.batch_size)
+    sub_mask, sub_target = mask[pick], target[pick]
+    shuf = _counts(shuffled, sub_target, sub_mask, forward[pick])
+    kept = _counts(pred[pick], sub_target, sub_mask, forward[pick])
+    result["image_shuffle"] = {"bending_mae": _metrics(shuf)["bending_mae"],
+                               "bending_mae_unshuffled": _metrics(kept)["bending_mae"],
+                               "nav_direction_accuracy": _metrics(shuf)["nav_direction_accuracy"]}
+    result["pool"] = frozen_pool(policy, images, states, forward, cfg)
+    result["canonical_ifa"] = result["pool"]["canonical_ifa"]
+    return result
+
+
+def frozen_pool(policy, images, states, forward, cfg: EvalConfig) -> dict:
+    """IFA, canonical paired flip and separation on 20 + 20 frozen frames, and IFA on the
+    held-out commands (text variants only)."""
+    rng = np.random.default_rng(cfg.seed + 3)
+    adv = rng.choice(np.flatnonzero(forward), size=min(cfg.pool_per_mode, int(forward.sum())), replace=False)
+    ret = rng.choice(np.flatnonzero(~forward), size=min(cfg.pool_per_mode, int((~forward).sum())), replace=False)
+    idx = np.concatenate([adv, ret])
+    img, st = [images[i] for i in idx], [states[i] for i in idx]
+    seeds = 7_000 + np.arange(len(idx))
+
+    def mean_fwd(commands: list[str]) -> np.ndarray:
+        t, b = _text(policy, commands)
+        return _batched(policy, img, t, st, seeds, b, cfg.batch_size)[..., 0].mean(1)
+
+    n = len(idx)
+    f, r = mean_fwd([FORWARD_NAVIGATION] * n), mean_fwd([URGENT_RETRACTION] * n)
+    out = {"frames": n, "canonical_ifa": float(((f < 0).sum() + (r > 0).sum()) / (2 * n)),
+           "canonical_paired_flip": float(((f < 0) & (r > 0)).mean()), "separation": float((r - f).mean()),
+           "interface": "literal bit" if policy.cfg.variant == "modeflag" else "canonical text"}
+    if policy.cfg.variant == "modeflag":
+        out["heldout_ifa"] = "N/A (no language interface)"
+        return out
+    held, hits, total = {}, 0, 0
+    for cat, commands in HELD_OUT.items():
+        ok = 0
+        for text, intent in commands:
+            m = mean_fwd([text] * n)
+            ok += int(((m > 0) if intent == "retract" else (m < 0)).sum())
+        held[cat] = ok / (n * len(commands))
+        hits, total = hits + ok, total + n * len(commands)
+    held["all_unseen"] = hits / total
+    out["heldout_ifa"] = held
+    return out

@@ -1,0 +1,96 @@
+"""EndoLIFT: PaliGemma 2 prefix + latent-conditioned rectified-flow expert.
+
+    embed_prefix   image + instruction -> P_t, then the expert's cached cross K/V
+    compute_loss   flow matching on the noisy chunk + beta(s) * free-bits KL of the VTL
+    sample_actions z ~ N(0, I), x_1 = eps, 20 Euler steps tau: 1 -> 0 (prefix reused)
+
+Actions are normalized ([60, 150, 150]); shapes: images [B, 3, S, S] uint8, state
+[B, 3], chunks [B, H=32, 3]. The network needs neither the twin nor pygame."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from endolift.policy import losses
+from endolift.policy.config import PolicyConfig
+from endolift.errors import PolicyError
+from endolift.policy.action_expert import ActionExpert, Posterior
+from endolift.policy.prefix import Backbone
+
+
+class EndoLIFT(nn.Module):
+    def __init__(self, cfg: PolicyConfig, backbone: Backbone | None = None):
+        super().__init__()
+        self.cfg = cfg
+        self.backbone = backbone or Backbone.build(cfg.backbone)
+        ec = cfg.expert
+        self.expert = ActionExpert(ec, self.backbone.width, modeflag=cfg.variant == "modeflag")
+        self.posterior = Posterior(ec) if ec.latent_dim > 0 else None
+
+    # -- prefix ------------------------------------------------------------------------------------------
+    def embed_prefix(self, images: torch.Tensor, instructions: list[str], mode_bits: torch.Tensor | None = None):
+        if self.cfg.variant == "modeflag":
+            if any(text.strip() for text in instructions):
+                raise PolicyError("the modeflag variant takes no instruction text (a constant neutral prompt and a "
+                                  "mode bit); got " + repr(next(t for t in instructions if t.strip())))
+            if mode_bits is None:
+                raise PolicyError("the modeflag variant needs mode_bits (0 advance, 1 retract)")
+        elif mode_bits is not None:
+            raise PolicyError(f"the {self.cfg.variant} variant takes its mode from the instruction, not a bit")
+        ids, mask = self.backbone.tokenize(instructions)
+        prefix = self.backbone(images, ids.to(images.device), mask.to(images.device))
+        return self.expert.encode_prefix(prefix, mask.to(images.device), mode_bits)
+
+    # -- training ------------------------------------------------------------------------------------------
+    def compute_loss(self, batch: dict, step: int, generator: torch.Generator | None = None) -> dict:
+        """batch: image, instruction, state, actions, action_mask (and mode_bit for modeflag)."""
+        actions, state, mask = batch["actions"], batch["state"], batch["action_mask"]
+        encoded = self.embed_prefix(batch["image"], list(batch["instruction"]), batch.get("mode_bit"))
+        b = actions.shape[0]
+        eps = torch.randn(actions.shape, generator=generator, dtype=actions.dtype)
+        tau = torch.rand(b, generator=generator, dtype=actions.dtype)
+        x_tau, u = losses.flow_path(actions, eps, tau)
+        z, kl = None, torch.zeros(())
+        if self.posterior is not None:
+            mu, logvar = self.posterior(encoded[2], state, actions)
+            z = mu + (0.5 * logvar).exp() * torch.randn(mu.shape, generator=generator, dtype=mu.dtype)
+            kl = losses.free_bits_kl(mu, logvar, self.cfg.flow.free_bits_nats)
+        v = self.expert.velocity(encoded, state, x_tau, tau, z)
+        flow = losses.flow_loss(v, u, mask)
+        beta = losses.beta(step, self.cfg.flow.beta_max, self.cfg.flow.beta_ramp_steps)
+        return {"loss": flow + beta * kl, "flow": flow.detach(), "kl": kl.detach(), "beta": beta}
+
+    # -- inference ---------------------------------------------------------------------------------------
+    @torch.no_grad()
+    def sample_actions(self, images: torch.Tensor, instructions: list[str], state: torch.Tensor,
+                       mode_bits: torch.Tensor | None = None, generator: torch.Generator | None = None,
+                       noise: tuple[torch.Tensor, torch.Tensor | None] | None = None) -> torch.Tensor:
+        """-> [B, H, 3] normalized chunk. The prefix and its cross K/V are computed once.
+        `noise` = (x_1 [B, H, 3], z [B, latent] or None) fixes the draw per sample; else
+        both come from `generator`."""
+        ec = self.cfg.expert
+        encoded = self.embed_prefix(images, instructions, mode_bits)
+        if noise is None:
+            b = state.shape[0]
+            noise = (torch.randn((b, ec.horizon, ec.action_dim), generator=generator),       # x at tau = 1
+                     torch.randn((b, ec.latent_dim), generator=generator) if ec.latent_dim > 0 else None)
+        x1, z = noise
+        return integrate(lambda x_, tau: self.expert.velocity(encoded, state, x_, tau, z), x1,
+                         self.cfg.flow.euler_steps)
+
+    def frame_noise(self, seed: int) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """One sample's (x_1 [H, 3], z [latent] or None) from its own seed."""
+        ec = self.cfg.expert
+        g = torch.Generator().manual_seed(int(seed))
+        return (torch.randn((ec.horizon, ec.action_dim), generator=g),
+                torch.randn((ec.latent_dim,), generator=g) if ec.latent_dim > 0 else None)
+
+
+def integrate(velocity, x1: torch.Tensor, steps: int) -> torch.Tensor:
+    """Euler from tau = 1 to 0: x <- x - (1 / steps) v(x, tau), since dx/dtau = u."""
+    x, dt = x1, 1.0 / steps
+    for k in range(steps):
+        tau = torch.full((x.shape[0],), 1.0 - k * dt, dtype=x.dtype)
+        x = x - dt * velocity(x, tau)
+    return x

@@ -1,0 +1,215 @@
+"""The receding-horizon runtime: EndoLIFT as a control source (`teleop` `Device`).
+
+Each plan is a 32-step chunk from the newest frame; at most 8 of its actions run before
+the next plan takes over. The next plan is asked for early, by the expected inference
+latency in steps (measured as it runs), so that it lands when those 8 are done; if it is
+late, the chunk keeps running (up to its end, then the scope holds still), so a slow
+inference never stalls the 20 Hz loop. A plan's actions are aligned to time: a chunk
+from the frame of step f supplies the action of step s from index s - f.
+
+Instruction switches cannot wait for a fresh plan on this CPU (a chunk takes longer
+than one control step), so every plan is computed for a batch of two: the active
+instruction and the other canonical anchor, from the same frame. On a switch the
+active chunk is dropped, the standby chunk for the new instruction takes over at
+once, and a fresh plan is asked for immediately.
+
+A safety clamp outside the network blocks any advance command under urgent retraction;
+motor limits are enforced; every intervention is logged. A policy that raises or
+returns non-finite actions makes the runtime hold the scope still, log the fault and
+hand control back to the operator."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from endolift.errors import PolicyError
+from endolift.runtime.inference import (LockstepInference, PlanRequest, PlanResult, ProcessInference, ThreadedInference,
+                                chunk_planner)
+from teleop.devices.base import ControlContext, Device, DeviceOutput
+from teleop.sessions.events import ControlEvent, LogKind, Source
+from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
+from twin.tasks import Mode
+
+PROCESS, THREAD, LOCKSTEP = "process", "thread", "lockstep"
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    execute_steps: int = 8               # actions of a chunk executed before replanning
+    standby: bool = True                 # also plan the other canonical instruction (batch of 2)
+    standby_max_age_steps: int = 24      # an older standby chunk is not used on a switch
+    inference: str = PROCESS             # PROCESS or THREAD (asynchronous), or LOCKSTEP (reproducible)
+    lockstep_delay_steps: int = 2        # LOCKSTEP: control steps from a frame to its plan
+    motor_limits: tuple[float, float, float] = (60.0, 150.0, 150.0)   # |a_fwd|, |a_ud|, |a_lr| per step
+    clamp_advance_in_retract: bool = True
+    torch_threads: int | None = 1        # intra-op threads for inference (the twin needs the other core)
+    seed: int = 0                        # flow-noise seed of the plan from step s is seed + s
+    control_hz: float = 20.0             # to turn measured inference time into control steps
+
+    def __post_init__(self):
+        if self.inference not in (PROCESS, THREAD, LOCKSTEP):
+            raise ValueError(f"inference must be {PROCESS!r}, {THREAD!r} or {LOCKSTEP!r}, got {self.inference!r}")
+        if not 1 <= self.execute_steps:
+            raise ValueError(f"execute_steps must be >= 1, got {self.execute_steps}")
+
+
+def other_anchor(instruction: str) -> str:
+    """The canonical instruction of the opposite axial mode."""
+    return URGENT_RETRACTION if mode_of(instruction) == Mode.ADVANCE else FORWARD_NAVIGATION
+
+
+@dataclass
+class _Plan:
+    chunk: np.ndarray       # [H, 3] motor units
+    frame_step: int
+
+
+class PolicyRuntime(Device):
+    source = Source.POLICY
+
+    def __init__(self, policy, config: RuntimeConfig | None = None):
+        super().__init__(config or RuntimeConfig())
+        self.policy = policy
+        self.stats = {"plans": 0, "inference_s": [], "interventions": 0, "faults": 0, "exhausted_steps": 0}
+
+    # -- Device ------------------------------------------------------------------------------------
+    def connect(self) -> None:
+        cfg = self.config
+        self._threads = torch.get_num_threads()
+        if cfg.inference == PROCESS:
+            if getattr(self.policy, "path", None) is None:
+                raise PolicyError("process inference loads the policy from its folder; this policy has none")
+            self.executor = ProcessInference(self.policy.path, self.policy.cfg.variant, cfg.torch_threads)
+        else:
+            if cfg.torch_threads:
+                torch.set_num_threads(cfg.torch_threads)
+            plan = chunk_planner(self.policy)
+            self.executor = (ThreadedInference(plan) if cfg.inference == THREAD
+                             else LockstepInference(plan, cfg.lockstep_delay_steps))
+        self._clear(None)
+        super().connect()
+
+    def disconnect(self) -> None:
+        if self.connected:
+            self.executor.close()
+            torch.set_num_threads(self._threads)
+        super().disconnect()
+
+    def start_episode(self, twin) -> None:
+        self._clear(None)
+        while self.executor.busy:           # a plan for the last episode is not for this one
+            if self.executor.poll() is None:
+                time.sleep(0.005)
+
+    def get_action(self, ctx: ControlContext) -> DeviceOutput:
+        step, log = ctx.obs.step, []
+        if ctx.instruction != self.instruction:
+            self._switch(ctx.instruction, step, log)
+        res = self.executor.poll(step)
+        if res is not None and (fault := self._accept(res, step)):
+            return self._fault(fault, log)
+        if self._needs_plan(step) and not self.executor.busy:
+            self._request(ctx, step)
+            res = self.executor.poll(step)
+            if res is not None and (fault := self._accept(res, step)):
+                return self._fault(fault, log)
+        action = self._next_action(step, log)
+        return DeviceOutput(self._safe(action, ctx.mode, step, log), log=log)
+
+    # -- planning -----------------------------------------------------------------------------------
+    def _clear(self, instruction: str | None) -> None:
+        self.instruction = instruction
+        self.plans: dict[str, _Plan] = {}
+        self.active: _Plan | None = None
+        self.active_since = 0
+        self.replan_now = True
+        self._holding = False
+
+    def _switch(self, instruction: str, step: int, log: list) -> None:
+        """The active chunk belongs to the old instruction: drop it, take the standby
+        chunk for the new one if it is recent, and replan now."""
+        had = self.instruction is not None
+        self.instruction, self.replan_now = instruction, True
+        standby = self.plans.get(instruction)
+        fresh = standby is not None and step - standby.frame_step <= self.config.standby_max_age_steps
+        self.active, self.active_since = (standby, step) if fresh else (None, step)
+        if had:
+            log.append((LogKind.NOTE, {"message": "instruction switch: active chunk dropped, " +
+                                       (f"standby chunk from step {standby.frame_step} takes over" if fresh
+                                        else "no recent standby chunk, holding for a plan"),
+                                       "instruction": instruction, "step": step}))
+
+    def _lead_steps(self) -> int:
+        """Control steps a plan is expected to take: ask that much before it is due."""
+        cfg = self.config
+        if cfg.inference == LOCKSTEP:
+            lead = cfg.lockstep_delay_steps
+        else:
+            recent = self.stats["inference_s"][-8:]
+            lead = int(np.ceil(np.median(recent) * cfg.control_hz)) if recent else 2
+        return min(max(lead, 0), cfg.execute_steps - 1)
+
+    def _needs_plan(self, step: int) -> bool:
+        """Ask `lead` steps before the active chunk has run its 8, so the next one lands then."""
+        if self.replan_now or self.active is None:
+            return True
+        return step - self.active_since >= self.config.execute_steps - self._lead_steps()
+
+    def _request(self, ctx: ControlContext, step: int) -> None:
+        if ctx.obs.rgb is None:
+            raise PolicyError("the policy needs the tip camera: the twin must render frames")
+        names = [self.instruction]
+        if self.config.standby:
+            names.append(other_anchor(self.instruction))
+        self.executor.submit(PlanRequest(step, ctx.obs.rgb, tuple(names), np.asarray(ctx.obs.action, float),
+                                         self.config.seed + step))
+        self.replan_now = False
+
+    def _accept(self, res: PlanResult, step: int) -> str | None:
+        """Store a finished plan; returns a fault message instead if it failed."""
+        self.stats["inference_s"].append(res.latency_s)
+        if res.error is not None or res.request is None:
+            return res.error
+        self.stats["plans"] += 1
+        for name, chunk in zip(res.request.instructions, res.chunks):
+            self.plans[name] = _Plan(chunk, res.request.step)
+        if self.instruction in res.request.instructions:
+            self.active, self.active_since = self.plans[self.instruction], step
+        return None
+
+    def _next_action(self, step: int, log: list) -> np.ndarray:
+        if self.active is not None:
+            idx = step - self.active.frame_step
+            if idx < len(self.active.chunk):
+                self._holding = False
+                return self.active.chunk[idx].copy()
+        self.stats["exhausted_steps"] += int(self.active is not None)
+        if not self._holding:      # log the start of a hold, not every held step
+            self._holding = True
+            log.append((LogKind.NOTE, {"message": "no chunk to execute: holding still until the plan lands",
+                                       "step": step}))
+        return np.zeros(3)
+
+    # -- safety -------------------------------------------------------------------------------------
+    def _safe(self, action: np.ndarray, mode: Mode, step: int, log: list) -> np.ndarray:
+        lim = np.asarray(self.config.motor_limits, dtype=np.float64)
+        safe = np.clip(action, -lim, lim)
+        blocked = self.config.clamp_advance_in_retract and mode == Mode.RETRACT and safe[0] < 0
+        if blocked:
+            safe[0] = 0.0
+        if np.any(safe != action):
+            self.stats["interventions"] += 1
+            what = "advance blocked under urgent retraction" if blocked else "motor limit"
+            log.append((LogKind.INTERVENTION, {"message": what, "step": step, "requested": action.round(3).tolist(),
+                                               "sent": safe.round(3).tolist()}))
+        return safe
+
+    def _fault(self, message: str, log: list) -> DeviceOutput:
+        self.stats["faults"] += 1
+        self._clear(self.instruction)
+        log.append((LogKind.FAULT, {"message": message + "; holding still, control back to the operator"}))
+        return DeviceOutput(np.zeros(3), events=[ControlEvent.RELEASE], log=log)

@@ -1,0 +1,161 @@
+"""Training data: a folder of session files -> (frame, instruction, previous action,
+next H actions with a horizon mask) samples, normalized with the paper's per-axis
+scales [60, 150, 150], on the paper's episode-level 90/5/5 split with seed 42.
+
+The horizon mask marks chunk steps that exist and that were commanded under the same
+instruction as the frame: past an episode's end, or past an instruction switch (a
+trigger mid-advance), the target is not what the frame's instruction asks for."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from teleop.errors import SessionError
+from teleop.sessions.schema import ACTION_SCALE, episode_name
+from teleop.sessions.reader import SessionReader
+from teleop.sessions.splits import SPLITS, split_names
+
+
+@dataclass(frozen=True)
+class LoaderConfig:
+    horizon: int = 32                           # H, actions per chunk
+    image_size: int | None = 224                # the policy input (PaliGemma 2 at 224); None keeps 480
+    action_scale: tuple[float, float, float] = ACTION_SCALE
+    split_seed: int = 42
+    split_fractions: tuple[float, float, float] = (0.9, 0.05, 0.05)
+
+
+@dataclass(frozen=True)
+class EpisodeRef:
+    file: Path
+    episode: int
+    start: int                  # first row in the file's steps/
+    length: int
+
+    @property
+    def key(self) -> str:
+        """Unique in a folder: file stem / episode name."""
+        return f"{self.file.stem}/{episode_name(self.episode)}"
+
+
+def find_sessions(folder: str | Path) -> list[Path]:
+    folder = Path(folder)
+    if folder.is_file():
+        return [folder]
+    if not folder.is_dir():
+        raise SessionError(f"session folder {folder} does not exist")
+    files = sorted(folder.rglob("*.h5"))
+    if not files:
+        raise SessionError(f"no session files (*.h5) in {folder}")
+    return files
+
+
+def index_episodes(files: list[Path]) -> list[EpisodeRef]:
+    refs = []
+    for f in files:
+        with SessionReader(f) as r:
+            if not r.has_frames:
+                raise SessionError(f"{f} was recorded without frames; training needs them")
+            for e in range(r.num_episodes):
+                a, b = r.episode_bounds(e)
+                refs.append(EpisodeRef(f, e, a, b - a))
+    return refs
+
+
+def split_episodes(refs: list[EpisodeRef], cfg: LoaderConfig = LoaderConfig()) -> dict[str, list[EpisodeRef]]:
+    names = split_names([r.key for r in refs], cfg.split_seed, cfg.split_fractions)
+    by_key = {r.key: r for r in refs}
+    return {s: [by_key[k] for k in names[s]] for s in SPLITS}
+
+
+def chunk_targets(actions_norm: np.ndarray, instructions: np.ndarray, t: int, horizon: int):
+    """[H, 3] targets from step t on (zero-padded) and the [H] mask of the valid ones."""
+    n = len(actions_norm)
+    idx = np.arange(t, t + horizon)
+    inside = idx < n
+    target = np.zeros((horizon, 3), dtype=np.float32)
+    target[inside] = actions_norm[idx[inside]]
+    mask = inside.copy()
+    mask[inside] &= instructions[idx[inside]] == instructions[t]
+    target[~mask] = 0.0
+    return target, mask
+
+
+class SessionDataset(Dataset):
+    """Samples of one split. Per-step arrays are loaded once; frames are read on demand,
+    each DataLoader worker opening its own file handles."""
+
+    def __init__(self, sessions: str | Path | list[Path], split: str = "train", config: LoaderConfig = LoaderConfig()):
+        if split not in SPLITS:
+            raise SessionError(f"split must be one of {SPLITS}, got {split!r}")
+        self.cfg = config
+        files = sessions if isinstance(sessions, list) else find_sessions(sessions)
+        self.episodes = split_episodes(index_episodes(files), config)[split]
+        scale = np.asarray(config.action_scale, dtype=np.float64)
+        self._actions, self._prev, self._instr = [], [], []
+        readers: dict[Path, SessionReader] = {}     # each file opened once, closed before any fork
+        try:
+            for ref in self.episodes:
+                if ref.file not in readers:
+                    readers[ref.file] = SessionReader(ref.file)
+                ep = readers[ref.file].episode(ref.episode)
+                self._actions.append(np.clip(ep.steps["action"] / scale, -1.0, 1.0).astype(np.float32))
+                self._prev.append(np.clip(ep.steps["prev_action"] / scale, -1.0, 1.0).astype(np.float32))
+                self._instr.append(ep.steps["instruction"])
+        finally:
+            for r in readers.values():
+                r.close()
+        lengths = np.array([r.length for r in self.episodes], dtype=np.int64)
+        self._offsets = np.concatenate([[0], np.cumsum(lengths)])
+        self._readers: dict[Path, SessionReader] = {}
+
+    def __len__(self) -> int:
+        return int(self._offsets[-1])
+
+    def locate(self, i: int) -> tuple[int, int]:
+        """Sample index -> (episode number in this split, step in the episode)."""
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        e = int(np.searchsorted(self._offsets, i, side="right") - 1)
+        return e, i - int(self._offsets[e])
+
+    def __getitem__(self, i: int) -> dict:
+        e, t = self.locate(i)
+        ref = self.episodes[e]
+        reader = self._readers.get(ref.file)
+        if reader is None:
+            reader = self._readers[ref.file] = SessionReader(ref.file)
+        frame = reader.frame(ref.start + t)
+        if self.cfg.image_size is not None and frame.shape[0] != self.cfg.image_size:
+            frame = cv2.resize(frame, (self.cfg.image_size,) * 2, interpolation=cv2.INTER_AREA)
+        target, mask = chunk_targets(self._actions[e], self._instr[e], t, self.cfg.horizon)
+        return {"image": torch.from_numpy(np.ascontiguousarray(frame.transpose(2, 0, 1))),   # [3, S, S] uint8
+                "instruction": str(self._instr[e][t]),
+                "state": torch.from_numpy(self._prev[e][t]),                             # [3] normalized
+                "actions": torch.from_numpy(target),                                     # [H, 3] normalized
+                "action_mask": torch.from_numpy(mask),                                   # [H] bool
+                "episode": ref.key, "frame_index": t}
+
+    def valid_pairs(self) -> int:
+        """Frame-chunk-step pairs left after the horizon mask (the paper's count)."""
+        total = 0
+        for a, ins in zip(self._actions, self._instr):
+            for t in range(len(a)):
+                total += int(chunk_targets(a, ins, t, self.cfg.horizon)[1].sum())
+        return total
+
+    def instruction_counts(self) -> dict[str, int]:
+        """Frames per instruction (the paper's instruction-composition table)."""
+        names, counts = np.unique(np.concatenate(self._instr) if self._instr else np.array([]), return_counts=True)
+        return {str(n): int(c) for n, c in zip(names, counts)}
+
+    def __getstate__(self):
+        d = dict(self.__dict__)
+        d["_readers"] = {}          # h5py handles do not cross processes
+        return d

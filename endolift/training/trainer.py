@@ -1,0 +1,305 @@
+"""Training: base imitation on recorded sessions, then the paper's
+instruction-conditioning stage. Fixed seed; checkpoints resume exactly (the data
+order and every noise draw are functions of the seed and the step); a metrics CSV and
+plot; periodic validation loss on fixed validation batches."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+from tqdm import tqdm
+
+from endolift.policy.checkpoint import save_policy
+from endolift.policy.config import PolicyConfig
+from endolift.training.data import LoaderConfig, SessionDataset
+from endolift.errors import PolicyError
+from teleop.instructions import CANONICAL, mode_of
+from twin.tasks import Mode
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    data: str
+    out: str
+    steps: int = 3000                 # optimizer steps
+    batch_size: int = 32
+    lr: float = 3e-4
+    weight_decay: float = 0.01
+    warmup_steps: int = 100
+    seed: int = 0
+    val_every: int = 250
+    val_batches: int = 4
+    ckpt_every: int = 250
+    loader_workers: int = 1
+    # instruction-conditioning stage (stage = "condition")
+    stage: str = "base"
+    condition_frames: int = 1200      # frames sampled from the train split
+    anchor_fraction: float = 0.2      # canonical-anchor mixture
+
+
+class ModeFlagView(Dataset):
+    """ModeFlag samples: the instruction becomes a bit, the text the neutral prompt."""
+
+    def __init__(self, base: Dataset):
+        self.base = base
+
+    def __len__(self):
+        return len(self.base)
+
+    def __getitem__(self, i):
+        s = dict(self.base[i])
+        s["mode_bit"] = int(mode_of(s["instruction"]) == Mode.RETRACT)
+        s["instruction"] = ""
+        return s
+
+
+class ConditioningView(Dataset):
+    """The conditioning stage's samples: a fixed set of frames, each shown with a
+    paraphrase of its mode (perturbed on the fly) or, 20 % of the time, the canonical
+    anchor. The draw is a function of (seed, sample, step), so resume stays exact."""
+
+    def __init__(self, base: Dataset, frames: int, anchor_fraction: float, seed: int):
+        rng = np.random.default_rng(seed)
+        self.base = base
+        self.index = rng.choice(len(base), size=min(frames, len(base)), replace=False)
+        self.anchor_fraction, self.seed = anchor_fraction, seed
+
+    def __len__(self):
+        return len(self.index)
+
+    def __getitem__(self, i):
+        return self.sample(i, 0)
+
+    def sample(self, i: int, step: int) -> dict:
+        from endolift.policy.paraphrases import FORWARD, RETRACT, perturb
+
+        s = dict(self.base[int(self.index[i])])
+        retract = mode_of(s["instruction"]) == Mode.RETRACT
+        rng = np.random.default_rng([self.seed, i, step])
+        if rng.random() < self.anchor_fraction:
+            s["instruction"] = CANONICAL[int(retract)]
+        else:
+            s["instruction"] = perturb(str(rng.choice(RETRACT if retract else FORWARD)), rng)
+        return s
+
+
+class _StepKeyed(Dataset):
+    """Indexed by (sample, optimizer step), so a view can draw per visit (conditioning)."""
+
+    def __init__(self, base: Dataset):
+        self.base = base
+
+    def __len__(self):
+        return len(self.base)
+
+    def __getitem__(self, key):
+        i, step = key
+        return self.base.sample(i, step) if hasattr(self.base, "sample") else self.base[i]
+
+
+def _collate(samples: list[dict]) -> dict:
+    out = {}
+    for k in samples[0]:
+        v = [s[k] for s in samples]
+        out[k] = torch.stack(v) if isinstance(v[0], torch.Tensor) else (torch.tensor(v) if k == "mode_bit" else v)
+    return out
+
+
+def batch_indices(n: int, batch: int, seed: int, step: int) -> list[int]:
+    """Indices of the batch at optimizer step `step`: epoch-wise permutations of the seed."""
+    per_epoch = n // batch
+    if per_epoch == 0:
+        raise PolicyError(f"the training split has {n} samples, fewer than one batch of {batch}")
+    epoch, k = divmod(step, per_epoch)
+    perm = torch.randperm(n, generator=torch.Generator().manual_seed(seed * 100_003 + epoch))
+    return perm[k * batch:(k + 1) * batch].tolist()
+
+
+class _Batches(torch.utils.data.Sampler):
+    def __init__(self, n, batch, seed, start, stop):
+        self.n, self.batch, self.seed, self.start, self.stop = n, batch, seed, start, stop
+
+    def __iter__(self):
+        for s in range(self.start, self.stop):
+            yield [(i, s) for i in batch_indices(self.n, self.batch, self.seed, s)]
+
+    def __len__(self):
+        return self.stop - self.start
+
+
+def lr_at(step: int, cfg: TrainConfig) -> float:
+    """Linear warm-up, then cosine to 10 %."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    t = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+    return cfg.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(1.0, t))))
+
+
+def _datasets(model_cfg: PolicyConfig, cfg: TrainConfig):
+    loader_cfg = LoaderConfig(horizon=model_cfg.expert.horizon, image_size=model_cfg.backbone.image_size,
+                              action_scale=model_cfg.action_scale)
+    train, valid = SessionDataset(cfg.data, "train", loader_cfg), SessionDataset(cfg.data, "valid", loader_cfg)
+    if len(valid) == 0:
+        valid = train                 # tiny folders (< 3 episodes) have no validation split
+    if cfg.stage == "condition":
+        if model_cfg.variant == "modeflag":
+            raise PolicyError("instruction conditioning trains the language interface; modeflag has none")
+        train = ConditioningView(train, cfg.condition_frames, cfg.anchor_fraction, cfg.seed)
+        valid = ConditioningView(valid, cfg.batch_size * cfg.val_batches, cfg.anchor_fraction, cfg.seed + 1)
+    if model_cfg.variant == "modeflag":
+        train, valid = ModeFlagView(train), ModeFlagView(valid)
+    return train, valid
+
+
+def _checkpoint_path(out: Path, step: int) -> Path:
+    return out / "checkpoints" / f"step_{step:06d}.pt"
+
+
+def latest_checkpoint(out: Path) -> Path | None:
+    found = sorted((out / "checkpoints").glob("step_*.pt"))
+    return found[-1] if found else None
+
+
+def _validate(model, valid, cfg: TrainConfig, step: int) -> float:
+    model.eval()
+    total, n = 0.0, 0
+    with torch.no_grad():
+        for k in range(cfg.val_batches):
+            idx = [(k * cfg.batch_size + j) % len(valid) for j in range(cfg.batch_size)]
+            batch = _collate([valid[i] for i in idx])
+            gen = torch.Generator().manual_seed(10_000 + k)     # the same noise every time: comparable losses
+            total += float(model.compute_loss(batch, step, gen)["flow"])
+            n += 1
+    model.train()
+    return total / n
+
+
+def plot_metrics(csv_path: Path, png: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader(csv_path.open()))
+    if not rows:
+        return
+    step = [int(r["step"]) for r in rows]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+    ax[0].plot(step, [float(r["flow"]) for r in rows], lw=0.6, alpha=0.6, label="train flow loss")
+    val = [(int(r["step"]), float(r["val_flow"])) for r in rows if r["val_flow"]]
+    if val:
+        ax[0].plot(*zip(*val), "o-", label="validation flow loss")
+    ax[0].set_yscale("log")
+    ax[0].set_xlabel("optimizer step")
+    ax[0].legend()
+    ax[1].plot(step, [float(r["kl"]) for r in rows], lw=0.6, label="free-bits KL")
+    ax[1].set_xlabel("optimizer step")
+    ax[1].legend()
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+
+
+METRICS = ["step", "loss", "flow", "kl", "beta", "lr", "samples_per_s", "val_flow"]
+
+
+def _start_metrics(csv_path: Path, start: int) -> None:
+    """A fresh CSV, or on resume the rows up to the checkpoint (later ones are redone)."""
+    rows = list(csv.reader(csv_path.open()))[1:] if start and csv_path.exists() else []
+    with csv_path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(METRICS)
+        w.writerows(r for r in rows if int(r[0]) <= start)
+
+
+def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, progress: bool = True,
+          command: str = "") -> Path:
+    """Train (or resume) into cfg.out; returns the exported policy folder."""
+    from endolift.policy.checkpoint import load_policy_model
+    from endolift.policy.model import EndoLIFT
+
+    out = Path(cfg.out)
+    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    history = []
+    if init is not None:
+        model, init_meta = load_policy_model(init)
+        history = init_meta.get("history", []) + [init_meta.get("command", "")]
+        if model.cfg.variant != model_cfg.variant:
+            raise PolicyError(f"--init {init} is a {model.cfg.variant} policy, not {model_cfg.variant}")
+        model_cfg = model.cfg
+        model.train()
+    else:
+        model = EndoLIFT(model_cfg).train()
+    if cfg.stage == "condition":
+        # only the language adapters learn: with the vision tower and the expert free, 1,200
+        # frames are few enough to be memorized, and the policy learns to ignore the text
+        for name, p in model.named_parameters():
+            p.requires_grad_("lora_" in name)
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    start = 0
+    ckpt = latest_checkpoint(out)
+    if ckpt is not None:                  # resume exactly where the last checkpoint left off
+        state = torch.load(ckpt, map_location="cpu", weights_only=False)
+        same = {k: v for k, v in state["train_config"].items() if k != "out"} == \
+            {k: v for k, v in asdict(cfg).items() if k != "out"}          # a run folder may be moved
+        if not same or state["policy_config"] != model_cfg.to_dict():
+            raise PolicyError(f"{out} holds a run with other settings; use another --out to start afresh")
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        start = state["step"]
+    train_set, valid_set = _datasets(model_cfg, cfg)
+    (out / "run.json").write_text(json.dumps({"train_config": asdict(cfg), "policy_config": model_cfg.to_dict(),
+                                              "command": command, "train_samples": len(train_set)}, indent=2))
+    batches = _Batches(len(train_set), cfg.batch_size, cfg.seed, start, cfg.steps)
+    loader = DataLoader(_StepKeyed(train_set), batch_sampler=batches, collate_fn=_collate,
+                        num_workers=cfg.loader_workers, prefetch_factor=4 if cfg.loader_workers else None)
+    csv_path = out / "metrics.csv"
+    _start_metrics(csv_path, start)
+    bar = tqdm(total=cfg.steps, initial=start, desc=f"train {model_cfg.variant} ({cfg.stage})", unit="step",
+               disable=not progress)
+    t_last, step = time.perf_counter(), start
+    try:
+        for batch in loader:
+            for g in opt.param_groups:
+                g["lr"] = lr_at(step, cfg)
+            gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
+            losses = model.compute_loss(batch, step, gen)
+            opt.zero_grad(set_to_none=True)
+            losses["loss"].backward()
+            loss_value = float(losses["loss"].detach())
+            torch.nn.utils.clip_grad_norm_(params, 1.0)
+            opt.step()
+            step += 1
+            now = time.perf_counter()
+            sps = cfg.batch_size / max(now - t_last, 1e-9)
+            t_last = now
+            val = _validate(model, valid_set, cfg, step) if step % cfg.val_every == 0 or step == cfg.steps else None
+            with csv_path.open("a", newline="") as f:
+                csv.writer(f).writerow([step, f"{loss_value:.6f}", f"{float(losses['flow']):.6f}",
+                                        f"{float(losses['kl']):.6f}", f"{losses['beta']:.2e}",
+                                        f"{lr_at(step - 1, cfg):.2e}", f"{sps:.1f}",
+                                        "" if val is None else f"{val:.6f}"])
+            bar.update(1)
+            bar.set_postfix(flow=f"{float(losses['flow']):.3f}", sps=f"{sps:.0f}",
+                            **({"val": f"{val:.3f}"} if val is not None else {}))
+            if step % cfg.ckpt_every == 0 or step == cfg.steps:
+                torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                            "train_config": asdict(cfg), "policy_config": model_cfg.to_dict()},
+                           _checkpoint_path(out, step))
+                for old in sorted((out / "checkpoints").glob("step_*.pt"))[:-2]:     # keep the last two
+                    old.unlink()
+                plot_metrics(csv_path, out / "metrics.png")
+    finally:
+        bar.close()
+    meta = {"command": command, "history": history, "stage": cfg.stage, "steps": step, "data": str(cfg.data),
+            "seed": cfg.seed, "train_config": asdict(cfg), "init": init}
+    return save_policy(model, out / "policy", meta)

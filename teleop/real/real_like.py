@@ -1,0 +1,65 @@
+"""Real-like sessions made in the twin, with known distortions, for tests and examples:
+a "robot" twin whose motors move `axial_scale` / `bend_scale` times as far per unit as
+the nominal twin's, and which carries out each command `latency_ms` late, driven by the
+expert; the log keeps what the host loop would: the commanded absolute motor targets
+with their send times and the frames with their capture times, both with timestamp
+jitter, some frames dropped."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from teleop.real.session import RealSession
+
+
+@dataclass(frozen=True)
+class Distortion:
+    latency_ms: float = 0.0      # command -> motion, a whole number of control steps
+    axial_scale: float = 1.0     # robot mm per M1 unit / twin's
+    bend_scale: float = 1.0      # robot deg per M3/M4 unit / twin's
+    jitter_ms: float = 0.0       # sd of the timestamp noise (clipped to +-20 ms)
+    drop_rate: float = 0.0       # share of frames lost
+    seed: int = 0
+
+
+def make_real_like(phantom: str, steps: int, d: Distortion, reset_seed: int = 0) -> RealSession:
+    from twin.config import TwinConfig
+    from twin.demonstrator import Expert, ExpertConfig
+    from twin.sim import Twin
+    from twin.tasks import Mode
+
+    base = TwinConfig()
+    robot_cfg = replace(base, scope=replace(base.scope, mm_per_unit=base.scope.mm_per_unit * d.axial_scale,
+                                            deg_per_unit=base.scope.deg_per_unit * d.bend_scale))
+    rng = np.random.default_rng(d.seed)
+    hz = base.physics.control_hz
+    delay = int(round(d.latency_ms * hz / 1e3))
+    with Twin(phantom, robot_cfg) as robot:
+        obs = robot.reset(seed=reset_seed)
+        start_depth, start_bend = obs.depth_mm, tuple(obs.bend_deg)
+        expert = Expert(robot.paths[robot.target], robot.cfg.scope, robot.start_s, ExpertConfig())
+        targets, frames, frame_t = [], [obs.rgb], [0.0]
+        commanded = robot.motors.copy()
+        for k in range(steps):
+            a = np.asarray(expert.act(obs, Mode.ADVANCE), float)   # the expert sees the robot, and commands
+            commanded = commanded + np.array([a[0], -a[0], a[2], a[1]])
+            targets.append(commanded.copy())
+            due = targets[k - delay] if k >= delay else None  # what the robot carries out now
+            m = robot.motors
+            act = np.zeros(3) if due is None else np.array([due[0] - m[0], due[3] - m[3], due[2] - m[2]])
+            obs = robot.step(act)
+            frames.append(obs.rgb)
+            frame_t.append((k + 1) / hz)
+    def jit(n: int) -> np.ndarray:
+        return np.clip(rng.normal(0, d.jitter_ms / 1e3, n), -0.02, 0.02) if d.jitter_ms else np.zeros(n)
+
+    keep = np.ones(len(frames), bool)
+    keep[1:] = rng.random(len(frames) - 1) >= d.drop_rate
+    cam_t = np.asarray(frame_t)[keep] + jit(int(keep.sum()))
+    cmd_t = np.arange(steps) / hz + jit(steps)
+    return RealSession(cam_t, np.stack(frames)[keep], cmd_t,
+                       np.asarray(targets), np.array(["forward navigation"] * steps), np.array(["expert"] * steps),
+                       np.zeros(steps, bool), None, [], hz, phantom, start_depth, start_bend,
+                       robot=f"twin with {d}")

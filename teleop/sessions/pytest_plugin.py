@@ -1,0 +1,114 @@
+"""pytest plugin: every session file in the configured folders becomes one replay test.
+
+    # pyproject.toml
+    [tool.pytest.ini_options]
+    replay_sessions = ["recordings", "my_suite/sessions"]
+    replay_tolerance_mm = "0"          # optional; bend tolerance: replay_bend_tolerance_deg
+
+or `pytest --replay-sessions path/to/folder`. Sessions with frames are replayed with
+the frames compared too. A failure names the episode, the first
+step and the quantity that drifted, e.g.
+
+    episode 1, step 137: tip position drifted 0.412 mm from the recording (tolerance 0 mm)
+
+A real-robot session (`teleop.real_session`) is driven through the twin as `compare`
+does, with its recorded latency and scales (attribute `regression_drive`), and fails
+when the twin's mean frame similarity falls below the floor it was stored with
+(attribute `regression_ssim_min`):
+
+    colon_real.h5: the twin's mean SSIM against the real frames is 0.41, below its floor 0.95
+
+Installed with endolift-twin (entry point `pytest11`), inactive until configured."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+
+def pytest_addoption(parser):
+    parser.addini("replay_sessions", "folders whose *.h5 session files are replayed as tests", type="paths",
+                  default=[])
+    parser.addini("replay_tolerance_mm", "tip deviation (mm) a replay may reach", default="0")
+    parser.addini("replay_bend_tolerance_deg", "bend deviation (deg) a replay may reach", default="0")
+    parser.addoption("--replay-sessions", action="append", default=[], metavar="DIR",
+                     help="replay every session file (*.h5) under DIR as a test")
+
+
+def _folders(config) -> list[Path]:
+    return [Path(p).resolve() for p in config.getini("replay_sessions")] + \
+           [Path(p).resolve() for p in config.getoption("replay_sessions")]
+
+
+def pytest_collect_file(file_path: Path, parent):
+    if file_path.suffix != ".h5":
+        return None
+    p = file_path.resolve()
+    if any(folder == p.parent or folder in p.parents for folder in _folders(parent.config)):
+        return SessionFile.from_parent(parent, path=file_path)
+    return None
+
+
+class ReplayDrift(Exception):
+    pass
+
+
+class SessionFile(pytest.File):
+    def collect(self):
+        yield ReplayItem.from_parent(self, name="replay")
+
+
+class ReplayItem(pytest.Item):
+    def runtest(self):
+        import h5py
+
+        from teleop.real.session import REAL_FORMAT
+
+        try:
+            with h5py.File(self.path, "r") as f:
+                real = f.attrs.get("format") == REAL_FORMAT
+        except OSError:            # an interrupted twin recording, or not HDF5: the session reader says which
+            real = False
+        if real:
+            return self._run_real()
+        from teleop.sessions.replay import replay_session
+
+        cfg = self.config
+        report = replay_session(self.path, tolerance_mm=float(cfg.getini("replay_tolerance_mm")),
+                                bend_tolerance_deg=float(cfg.getini("replay_bend_tolerance_deg")), frames=None)
+        if not report.ok:
+            raise ReplayDrift(report.first_drift.describe())
+        self.user_properties.append(("max_tip_dev_mm", report.max_tip_dev_mm))
+
+    def _run_real(self):
+        import json
+
+        import h5py
+
+        from teleop.real.compare import Drive, replay, ssim_scores
+        from teleop.real.session import read_real
+        from twin.config import TwinConfig
+        from twin.sim import Twin
+
+        with h5py.File(self.path, "r") as f:
+            floor = float(f.attrs.get("regression_ssim_min", 0.0))
+            drive = Drive(**json.loads(f.attrs.get("regression_drive", "{}")))
+        s = read_real(self.path)
+        with Twin(s.phantom, TwinConfig()) as twin:      # the drive carries the scales, not a calibration
+            ssim = float(ssim_scores(s, replay(twin, s, drive)["frames"]).mean())
+        self.user_properties.append(("ssim_mean", ssim))
+        if ssim < floor:
+            raise ReplayDrift(f"the twin's mean SSIM against the real frames is {ssim:.3f}, below its floor {floor:.3f}")
+
+    def repr_failure(self, excinfo):
+        from twin.errors import TwinError
+
+        if isinstance(excinfo.value, ReplayDrift):
+            return f"{self.path.name}: {excinfo.value}"
+        if isinstance(excinfo.value, TwinError):
+            return f"{self.path.name}: cannot be replayed: {excinfo.value}"
+        return super().repr_failure(excinfo)
+
+    def reportinfo(self):
+        return self.path, None, f"replay {self.path.name}"

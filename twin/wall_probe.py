@@ -1,0 +1,41 @@
+"""How hard the phantom wall is: a probe sphere of the tube's radius pressed onto it
+with a known force, and the indentation it settles at (the wall model's check)."""
+
+from __future__ import annotations
+
+import numpy as np
+from twin.quiet import pybullet as pb
+
+
+def probe_wall(twin, force_n: float, seconds: float = 1.0) -> float:
+    """Wall indentation in mm under a steady push of `force_n` newtons: a probe sphere
+    of the tube's radius is pressed outwards on the wall beside the start region and
+    left to settle. The twin's own state is untouched."""
+    c, r = twin.client, twin.cfg.scope.radius_m
+    saved = twin.snapshot()
+    root = twin.phantom.branches[0].centerline
+    s = twin.start_s + 0.01
+    centre, t = root.point_at(s), root.tangent_at(s)
+    side = np.cross(t, [0.0, 0.0, 1.0] if abs(t[2]) < 0.9 else [1.0, 0.0, 0.0])
+    side /= np.linalg.norm(side)
+    hit = pb.rayTest(centre.tolist(), (centre + side * 0.2).tolist(), physicsClientId=c)[0]
+    # start just touching the wall (a probe thrown at it would tunnel through)
+    start = np.array(hit[3]) - side * (r + 2e-4) if hit[0] == twin.wall else centre
+    shape = pb.createCollisionShape(pb.GEOM_SPHERE, radius=r, physicsClientId=c)
+    # heavy enough that one substep of the push moves it far less than its radius
+    probe = pb.createMultiBody(0.2, shape, -1, start.tolist(), physicsClientId=c)
+    pb.changeDynamics(probe, -1, linearDamping=0.9, angularDamping=0.9, physicsClientId=c)
+    pb.setCollisionFilterPair(probe, twin.body, -1, -1, 0, physicsClientId=c)
+    for link in range(pb.getNumJoints(twin.body, physicsClientId=c)):
+        pb.setCollisionFilterPair(probe, twin.body, -1, link, 0, physicsClientId=c)
+    indent = []
+    for k in range(int(seconds / twin.cfg.physics.dt)):
+        at = pb.getBasePositionAndOrientation(probe, physicsClientId=c)[0]   # through the centre: no torque
+        pb.applyExternalForce(probe, -1, (side * force_n).tolist(), at, pb.WORLD_FRAME, physicsClientId=c)
+        pb.stepSimulation(physicsClientId=c)
+        cps = pb.getContactPoints(probe, twin.wall, physicsClientId=c)
+        indent.append(max((-cp[8] for cp in cps), default=0.0))
+    pb.removeBody(probe, physicsClientId=c)
+    twin.restore(saved)
+    tail = indent[len(indent) // 2:]       # settled half
+    return float(np.mean(tail) * 1e3)
