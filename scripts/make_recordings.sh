@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Regenerate the committed regression sessions in recordings/ (a few MB in all):
-# per phantom, one forward and one triggered-retraction expert episode without frames,
+# per phantom, one forward and one triggered-retraction demonstrator episode without frames,
 # a short scripted teleop session with frames, and a real-style session imported from
 # MP4 + CSV (scripts/make_real_recording.py).
 set -euo pipefail

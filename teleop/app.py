@@ -9,7 +9,7 @@ from typing import Callable
 
 from teleop.control_loop import ControlLoop
 from teleop.devices import make_device
-from teleop.devices.config import DeviceConfig, ExpertDeviceConfig, KeyboardConfig
+from teleop.devices.config import DeviceConfig, DemonstratorDeviceConfig, KeyboardConfig
 from teleop.sessions.events import ControlEvent
 from teleop.pacing import RateKeeper, RateMeter
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
@@ -19,7 +19,7 @@ from teleop.window import PanelState, TeleopWindow
 # source, its trigger supervisor or None for direct triggers). The policy layer adds
 # "policy" (the EndoLIFT runtime and trigger supervisor) when it is imported.
 AUTOPILOTS: dict[str, Callable[[dict], tuple]] = {
-    "expert": lambda options: (make_device(ExpertDeviceConfig()), None),
+    "demonstrator": lambda options: (make_device(DemonstratorDeviceConfig()), None),
 }
 
 KEYS_HELP = ("W/S advance/retract, arrows bend\n"
@@ -34,7 +34,8 @@ class TeleopConfig:
     phantom_seed: int = 0
     seed: int = 0                       # first episode's reset seed (+1 per new episode)
     device: DeviceConfig = field(default_factory=KeyboardConfig)   # keyboard, gamepad or script
-    autopilot: str | None = None        # a name in AUTOPILOTS ("expert", "policy"): what the hand-off key gives control to
+    autopilot: str | None = None        # what the hand-off key gives control to: a name in AUTOPILOTS
+                                        # ("demonstrator", "policy")
     autopilot_options: dict = field(default_factory=dict)   # passed to its factory (e.g. the checkpoint)
     record: str | None = None           # session file to record into
     steps: int | None = None            # stop after this many control steps

@@ -9,19 +9,20 @@ from pathlib import Path
 
 import numpy as np
 
+from teleop.sessions.events import Source
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter, StepRow
 
 
 def bench_record(phantom: str = "colon", steps: int = 600, compression: str = "blosc-lz4-bitshuffle",
                  out_dir: str | None = None) -> dict:
-    from twin.demonstrator import Expert
+    from twin.demonstrator import Demonstrator
     from twin.sim import Twin
     from twin.tasks import Mode
 
     # frames from a real advance (compression depends on content), then the twin is done
     with Twin(phantom) as twin:
         obs = twin.reset(seed=0)
-        ex = Expert(twin.paths[twin.target], twin.cfg.scope, twin.start_s)
+        ex = Demonstrator(twin.paths[twin.target], twin.cfg.scope, twin.start_s)
         samples = []
         for _ in range(32):
             after = twin.step(ex.act(obs, Mode.ADVANCE))
@@ -39,7 +40,7 @@ def bench_record(phantom: str = "colon", steps: int = 600, compression: str = "b
             before, after, state = samples[i % len(samples)]
             writer.append(StepRow.from_step(before, after, action=after.action, state=state, episode_index=0,
                                             instruction="normal navigation", mode=Mode.ADVANCE,
-                                            source="expert"))
+                                            source=Source.DEMONSTRATOR.value))
         writer.finalize()
         dt = time.perf_counter() - t0
         size = path.stat().st_size

@@ -162,7 +162,7 @@ def register(sub, bench_sub) -> None:
     add_phantom_args(p)
     p.add_argument("--device", default="keyboard", choices=DEVICE_TYPES)
     p.add_argument("--script", help="input script for --device script (JSON of timed key/axis/button events)")
-    p.add_argument("--autopilot", help="what the hand-off key (P) gives control to: expert, or policy "
+    p.add_argument("--autopilot", help="what the hand-off key (P) gives control to: demonstrator, or policy "
                                        "(EndoLIFT, with the trigger supervisor)")
     p.add_argument("--record", help="session file (.h5) to record into")
     p.add_argument("--seed", type=int, default=0, help="reset seed of the first episode")
@@ -171,7 +171,8 @@ def register(sub, bench_sub) -> None:
     recorder_args(p)
     p.set_defaults(func=teleop_main)
 
-    p = sub.add_parser("record", help="headless demonstrations with the scripted expert, on all cores (HDF5)")
+    p = sub.add_parser("record", help="headless demonstrations by the demonstrator (the scripted driver), "
+                                      "on all cores (HDF5)")
     add_phantom_args(p)
     p.add_argument("--episodes", type=int, default=4)
     p.add_argument("--out", required=True, help="folder for the session files")

@@ -4,8 +4,8 @@
 
 It owns the active instruction and who is in control. Triggers (a monitor alarm or an
 utterance, from a key or a plan) go to the supervisor, which decides the instruction
-(`teleop.supervision`); a hand-off gives control to the autopilot (the expert, or the
-policy's runtime, implementing `Device`); any operator input while the autopilot drives
+(`teleop.supervision`); a hand-off gives control to the autopilot (the demonstrator, or
+the policy's runtime, implementing `Device`); any operator input while the autopilot drives
 is a takeover, and an autopilot that faults hands control back. Every change is logged."""
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
-"""Headless demonstration recording with the scripted expert, on both cores.
+"""Headless demonstration recording by the demonstrator (the scripted driver), on both cores.
 
 Episodes follow the paper's data: forward navigation to the target, and triggered
 retraction, where an urgent event at a random point of the advance switches the
-instruction to `urgent retraction` and the expert pulls back to the start: the frames
+instruction to `urgent retraction` and the demonstrator pulls back to the start: the frames
 just before and after the trigger are nearly the same view with opposite axial
 actions (intent aliasing). Forward instructions are drawn from the paper's base table
 with its frame counts as weights. Each worker process writes its own session file."""
@@ -20,8 +20,8 @@ import numpy as np
 from tqdm import tqdm
 
 from teleop.control_loop import ControlLoop
-from teleop.devices.config import ExpertDeviceConfig
-from teleop.devices.demonstrator import ExpertDevice
+from teleop.devices.config import DemonstratorDeviceConfig
+from teleop.devices.demonstrator import DemonstratorDevice
 from teleop.errors import SessionError
 from teleop.instructions import BASE_FORWARD_FRAMES
 from teleop.sessions.schema import episode_name
@@ -121,7 +121,7 @@ def _worker(cfg: RecordConfig, plans: list[EpisodePlan], path: str, progress) ->
     with Twin(cfg.phantom, render=cfg.recorder.frames, phantom_seed=cfg.phantom_seed) as twin:
         writer = SessionWriter.create(path, SessionMeta.from_twin(twin, cfg.phantom_seed), cfg.recorder)
         try:
-            with ExpertDevice(ExpertDeviceConfig()) as device:
+            with DemonstratorDevice(DemonstratorDeviceConfig()) as device:
                 loop = ControlLoop(twin, device, writer=writer, render=cfg.recorder.frames)
                 for plan in plans:
                     res = run_episode(loop, plan, cfg.max_steps, on_step=lambda: progress.put(("step", 1)))

@@ -1,10 +1,10 @@
-"""Helpers to record short sessions inside tests (the expert through the real loop)."""
+"""Helpers to record short sessions inside tests (the demonstrator through the real loop)."""
 
 from __future__ import annotations
 
 from teleop.control_loop import ControlLoop
-from teleop.devices.config import ExpertDeviceConfig
-from teleop.devices.demonstrator import ExpertDevice
+from teleop.devices.config import DemonstratorDeviceConfig
+from teleop.devices.demonstrator import DemonstratorDevice
 from teleop.recording import FORWARD, TRIGGERED, EpisodePlan, run_episode
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 
@@ -14,7 +14,7 @@ def record_short(twin, path, plans, max_steps=30, frames=True, **recorder):
     cfg = RecorderConfig(frames=frames, **recorder)
     out = []
     with SessionWriter.create(path, SessionMeta.from_twin(twin), cfg) as writer:
-        with ExpertDevice(ExpertDeviceConfig()) as dev:
+        with DemonstratorDevice(DemonstratorDeviceConfig()) as dev:
             loop = ControlLoop(twin, dev, writer=writer, render=frames)
             for plan in plans:
                 out.append(run_episode(loop, plan, max_steps))

@@ -31,7 +31,7 @@ def test_bench_twin_prints_one_json_object():
     assert d["control_hz_physics"] > d["control_hz_render480"]
 
 
-def test_expert_command_writes_summary(tmp_path):
+def test_expert_command_runs_the_demonstrator_and_writes_summary(tmp_path):
     r = _cli("expert", "--phantom", "lung", "--out", str(tmp_path), "--no-video", "--json", "--quiet")
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)

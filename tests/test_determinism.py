@@ -9,17 +9,17 @@ import sys
 
 import numpy as np
 
-from twin.demonstrator import Expert
+from twin.demonstrator import Demonstrator
 from twin.tasks import Mode
 
 SCRIPT = r"""
 import json, sys
 from twin.sim import Twin
-from twin.demonstrator import Expert
+from twin.demonstrator import Demonstrator
 from twin.tasks import Mode
 tw = Twin(sys.argv[1], render=False)
 obs = tw.reset(seed=7)
-ex = Expert(tw.paths[tw.target], tw.cfg.scope, tw.start_s)
+ex = Demonstrator(tw.paths[tw.target], tw.cfg.scope, tw.start_s)
 poses = []
 for k in range(80):
     obs = tw.step(ex.act(obs, Mode.ADVANCE))
@@ -47,7 +47,7 @@ def test_two_fresh_processes_give_bit_identical_tip_poses():
 def test_snapshot_restore_continues_bit_identically(colon_twin):
     tw = colon_twin
     obs = tw.reset(seed=3)
-    ex = Expert(tw.paths[tw.target], tw.cfg.scope, tw.start_s)
+    ex = Demonstrator(tw.paths[tw.target], tw.cfg.scope, tw.start_s)
 
     def drive(n):
         nonlocal obs
@@ -58,10 +58,10 @@ def test_snapshot_restore_continues_bit_identically(colon_twin):
         return np.array(poses)
 
     drive(60)                         # into the first flexure, with wall contact
-    state, saved_expert, saved_obs = tw.snapshot(), copy.deepcopy(ex), obs
+    state, saved_demonstrator, saved_obs = tw.snapshot(), copy.deepcopy(ex), obs
     first = drive(40)
     tw.restore(state)
-    ex, obs = saved_expert, saved_obs
+    ex, obs = saved_demonstrator, saved_obs
     second = drive(40)
     assert np.array_equal(first, second)
     assert tw.step_count == state.step + 40

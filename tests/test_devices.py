@@ -1,5 +1,5 @@
 """Device mappings, driven without a display: pygame events posted under SDL's dummy
-driver (keyboard, gamepad), a timed script, and the expert; plus the hand-off and
+driver (keyboard, gamepad), a timed script, and the demonstrator; plus the hand-off and
 takeover logic of the control loop."""
 
 import json
@@ -11,7 +11,7 @@ import pytest
 from teleop.control_loop import ControlLoop
 from teleop.devices import DEVICES, make_device
 from teleop.devices.base import ControlContext
-from teleop.devices.config import ExpertDeviceConfig, GamepadConfig, KeyboardConfig, ScriptConfig
+from teleop.devices.config import DemonstratorDeviceConfig, GamepadConfig, KeyboardConfig, ScriptConfig
 from teleop.devices.gamepad import dead_zone
 from teleop.errors import DeviceError
 from teleop.sessions.events import ControlEvent, Source
@@ -39,7 +39,7 @@ def _key(kind, key):
 
 
 def test_registry_covers_every_device_and_names_an_unknown_one():
-    assert set(DEVICES) == {"keyboard", "gamepad", "script", "expert"}
+    assert set(DEVICES) == {"keyboard", "gamepad", "script", "demonstrator"}
     assert type(make_device(KeyboardConfig())).__name__ == "KeyboardDevice"
 
     class Bogus:
@@ -155,18 +155,18 @@ def test_bad_script_names_the_event(tmp_path, events, msg):
 
 
 def test_handoff_to_the_autopilot_and_takeover_by_input(colon_twin, tmp_path):
-    """P hands control to the autopilot (the expert standing in for the policy); the
+    """P hands control to the autopilot (the demonstrator standing in for the policy); the
     operator pressing W takes it back, which marks that step as a takeover."""
     path = _script(tmp_path, [{"t": 0.25, "key": "p"}, {"t": 1.0, "key": "w"}, {"t": 1.2, "key": "m"}])
     op = make_device(ScriptConfig(path=path))
-    loop = ControlLoop(colon_twin, op, autopilot=make_device(ExpertDeviceConfig()), render=False)
+    loop = ControlLoop(colon_twin, op, autopilot=make_device(DemonstratorDeviceConfig()), render=False)
     loop.start_episode(seed=2)
     infos = [loop.step() for _ in range(30)]
     sources = [i.source for i in infos]
-    assert sources[:5] == [Source.TELEOP] * 5 and set(sources[5:20]) == {Source.EXPERT}
+    assert sources[:5] == [Source.TELEOP] * 5 and set(sources[5:20]) == {Source.DEMONSTRATOR}
     assert sources[20] == Source.TELEOP and infos[20].human_takeover
     assert sum(i.human_takeover for i in infos) == 1
-    assert all(i.obs.action[0] < 0 for i in infos[6:20])    # the expert advanced while in control
+    assert all(i.obs.action[0] < 0 for i in infos[6:20])    # the demonstrator advanced while in control
     assert loop.instruction == "urgent retraction" and loop.mode == Mode.RETRACT
     assert any("hand-off to expert" in t for t in loop.log_tail) and any("takeover" in t for t in loop.log_tail)
 

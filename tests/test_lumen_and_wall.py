@@ -3,7 +3,7 @@ yield more under a harder push; contact force is reported."""
 
 import numpy as np
 
-from twin.demonstrator import Expert
+from twin.demonstrator import Demonstrator
 from twin.tasks import Mode
 
 
@@ -11,7 +11,7 @@ def test_tube_follows_the_curved_colon_without_leaving_the_lumen(colon_twin):
     tw = colon_twin
     obs = tw.reset(seed=0)
     path = tw.paths[tw.target]
-    ex = Expert(path, tw.cfg.scope, tw.start_s)
+    ex = Demonstrator(path, tw.cfg.scope, tw.start_s)
     worst_out, max_s = 0.0, 0.0
     for k in range(220):
         obs = tw.step(ex.act(obs, Mode.ADVANCE), render=False)

@@ -91,7 +91,7 @@ def test_config_round_trips_and_locks_its_keys():
     p = preset("paper")
     assert (p.expert.width, p.expert.depth, p.expert.heads, p.expert.latent_dim) == (1024, 8, 16, 32)
     assert p.backbone.weights == "google/paligemma2-3b-pt-224" and p.backbone.image_tokens == 256
-    with pytest.raises(ValueError, match="unknown ExpertConfig keys"):
+    with pytest.raises(ValueError, match="unknown ActionExpertConfig keys"):
         PolicyConfig.from_dict({**cfg.to_dict(), "expert": {"widht": 3}})
     with pytest.raises(ValueError, match="unknown variant"):
         preset("cpu", "pi0")

@@ -27,15 +27,15 @@ def test_negative_a_fwd_advances_along_the_entry(colon_twin):
 
 @pytest.fixture(scope="module")
 def stomach_body_state():
-    """The scope driven by the expert into the wide stomach body, bend straightened:
+    """The scope driven by the demonstrator into the wide stomach body, bend straightened:
     room for a full bend without touching the wall."""
-    from twin.demonstrator import Expert
+    from twin.demonstrator import Demonstrator
     from twin.sim import Twin
     from twin.tasks import Mode
 
     tw = Twin("stomach", render=False)
     obs = tw.reset(seed=0)
-    ex = Expert(tw.paths[tw.target], tw.cfg.scope, tw.start_s)
+    ex = Demonstrator(tw.paths[tw.target], tw.cfg.scope, tw.start_s)
     while tw.paths[tw.target].project(obs.tip_pos_m)[0] < 0.16:
         obs = tw.step(ex.act(obs, Mode.ADVANCE))
     sc = tw.cfg.scope

@@ -1,4 +1,4 @@
-"""The twin's subcommands: `snapshot`, `expert` and `bench twin`. Each is a
+"""The twin's subcommands: `snapshot`, `expert` (a demonstrator run) and `bench twin`. Each is a
 `main(args)` a test can call; the loops live in library modules."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from twin.episode import run_expert_episode
+from twin.episode import run_demonstrator_episode
 from twin.errors import TwinError
 from twin.outside_view import OutsideView, side_by_side
 from twin.sim import Twin, make_twin
@@ -44,7 +44,7 @@ def _caption(twin: Twin, obs, mode: Mode, status) -> list[str]:
 
 # -- snapshot ------------------------------------------------------------------------------
 def snapshot_main(args) -> int:
-    """Drive the expert part of the way in, then save tip view | outside view."""
+    """Drive the demonstrator part of the way in, then save tip view | outside view."""
     with _twin(args) as twin:
         outside = OutsideView(twin.phantom)
         last = {}
@@ -55,7 +55,7 @@ def snapshot_main(args) -> int:
                 raise StopIteration
 
         try:
-            run_expert_episode(twin, args.seed, max_steps=args.max_steps, retract=False, on_step=keep)
+            run_demonstrator_episode(twin, args.seed, max_steps=args.max_steps, retract=False, on_step=keep)
         except StopIteration:
             pass
         obs = twin.step([0.0, 0.0, 0.0], render=True)    # a still frame where it stopped
@@ -69,16 +69,16 @@ def snapshot_main(args) -> int:
     return 0
 
 
-# -- expert run (the headless job of this stage) -------------------------------------------
+# -- demonstrator run (`expert`) -------------------------------------------
 def expert_main(args) -> int:
-    """The expert advances to the target and retracts to the start; writes a video of
+    """The demonstrator advances to the target and retracts to the start; writes a video of
     tip view | outside view and a JSON summary."""
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with _twin(args) as twin:
         outside = OutsideView(twin.phantom)
         video: list[cv2.VideoWriter] = []      # opened with the first frame, at its size
-        bar = tqdm(total=args.max_steps, desc=f"expert in {twin.phantom.name}", unit="step", disable=args.quiet)
+        bar = tqdm(total=args.max_steps, desc=f"demonstrator in {twin.phantom.name}", unit="step", disable=args.quiet)
 
         sheet: list[np.ndarray] = []
 
@@ -94,10 +94,10 @@ def expert_main(args) -> int:
                     sheet.append(cv2.resize(frame, (480, 262), interpolation=cv2.INTER_AREA))
 
         try:
-            result = run_expert_episode(twin, args.seed, max_steps=args.max_steps, on_step=record,
-                                        render=not args.no_video)
+            result = run_demonstrator_episode(twin, args.seed, max_steps=args.max_steps, on_step=record,
+                                              render=not args.no_video)
         finally:
-            bar.total = bar.n          # the episode ends when the expert is back, not at max_steps
+            bar.total = bar.n          # the episode ends when the demonstrator is back, not at max_steps
             bar.close()
             for v in video:
                 v.release()
@@ -116,7 +116,7 @@ def expert_main(args) -> int:
 # -- bench twin ----------------------------------------------------------------------------
 def bench_twin_main(args) -> int:
     """Control rate with a 480x480 frame per step, without rendering, and the cost of
-    one frame, on an expert-driven episode."""
+    one frame, on a demonstrator-driven episode."""
     def timed(render: bool) -> tuple[float, Twin]:
         twin = _twin(args, render=render)
         steps = {"n": 0}
@@ -124,7 +124,7 @@ def bench_twin_main(args) -> int:
         def count(*_):
             steps["n"] += 1
         t0 = time.perf_counter()
-        run_expert_episode(twin, args.seed, max_steps=args.steps, retract=True, on_step=count, render=render)
+        run_demonstrator_episode(twin, args.seed, max_steps=args.steps, retract=True, on_step=count, render=render)
         return steps["n"] / (time.perf_counter() - t0), twin
 
     hz_phys, twin = timed(False)
@@ -154,7 +154,8 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     p.add_argument("--max-steps", type=int, default=1500)
     p.set_defaults(func=snapshot_main)
 
-    p = sub.add_parser("expert", help="headless expert run: advance to the target and retract (video + JSON)")
+    p = sub.add_parser("expert", help="the demonstrator (scripted driver), headless: advance to the target "
+                                      "and retract (video + JSON)")
     add_phantom_args(p)
     p.add_argument("--out", required=True, help="folder for expert.mp4 and summary.json")
     p.add_argument("--seed", type=int, default=0)
@@ -168,7 +169,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
 
     p = bench_sub.add_parser("twin", help="control rate with and without 480x480 rendering, frame cost")
     add_phantom_args(p)
-    p.add_argument("--steps", type=int, default=300, help="expert steps per measurement")
+    p.add_argument("--steps", type=int, default=300, help="demonstrator steps per measurement")
     p.add_argument("--frames", type=int, default=30, help="frames for render_ms_480")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")

@@ -1,12 +1,12 @@
-"""Scripted expert: a driver with privileged access to the centerline.
+"""The demonstrator: a scripted driver with privileged access to the centerline.
 
 Advancing, it steers the tip towards a look-ahead point on the path to the target and
 pushes while the tip points down the lumen; retracting, it pulls back while steering
 towards the same look-ahead point, which keeps the lumen centred in the view. What an
 endoscopist does at a flexure it does too: when the tip makes no progress it backs off
 and re-aims, and when the shaft has formed a loop (far more tube inserted than the tip
-has travelled) it pulls back until the loop is reduced. It is the demonstrator for
-headless recording."""
+has travelled) it pulls back until the loop is reduced. It drives headless
+recording."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ from twin.tasks import Mode
 
 
 @dataclass(frozen=True)
-class ExpertConfig:
+class DemonstratorConfig:
     advance_units: float = 50.0       # |a_fwd| per step when aligned (2.5 mm/step)
     retract_units: float = 50.0
     steer_gain: float = 0.45          # fraction of the aiming error corrected per step
@@ -34,20 +34,20 @@ class ExpertConfig:
     backoff_units: float = 40.0
     stuck_steps: int = 25
     stuck_progress_mm: float = 2.0
-    max_bend_deg: float = 100.0       # the expert never asks for more (no retroflexion)
+    max_bend_deg: float = 100.0       # the demonstrator never asks for more (no retroflexion)
     loop_slack_mm: float = 45.0       # inserted tube minus tip travel that counts as a loop
     loop_reduced_mm: float = 15.0     # pull back until the slack is this small
     retract_max_bend_deg: float = 40.0  # a strongly bent tip hooks on folds when pulled
     contact_backoff_n: float = 0.6    # tip pressing harder than this: ease off
 
 
-class Expert:
-    def __init__(self, path: Centerline, scope: ScopeConfig, start_s_m: float, cfg: ExpertConfig | None = None):
+class Demonstrator:
+    def __init__(self, path: Centerline, scope: ScopeConfig, start_s_m: float, cfg: DemonstratorConfig | None = None):
         """start_s_m: arc length of the tip at zero insertion depth."""
         self.path = path
         self.scope = scope
         self.start_s_mm = start_s_m * 1e3
-        self.cfg = cfg or ExpertConfig()
+        self.cfg = cfg or DemonstratorConfig()
         self._history: deque[float] = deque(maxlen=self.cfg.stuck_steps + 1)
         self._backoff = 0
         self._reducing = False

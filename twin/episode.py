@@ -1,4 +1,4 @@
-"""One expert episode: advance to the target, then retract to the start. Shared by the
+"""One demonstrator episode: advance to the target, then retract to the start. Shared by the
 CLI, the benchmark and the tests; the caller may watch every step."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 
-from twin.demonstrator import Expert, ExpertConfig
+from twin.demonstrator import Demonstrator, DemonstratorConfig
 from twin.sim import Observation, Twin
 from twin.tasks import Mode, TaskMonitor, TaskStatus
 
@@ -36,17 +36,18 @@ class EpisodeResult:
         return d
 
 
-def run_expert_episode(twin: Twin, seed: int, max_steps: int = 1500, retract: bool = True,
-                       on_step: StepHook | None = None, render: bool = False,
-                       expert_cfg: ExpertConfig | None = None, options: dict | None = None) -> EpisodeResult:
+def run_demonstrator_episode(twin: Twin, seed: int, max_steps: int = 1500, retract: bool = True,
+                             on_step: StepHook | None = None, render: bool = False,
+                             demonstrator_cfg: DemonstratorConfig | None = None,
+                             options: dict | None = None) -> EpisodeResult:
     """`options` go to `Twin.reset` (e.g. {"target": 3})."""
     obs = twin.reset(seed=seed, options=options)
-    expert = Expert(twin.paths[twin.target], twin.cfg.scope, twin.start_s, expert_cfg)
+    demonstrator = Demonstrator(twin.paths[twin.target], twin.cfg.scope, twin.start_s, demonstrator_cfg)
     monitor = TaskMonitor(twin.phantom, twin.target, twin.cfg.task)
     mode, fwd, back, max_force = Mode.ADVANCE, 0, 0, 0.0
     reached = returned = False
     for _ in range(max_steps):
-        obs = twin.step(expert.act(obs, mode), render=render)
+        obs = twin.step(demonstrator.act(obs, mode), render=render)
         status = monitor.update(obs.tip_pos_m, obs.action[0], mode)
         max_force = max(max_force, obs.contact_force_n)
         if on_step is not None:
@@ -58,7 +59,7 @@ def run_expert_episode(twin: Twin, seed: int, max_steps: int = 1500, retract: bo
                 if not retract:
                     break
                 mode = Mode.RETRACT
-                expert.reset()
+                demonstrator.reset()
         else:
             back += 1
             if status.at_start:

@@ -74,7 +74,7 @@ def _text(policy, instructions):
 def _counts(pred: np.ndarray, target: np.ndarray, mask: np.ndarray, forward_frame: np.ndarray) -> dict:
     """Sufficient statistics of one episode's pairs (summed across episodes for the metrics).
     True-retract target steps are the retracting targets of retraction-mode frames: the
-    expert's own back-offs during navigation (forward mode) count towards navigation
+    demonstrator's own back-offs during navigation (forward mode) count towards navigation
     direction accuracy, not towards the critical advance rate."""
     p, t = classes(pred[..., 0])[mask], classes(target[..., 0])[mask]
     fwd = np.broadcast_to(forward_frame[:, None], mask.shape)[mask]

@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from endolift.policy.config import ExpertConfig
+from endolift.policy.config import ActionExpertConfig
 
 
 class AdaRMSNorm(nn.Module):
@@ -44,7 +44,7 @@ def time_embedding(tau: torch.Tensor, dim: int) -> torch.Tensor:
 
 
 class Block(nn.Module):
-    def __init__(self, cfg: ExpertConfig):
+    def __init__(self, cfg: ActionExpertConfig):
         super().__init__()
         w, h = cfg.width, cfg.heads
         self.heads = h
@@ -81,7 +81,7 @@ class Block(nn.Module):
 class ActionExpert(nn.Module):
     """v_theta(P_t, s_t, x_tau, tau, z) -> [B, H, 3]."""
 
-    def __init__(self, cfg: ExpertConfig, prefix_width: int, modeflag: bool = False):
+    def __init__(self, cfg: ActionExpertConfig, prefix_width: int, modeflag: bool = False):
         super().__init__()
         w = cfg.width
         self.cfg = cfg
@@ -140,7 +140,7 @@ class Posterior(nn.Module):
     """q_phi(z | P_t, s_t, A) = N(mu, diag sigma^2): pools the prefix, the previous action
     and the target chunk."""
 
-    def __init__(self, cfg: ExpertConfig):
+    def __init__(self, cfg: ActionExpertConfig):
         super().__init__()
         w = cfg.width
         self.chunk = nn.Sequential(nn.Linear(cfg.horizon * cfg.action_dim, w), nn.SiLU(), nn.Linear(w, w))

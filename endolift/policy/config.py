@@ -43,7 +43,7 @@ class BackboneConfig:
 
 
 @dataclass(frozen=True)
-class ExpertConfig:
+class ActionExpertConfig:
     """The latent-conditioned rectified-flow action expert."""
 
     width: int = 128
@@ -69,7 +69,7 @@ class PolicyConfig:
     preset: str = "cpu"
     variant: str = "endolift"
     backbone: BackboneConfig = BackboneConfig()
-    expert: ExpertConfig = ExpertConfig()
+    expert: ActionExpertConfig = ActionExpertConfig()
     flow: FlowConfig = FlowConfig()
     action_scale: tuple[float, float, float] = (60.0, 150.0, 150.0)
 
@@ -95,17 +95,17 @@ def preset(name: str, variant: str = "endolift", weights: str | None = None) -> 
     3B at 224 px with the width-1024, 8-block, 16-head expert; `dummy`: tests."""
     latent = 0 if variant == "no-vtl" else 32
     if name == "cpu":
-        return PolicyConfig("cpu", variant, BackboneConfig(), ExpertConfig(latent_dim=latent))
+        return PolicyConfig("cpu", variant, BackboneConfig(), ActionExpertConfig(latent_dim=latent))
     if name == "paper":
         bb = BackboneConfig(weights=weights or PAPER_BACKBONE, image_size=224, patch_size=14, vision_width=1152,
                             text_width=2304, vocab_size=257152, max_text_tokens=64, lora_rank=16, lora_alpha=32,
                             train_vision=False)
-        return PolicyConfig("paper", variant, bb, ExpertConfig(width=1024, depth=8, heads=16, latent_dim=latent,
-                                                               time_embed_dim=256))
+        return PolicyConfig("paper", variant, bb, ActionExpertConfig(width=1024, depth=8, heads=16,
+                                                                     latent_dim=latent, time_embed_dim=256))
     if name == "dummy":
         bb = BackboneConfig(image_size=32, patch_size=16, vision_width=32, vision_layers=1, vision_heads=2,
                             text_width=32, text_layers=1, text_heads=2, text_kv_heads=1, text_head_dim=16,
                             lora_rank=4, lora_alpha=8)
-        return PolicyConfig("dummy", variant, bb, ExpertConfig(width=32, depth=2, heads=2, latent_dim=0 if
-                                                               variant == "no-vtl" else 8, time_embed_dim=16))
+        return PolicyConfig("dummy", variant, bb, ActionExpertConfig(
+            width=32, depth=2, heads=2, latent_dim=0 if variant == "no-vtl" else 8, time_embed_dim=16))
     raise ValueError(f"unknown preset {name!r}; choose cpu, paper or dummy")

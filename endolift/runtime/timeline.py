@@ -9,9 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
+from teleop.sessions.events import Source
 from teleop.sessions.reader import SessionReader
 
-SOURCE_COLORS = {"teleop": "#9e9e9e", "expert": "#6a9f58", "policy": "#4c72b0"}
+SOURCE_COLORS = {Source.TELEOP.value: "#9e9e9e", Source.DEMONSTRATOR.value: "#6a9f58", Source.POLICY.value: "#4c72b0"}
 
 
 def _spans(mask: np.ndarray):

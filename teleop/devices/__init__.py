@@ -1,4 +1,4 @@
-"""Input devices: keyboard, gamepad, scripted input file and the scripted expert, each
+"""Input devices: keyboard, gamepad, scripted input file and the demonstrator, each
 mapping to `[a_fwd, a_ud, a_lr]` in motor units. `make_device(config)` builds one from
 its config (teleop.devices.config), keyed by the config's `type`."""
 

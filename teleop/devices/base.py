@@ -24,7 +24,7 @@ class ControlContext:
     obs: Any                  # twin.sim.Observation, the latest one
     mode: Mode
     instruction: str
-    twin: Any = None          # the twin (for the expert, which knows the centerline)
+    twin: Any = None          # the twin (for the demonstrator, which knows the centerline)
 
 
 @dataclass

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from twin.demonstrator import ExpertConfig
+from twin.demonstrator import DemonstratorConfig
 
 FULL_SCALE = (60.0, 150.0, 150.0)        # the motor limits per step
 
@@ -86,11 +86,11 @@ class ScriptConfig:
 
 
 @dataclass(frozen=True)
-class ExpertDeviceConfig:
-    """The scripted centerline expert as an input device (headless recording)."""
+class DemonstratorDeviceConfig:
+    """The demonstrator (the scripted centerline driver) as an input device."""
 
-    type: str = "expert"
-    expert: ExpertConfig = field(default_factory=ExpertConfig)
+    type: str = "demonstrator"
+    demonstrator: DemonstratorConfig = field(default_factory=DemonstratorConfig)
 
 
-DeviceConfig = KeyboardConfig | GamepadConfig | ScriptConfig | ExpertDeviceConfig
+DeviceConfig = KeyboardConfig | GamepadConfig | ScriptConfig | DemonstratorDeviceConfig

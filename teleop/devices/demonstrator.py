@@ -1,32 +1,33 @@
-"""The scripted centerline expert (twin.expert) as an input device: the demonstrator
-of headless recording. It follows the control loop's mode, starting over when the
+"""The demonstrator (`twin.demonstrator`, the scripted centerline driver) as an input
+device, for headless recording and as an autopilot. It follows the control loop's mode, starting over when the
 mode changes (a trigger mid-advance turns it round)."""
 
 from __future__ import annotations
 
 from teleop.devices.base import ControlContext, Device, DeviceOutput, register_device
-from teleop.devices.config import ExpertDeviceConfig
+from teleop.devices.config import DemonstratorDeviceConfig
 from teleop.sessions.events import Source
-from twin.demonstrator import Expert
+from twin.demonstrator import Demonstrator
 
 
-@register_device("expert")
-class ExpertDevice(Device):
-    source = Source.EXPERT
+@register_device("demonstrator")
+class DemonstratorDevice(Device):
+    source = Source.DEMONSTRATOR
 
-    def __init__(self, config: ExpertDeviceConfig):
+    def __init__(self, config: DemonstratorDeviceConfig):
         super().__init__(config)
-        self.expert: Expert | None = None
+        self.demonstrator: Demonstrator | None = None
         self._mode = None
 
     def start_episode(self, twin) -> None:
-        self.expert = Expert(twin.paths[twin.target], twin.cfg.scope, twin.start_s, self.config.expert)
+        self.demonstrator = Demonstrator(twin.paths[twin.target], twin.cfg.scope, twin.start_s,
+                                         self.config.demonstrator)
         self._mode = None
 
     def get_action(self, ctx: ControlContext) -> DeviceOutput:
-        if self.expert is None:
+        if self.demonstrator is None:
             self.start_episode(ctx.twin)
         if self._mode is not None and ctx.mode != self._mode:
-            self.expert.reset()
+            self.demonstrator.reset()
         self._mode = ctx.mode
-        return DeviceOutput(self.expert.act(ctx.obs, ctx.mode))
+        return DeviceOutput(self.demonstrator.act(ctx.obs, ctx.mode))

@@ -1,7 +1,7 @@
 """Real-like sessions made in the twin, with known distortions, for tests and examples:
 a "robot" twin whose motors move `axial_scale` / `bend_scale` times as far per unit as
 the nominal twin's, and which carries out each command `latency_ms` late, driven by the
-expert; the log keeps what the host loop would: the commanded absolute motor targets
+demonstrator; the log keeps what the host loop would: the commanded absolute motor targets
 with their send times and the frames with their capture times, both with timestamp
 jitter, some frames dropped."""
 
@@ -26,7 +26,7 @@ class Distortion:
 
 def make_real_like(phantom: str, steps: int, d: Distortion, reset_seed: int = 0) -> RealSession:
     from twin.config import TwinConfig
-    from twin.demonstrator import Expert, ExpertConfig
+    from twin.demonstrator import Demonstrator, DemonstratorConfig
     from twin.sim import Twin
     from twin.tasks import Mode
 
@@ -39,11 +39,11 @@ def make_real_like(phantom: str, steps: int, d: Distortion, reset_seed: int = 0)
     with Twin(phantom, robot_cfg) as robot:
         obs = robot.reset(seed=reset_seed)
         start_depth, start_bend = obs.depth_mm, tuple(obs.bend_deg)
-        expert = Expert(robot.paths[robot.target], robot.cfg.scope, robot.start_s, ExpertConfig())
+        demonstrator = Demonstrator(robot.paths[robot.target], robot.cfg.scope, robot.start_s, DemonstratorConfig())
         targets, frames, frame_t = [], [obs.rgb], [0.0]
         commanded = robot.motors.copy()
         for k in range(steps):
-            a = np.asarray(expert.act(obs, Mode.ADVANCE), float)   # the expert sees the robot, and commands
+            a = np.asarray(demonstrator.act(obs, Mode.ADVANCE), float)   # it sees the robot, and commands
             commanded = commanded + np.array([a[0], -a[0], a[2], a[1]])
             targets.append(commanded.copy())
             due = targets[k - delay] if k >= delay else None  # what the robot carries out now

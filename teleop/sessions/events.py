@@ -42,6 +42,6 @@ class Source(str, Enum):
     """Who produced a step's action."""
 
     TELEOP = "teleop"
-    EXPERT = "expert"
+    DEMONSTRATOR = "expert"      # the session format's word for the demonstrator
     POLICY = "policy"
     REAL = "real"                        # a step of a real-robot session

@@ -51,7 +51,7 @@ STEPS = (
     Entry("steps/state", "float64", ("S",), "SI, units", "twin state after the step (attr `state_names`)"),
     Entry("steps/instruction", STR, (), "-", "active language instruction (the LeRobot task string)"),
     Entry("steps/mode", STR, (), "-", "axial mode of the instruction: advance or retract"),
-    Entry("steps/source", STR, (), "-", "who commanded the action: teleop, expert, policy or real"),
+    Entry("steps/source", STR, (), "-", "who commanded the action: teleop, expert (the demonstrator), policy or real"),
     Entry("steps/human_takeover", "bool", (), "-", "the operator took control back at this step"),
     Entry("steps/rgb", "uint8", FRAME_SHAPE, "-", "tip-camera frame seen before the action, one chunk per frame",
           optional=True),

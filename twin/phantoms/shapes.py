@@ -3,7 +3,7 @@ colon, the bronchial tree and the stomach. Everything is drawn from one seeded R
 so a (name, seed, params) triple always gives the same phantom.
 
 Each generator returns a `LumenSpec`: branches with their base radius (what the
-expert and the task checks use) plus a fold function that modulates the wall
+demonstrator and the task checks use) plus a fold function that modulates the wall
 around that radius (what the mesh gets)."""
 
 from __future__ import annotations
