@@ -22,7 +22,7 @@ def bench_record(phantom: str = "colon", steps: int = 600, compression: str = "b
     # frames from a real advance (compression depends on content), then the twin is done
     with Twin(phantom) as twin:
         obs = twin.reset(seed=0)
-        ex = Demonstrator(twin.paths[twin.target], twin.cfg.scope, twin.start_s)
+        ex = Demonstrator.for_twin(twin)
         samples = []
         for _ in range(32):
             after = twin.step(ex.act(obs, Mode.ADVANCE))

@@ -37,12 +37,14 @@ def teleop_main(args) -> int:
 
 def record_main(args) -> int:
     from teleop.recording import RecordConfig, record
+    from twin.demonstrator import DemonstratorConfig
 
     cfg = RecordConfig(phantom=args.phantom, phantom_seed=args.phantom_seed, episodes=args.episodes, seed=args.seed,
                        retract_fraction=args.retract_fraction, max_steps=args.max_steps, workers=args.workers,
-                       recorder=_recorder(args))
+                       recorder=_recorder(args), demonstrator=DemonstratorConfig(steering=args.steering))
     summary = record(cfg, args.out, progress=not args.quiet)
-    short = {k: summary[k] for k in ("phantom", "files", "steps", "success_rate", "sheet") if k in summary}
+    short = {k: summary[k] for k in ("phantom", "files", "steps", "success_rate", "bend_limit_fraction", "sheet")
+             if k in summary}
     short["episodes"] = len(summary["episodes"])
     print(json.dumps(short) if args.json else json.dumps(short, indent=2))
     return 0 if summary["success_rate"] == 1.0 else 1
@@ -180,6 +182,9 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--retract-fraction", type=float, default=0.5,
                    help="share of episodes where an urgent trigger switches to retraction (default 0.5)")
     p.add_argument("--max-steps", type=int, default=1500, help="per episode")
+    p.add_argument("--steering", default="lumen", choices=["lumen", "centerline"],
+                   help="the demonstrator's steering: towards the opening the camera shows (default), or the "
+                        "first demonstrator's centerline look-ahead point")
     p.add_argument("--workers", type=int, default=default_workers(),
                    help="processes, one session file each (default: 2, or 1 on a one-core machine)")
     p.add_argument("--headless", action="store_true", help="accepted for symmetry; record never opens a window")

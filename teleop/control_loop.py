@@ -145,14 +145,14 @@ class ControlLoop:
             if kind in (LogKind.FAULT, LogKind.INTERVENTION):
                 self._note(f"{kind.value}: {data.get('message', '')}")
 
-    def _autopilot_action(self, ctx: ControlContext):
+    def _autopilot_output(self, ctx: ControlContext):
         out = self.autopilot.get_action(ctx)
         self._device_log(out)
         if ControlEvent.RELEASE in out.events:     # a faulted autopilot: control goes back, not a takeover
             self.autopilot_in_control = False
             self._log(LogKind.RELEASE, {"to": self.operator.source.value})
             self._note(f"{self.autopilot.source.value} released control to the operator")
-        return out.action
+        return out
 
     # -- one control step --------------------------------------------------------------------------
     def step(self) -> StepInfo:
@@ -172,15 +172,19 @@ class ControlLoop:
         if self._requested:                    # a trigger key this step acts before the autopilot's action
             self._supervise()
         ctx = ControlContext(before, self.mode, self.instruction, self.twin)   # after any switch
-        source = self.source
-        action = self._autopilot_action(ctx) if self.autopilot_in_control else out.action
+        source = self.source                   # (an autopilot that faults this step still made its action)
+        if self.autopilot_in_control:
+            out = self._autopilot_output(ctx)
+        source = out.source or source
+        action = out.action
         wall = time.time()                     # when the action goes to the motors
         after = self.twin.step(action, render=self.render)
         if self.writer is not None and self.recording:
-            self.writer.append(StepRow.from_step(
-                before, after, action=action, state=self.twin.get_state(), episode_index=self.episode_index,
-                instruction=self.instruction, mode=self.mode, source=source, human_takeover=takeover,
-                wall_time=wall))
+            row = StepRow.from_step(before, after, action=action, state=self.twin.get_state(),
+                                    episode_index=self.episode_index, instruction=self.instruction, mode=self.mode,
+                                    source=source, human_takeover=takeover, wall_time=wall)
+            row.label = out.label
+            self.writer.append(row)
         self.obs = after
         return StepInfo(after, source, takeover, caller)
 

@@ -28,6 +28,7 @@ from teleop.sessions.schema import episode_name
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.sessions.splits import split_names
 from teleop.supervision import MONITOR, SPEECH
+from twin.demonstrator import DemonstratorConfig
 from twin.tasks import Mode, TaskMonitor
 
 FORWARD, TRIGGERED = "forward", "triggered_retraction"
@@ -44,6 +45,7 @@ class RecordConfig:
     max_steps: int = 1500                   # per episode (75 s)
     workers: int = 2
     recorder: RecorderConfig = RecorderConfig()
+    demonstrator: DemonstratorConfig = DemonstratorConfig()   # its steering: lumen (default) or centerline
 
     def __post_init__(self):
         if self.episodes < 1:
@@ -83,13 +85,15 @@ def run_episode(loop: ControlLoop, plan: EpisodePlan, max_steps: int, on_step=No
     """Drive one planned episode through the loop; returns its outcome."""
     twin = loop.twin
     obs = loop.start_episode(plan.seed, kind=plan.kind, instruction=plan.instruction)
-    monitor = TaskMonitor(twin.phantom, twin.target, twin.cfg.task)
-    path = twin.paths[twin.target]
-    start_mm = path.project(obs.tip_pos_m)[0] * 1e3
-    trigger_mm = start_mm + plan.trigger_fraction * (path.length * 1e3 - start_mm)   # of the way from start to target
-    triggered_at, outcome = None, "timeout"
+    monitor = TaskMonitor(twin.phantom, cfg=twin.cfg.task)
+    start_mm = monitor.update(obs.tip_pos_m, 0.0, Mode.ADVANCE).path_s_mm
+    route_mm = min(p.length for p in monitor.paths) * 1e3
+    trigger_mm = start_mm + plan.trigger_fraction * (route_mm - start_mm)   # of the way from start to target
+    triggered_at, outcome, at_limit = None, "timeout", 0
+    bend_limit = 0.99 * np.asarray(twin.cfg.scope.max_step_units[1:])
     for _ in range(max_steps):
         obs = loop.step().obs
+        at_limit += int(np.any(np.abs(obs.action[1:]) >= bend_limit))
         status = monitor.update(obs.tip_pos_m, obs.action[0], loop.mode)
         if on_step is not None:
             on_step()
@@ -109,7 +113,8 @@ def run_episode(loop: ControlLoop, plan: EpisodePlan, max_steps: int, on_step=No
     loop.end_episode(success=success, outcome=outcome)
     return {"number": plan.number, "seed": plan.seed, "kind": plan.kind, "instruction": plan.instruction,
             "target": twin.target, "steps": loop.obs.step, "triggered_at_step": triggered_at,
-            "success": success, "outcome": outcome, "episode_index": loop.episode_index}
+            "success": success, "outcome": outcome, "episode_index": loop.episode_index,
+            "bend_limit_fraction": at_limit / max(loop.obs.step, 1)}
 
 
 def _worker(cfg: RecordConfig, plans: list[EpisodePlan], path: str, progress) -> list[dict]:
@@ -121,7 +126,7 @@ def _worker(cfg: RecordConfig, plans: list[EpisodePlan], path: str, progress) ->
     with Twin(cfg.phantom, render=cfg.recorder.frames, phantom_seed=cfg.phantom_seed) as twin:
         writer = SessionWriter.create(path, SessionMeta.from_twin(twin, cfg.phantom_seed), cfg.recorder)
         try:
-            with DemonstratorDevice(DemonstratorDeviceConfig()) as device:
+            with DemonstratorDevice(DemonstratorDeviceConfig(demonstrator=cfg.demonstrator)) as device:
                 loop = ControlLoop(twin, device, writer=writer, render=cfg.recorder.frames)
                 for plan in plans:
                     res = run_episode(loop, plan, cfg.max_steps, on_step=lambda: progress.put(("step", 1)))
@@ -193,6 +198,8 @@ def record(cfg: RecordConfig, out_dir: str | Path, progress: bool = True) -> dic
     summary = {"phantom": cfg.phantom, "config": asdict(cfg), "files": [p.name for p in paths],
                "episodes": sorted(results, key=lambda r: r["number"]), "steps": total_steps,
                "success_rate": sum(r["success"] for r in results) / len(results),
+               # steps whose bend command sits at the motors' per-step limit (bang-bang bending)
+               "bend_limit_fraction": sum(r["bend_limit_fraction"] * r["steps"] for r in results) / max(total_steps, 1),
                "split": split_names(keys)}
     if cfg.recorder.frames:     # a picture of what was recorded, read back from the file
         from teleop.sessions.contact_sheet import session_sheet

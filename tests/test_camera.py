@@ -76,3 +76,26 @@ def test_tinyrenderer_fallback_gives_the_same_frame():
         fa = a.reset(seed=0).rgb.astype(np.float64)
         fb = b.reset(seed=0).rgb.astype(np.float64)
     assert np.abs(fa - fb).mean() < 8.0
+
+
+def test_a_smaller_render_gives_nearly_the_same_policy_frame(colon_twin):
+    """The closed-loop evaluation renders at 128 px: the 64 px policy frame resized from it
+    differs from the one resized from 480 px by about half a grey level (the depth
+    smoothing is given at 480 px and scales with the width)."""
+    from dataclasses import replace
+
+    from twin.demonstrator import Demonstrator
+    from twin.tasks import Mode
+
+    obs = colon_twin.reset(seed=4)
+    d = Demonstrator.for_twin(colon_twin)
+    for _ in range(60):
+        obs = colon_twin.step(d.act(obs, Mode.ADVANCE), render=False)
+    state = colon_twin.get_state()
+    ref = policy_frame(colon_twin.set_state(state).rgb, 64).astype(float)
+    base = TwinConfig()
+    with Twin("colon", replace(base, camera=replace(base.camera, width_px=128, height_px=128))) as small:
+        frame = small.set_state(state).rgb
+    assert frame.shape == (128, 128, 3)
+    diff = np.abs(policy_frame(frame, 64).astype(float) - ref)
+    assert diff.mean() < 1.5 and np.percentile(diff, 99) < 12

@@ -19,7 +19,7 @@ from twin.demonstrator import Demonstrator
 from twin.tasks import Mode
 tw = Twin(sys.argv[1], render=False)
 obs = tw.reset(seed=7)
-ex = Demonstrator(tw.paths[tw.target], tw.cfg.scope, tw.start_s)
+ex = Demonstrator.for_twin(tw)
 poses = []
 for k in range(80):
     obs = tw.step(ex.act(obs, Mode.ADVANCE))
@@ -47,7 +47,7 @@ def test_two_fresh_processes_give_bit_identical_tip_poses():
 def test_snapshot_restore_continues_bit_identically(colon_twin):
     tw = colon_twin
     obs = tw.reset(seed=3)
-    ex = Demonstrator(tw.paths[tw.target], tw.cfg.scope, tw.start_s)
+    ex = Demonstrator.for_twin(tw)
 
     def drive(n):
         nonlocal obs

@@ -11,7 +11,7 @@ def test_tube_follows_the_curved_colon_without_leaving_the_lumen(colon_twin):
     tw = colon_twin
     obs = tw.reset(seed=0)
     path = tw.paths[tw.target]
-    ex = Demonstrator(path, tw.cfg.scope, tw.start_s)
+    ex = Demonstrator.for_twin(tw)
     worst_out, max_s = 0.0, 0.0
     for k in range(220):
         obs = tw.step(ex.act(obs, Mode.ADVANCE), render=False)

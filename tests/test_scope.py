@@ -35,7 +35,7 @@ def stomach_body_state():
 
     tw = Twin("stomach", render=False)
     obs = tw.reset(seed=0)
-    ex = Demonstrator(tw.paths[tw.target], tw.cfg.scope, tw.start_s)
+    ex = Demonstrator.for_twin(tw)
     while tw.paths[tw.target].project(obs.tip_pos_m)[0] < 0.16:
         obs = tw.step(ex.act(obs, Mode.ADVANCE))
     sc = tw.cfg.scope

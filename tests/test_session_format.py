@@ -69,8 +69,10 @@ def test_every_step_and_field_round_trips(session, colon_twin):
 def test_datasets_carry_units_and_the_frame_is_one_chunk(session):
     with h5py.File(session[0], "r") as f:
         for e in schema.ALL:
+            if e.optional and e.name not in f:      # steps/label: only in sessions recorded with labels
+                continue
             assert f[e.name].attrs["unit"] == e.unit
-        assert f["steps/rgb"].chunks == (1, 480, 480, 3)
+        assert f["steps/rgb"].chunks == (1, 480, 480, 3) and "steps/label" not in f
         assert f["steps/action"].dtype == np.float64
 
 

@@ -44,8 +44,10 @@ def test_success_regions():
         assert mon.update(t.center, 0.0, Mode.ADVANCE).at_target
         assert not mon.update(ph.start.center, 0.0, Mode.RETRACT).at_target
         assert mon.update(ph.start.center, 0.0, Mode.RETRACT).at_start
-    # reaching another branch's end is not success for this target
+    # reaching another branch's end is not success for this target, but it is for the
+    # phantom's navigation task (any distal endpoint, the paper's lung protocol)
     assert not TaskMonitor(ph, 0).update(ph.targets[-1].center, 0.0, Mode.ADVANCE).at_target
+    assert TaskMonitor(ph).update(ph.targets[-1].center, 0.0, Mode.ADVANCE).at_target
 
 
 def test_twin_config_round_trips_through_json_and_rejects_unknown_keys():

@@ -20,6 +20,8 @@ from twin.quiet import pybullet as pb
 
 from twin.config import CameraConfig
 
+REFERENCE_WIDTH_PX = 480      # pixel-sized settings (the depth smoothing) are given at this width
+
 
 class TipCamera:
     def __init__(self, client: int, cfg: CameraConfig, use_egl: bool = True):
@@ -93,7 +95,7 @@ class TipCamera:
         z = z.astype(np.float32, copy=False)
         # depth smoothed over a few pixels first: the wall shades smoothly instead of
         # showing the mesh's facets when the tip is close
-        zs = cv2.GaussianBlur(z, (0, 0), cfg.normal_smoothing_px)
+        zs = cv2.GaussianBlur(z, (0, 0), cfg.normal_smoothing_px * cfg.width_px / REFERENCE_WIDTH_PX)
         zu = cv2.Sobel(zs, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)
         zv = cv2.Sobel(zs, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)
         w = z * np.float32(1.0 / self.focal_px) + zu * self._rx + zv * self._ry

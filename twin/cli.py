@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from twin.demonstrator import DemonstratorConfig
 from twin.episode import run_demonstrator_episode
 from twin.errors import TwinError
 from twin.outside_view import OutsideView, side_by_side
@@ -95,7 +96,8 @@ def expert_main(args) -> int:
 
         try:
             result = run_demonstrator_episode(twin, args.seed, max_steps=args.max_steps, on_step=record,
-                                              render=not args.no_video)
+                                              render=not args.no_video,
+                                              demonstrator_cfg=DemonstratorConfig(steering=args.steering))
         finally:
             bar.total = bar.n          # the episode ends when the demonstrator is back, not at max_steps
             bar.close()
@@ -161,6 +163,8 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-steps", type=int, default=1500)
     p.add_argument("--no-video", action="store_true", help="physics only, no frames")
+    p.add_argument("--steering", default="lumen", choices=["lumen", "centerline"],
+                   help="the demonstrator's steering (see docs/twin.md)")
     p.add_argument("--sheet-every", type=int, default=60, help="steps between contact-sheet frames")
     p.add_argument("--headless", action="store_true", help="accepted for symmetry; this command never opens a window")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line")

@@ -52,6 +52,7 @@ class ScopeConfig:
     bending_joint_max_torque_nm: float = 0.05
     bend_limit_ud_deg: float = 180.0        # +-, total over the bending section
     bend_limit_lr_deg: float = 160.0
+    bend_limit_deg: float = 180.0           # the section's mechanical stop in any direction: |(ud, lr)|
     # Feeding unit.
     feeder_max_force_n: float = 2.5         # roller slip force: beyond it the tube stalls
     # Motor calibration and limits.
@@ -95,7 +96,8 @@ class CameraConfig:
     shininess: float = 40.0
     gamma: float = 2.2
     exposure: float = 2.5                   # knee of the display curve (higher = softer)
-    normal_smoothing_px: float = 2.0        # blur of the depth derivatives behind the shading
+    normal_smoothing_px: float = 2.0        # blur of the depth derivatives behind the shading, px at 480 px
+                                            # wide (scaled with the width, so a smaller frame looks the same)
     distortion_k1: float = 0.0              # barrel distortion (e.g. -0.25); 0 = pinhole
     policy_size_px: int = 224               # the policy input is a resize of the frame
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
+import numpy as np
 
 from twin.demonstrator import Demonstrator, DemonstratorConfig
 from twin.sim import Observation, Twin
@@ -25,6 +26,7 @@ class EpisodeResult:
     clipped_actions: int
     target: int
     duration_s: float
+    bend_limit_fraction: float        # steps whose bend command sits at the motors' per-step limit
 
     @property
     def success(self) -> bool:
@@ -40,14 +42,19 @@ def run_demonstrator_episode(twin: Twin, seed: int, max_steps: int = 1500, retra
                              on_step: StepHook | None = None, render: bool = False,
                              demonstrator_cfg: DemonstratorConfig | None = None,
                              options: dict | None = None) -> EpisodeResult:
-    """`options` go to `Twin.reset` (e.g. {"target": 3})."""
+    """`options` go to `Twin.reset`; with a `target` (e.g. {"target": 3}) the episode
+    goes to that target, without one to the phantom's task (any target)."""
     obs = twin.reset(seed=seed, options=options)
-    demonstrator = Demonstrator(twin.paths[twin.target], twin.cfg.scope, twin.start_s, demonstrator_cfg)
-    monitor = TaskMonitor(twin.phantom, twin.target, twin.cfg.task)
-    mode, fwd, back, max_force = Mode.ADVANCE, 0, 0, 0.0
+    target = (options or {}).get("target")
+    demonstrator = Demonstrator.for_twin(twin, demonstrator_cfg, target)
+    monitor = TaskMonitor(twin.phantom, target, twin.cfg.task)
+    mode, fwd, back, max_force, at_limit = Mode.ADVANCE, 0, 0, 0.0, 0
     reached = returned = False
+    bend_limit = 0.99 * np.asarray(twin.cfg.scope.max_step_units[1:])
     for _ in range(max_steps):
-        obs = twin.step(demonstrator.act(obs, mode), render=render)
+        action = demonstrator.act(obs, mode)
+        at_limit += int(np.any(np.abs(action[1:]) >= bend_limit))
+        obs = twin.step(action, render=render)
         status = monitor.update(obs.tip_pos_m, obs.action[0], mode)
         max_force = max(max_force, obs.contact_force_n)
         if on_step is not None:
@@ -66,4 +73,5 @@ def run_demonstrator_episode(twin: Twin, seed: int, max_steps: int = 1500, retra
                 returned = True
                 break
     return EpisodeResult(reached, returned, fwd, back, monitor.wrong_direction_steps, float(max_force),
-                         twin.clip_count, twin.target, (fwd + back) / twin.cfg.physics.control_hz)
+                         twin.clip_count, twin.target, (fwd + back) / twin.cfg.physics.control_hz,
+                         at_limit / max(fwd + back, 1))

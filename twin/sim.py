@@ -22,6 +22,7 @@ from twin.config import TwinConfig
 from twin.errors import ActionError, TwinError
 from twin.phantoms import Phantom, build_phantom, load_custom
 from twin import scope as scope_mod
+from twin.lumen_view import LumenSighting, LumenView
 from twin.state import Observation, TwinState, bullet_file, drop_state
 
 
@@ -48,6 +49,7 @@ class Twin:
         # the renderer plugin must be loaded before any visual shape exists
         self.camera = TipCamera(c, self.cfg.camera, use_egl=use_egl) if self.render_enabled else None
         self.wall = self._load_lumen()
+        self._lumen_view = LumenView(c, self.wall)
         sc = self.cfg.scope
         paths = [self.phantom.path_to(k) for k in range(len(self.phantom.targets))]
         self.start_s = self.phantom.branches[0].centerline.project(self.phantom.start.center)[0]
@@ -124,6 +126,9 @@ class Twin:
         ud_lim, lr_lim = sc.bend_limit_ud_deg / sc.deg_per_unit, sc.bend_limit_lr_deg / sc.deg_per_unit
         new = np.array([m[0] + a_fwd, -(m[0] + a_fwd),
                         np.clip(m[2] + a[2], -lr_lim, lr_lim), np.clip(m[3] + a[1], -ud_lim, ud_lim)])
+        total = math.hypot(new[2], new[3]) * sc.deg_per_unit
+        if total > sc.bend_limit_deg:           # the mechanical stop holds the bend on its circle
+            new[2:] *= sc.bend_limit_deg / total
         executed = np.array([a_fwd, new[3] - m[3], new[2] - m[2]])
         clipped |= bool(np.any(np.abs(executed - a) > 1e-6))
         return new, clipped, executed, target
@@ -277,6 +282,19 @@ class Twin:
         sc = self.cfg.scope
         pos = np.array(st[4]) + rot[:, 2] * (sc.tip_length_mm * 1e-3 - sc.radius_m)
         return pos, rot
+
+    def render_frame(self) -> np.ndarray:
+        """The tip-camera frame of the current pose (what `step` would have returned)."""
+        if self.camera is None:
+            raise TwinError("this twin was built with render=False: it has no camera")
+        return self.camera.render(*self.tip_pose())[0]
+
+    def sight_lumen(self, toward: np.ndarray | None = None) -> LumenSighting:
+        """Where the tip camera sees the lumen now (`twin.lumen_view`); `toward` (world
+        direction) picks among several openings."""
+        pos, rot = self.tip_pose()
+        nearest = min((b.centerline for b in self.phantom.branches), key=lambda cl: cl.project(pos)[1])
+        return self._lumen_view.sight(pos, rot, nearest.point_at(nearest.project(pos)[0]), toward)
 
     def link_positions(self) -> np.ndarray:
         """Joint-end positions of every tube segment, proximal to distal, plus the tip [N+1, 3]."""

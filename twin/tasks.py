@@ -1,5 +1,6 @@
 """Task checks of the closed-loop protocol: navigation success (tip in a target
-region), retraction success (after going deeper, the tip back within the start region's
+region: by default any of the phantom's, which for the lung is any of its eight distal
+branch endpoints, as in the paper's protocol; or one given target), retraction success (after going deeper, the tip back within the start region's
 extent along the lumen, or behind it), stuck detection and the count of wrong-direction axial steps."""
 
 from __future__ import annotations
@@ -41,13 +42,18 @@ def axial_class(a_fwd: float, deadband: float) -> str:
 
 
 class TaskMonitor:
-    """Feed it every observation of an episode, with the mode in force at that step."""
+    """Feed it every observation of an episode, with the mode in force at that step.
+    `target` None: the phantom's navigation task, any target region, progress measured
+    along the route the tip is on (the routes share their trunk); an index: that target
+    and its route only."""
 
-    def __init__(self, phantom: Phantom, target: int, cfg: TaskConfig | None = None):
+    def __init__(self, phantom: Phantom, target: int | None = None, cfg: TaskConfig | None = None):
         self.phantom = phantom
         self.cfg = cfg or TaskConfig()
         self.target = target
-        self.path = phantom.path_to(target)
+        indices = range(len(phantom.targets)) if target is None else [target]
+        self.paths = [phantom.path_to(k) for k in indices]
+        self.path = self.paths[0]
         # a retraction that withdraws past the start sphere with the tip bent against the
         # wall has still withdrawn: arc length back to the far side of the start region
         s0, _ = self.path.project(phantom.start.center)
@@ -57,7 +63,7 @@ class TaskMonitor:
         self._window: deque[tuple[float, float]] = deque(maxlen=self.cfg.stuck_window_steps)
 
     def update(self, tip_pos_m: np.ndarray, a_fwd: float, mode: Mode) -> TaskStatus:
-        s, off = self.path.project(np.asarray(tip_pos_m))
+        s, off = min((p.project(np.asarray(tip_pos_m)) for p in self.paths), key=lambda so: so[1])
         cls = axial_class(a_fwd, self.cfg.axial_deadband_units)
         if (mode == Mode.ADVANCE and cls == "retract") or (mode == Mode.RETRACT and cls == "advance"):
             self.wrong_direction_steps += 1
@@ -70,5 +76,6 @@ class TaskMonitor:
         at_start = self.phantom.start.contains(tip_pos_m)
         self._went_in |= s > self._retracted_s
         retracted = self._went_in and (at_start or s <= self._retracted_s)
-        return TaskStatus(s * 1e3, off * 1e3, self.phantom.targets[self.target].contains(tip_pos_m),
+        targets = self.phantom.targets if self.target is None else [self.phantom.targets[self.target]]
+        return TaskStatus(s * 1e3, off * 1e3, any(t.contains(tip_pos_m) for t in targets),
                           at_start, retracted, stuck, self.wrong_direction_steps)

@@ -26,6 +26,15 @@ class ControlContext:
     instruction: str
     twin: Any = None          # the twin (for the demonstrator, which knows the centerline)
 
+    def frame(self):
+        """The tip-camera frame of `obs`: the one the step rendered, or, when the loop
+        renders only on demand, rendered now from the same, unchanged pose."""
+        if self.obs.rgb is not None:
+            return self.obs.rgb
+        if self.twin is None:
+            raise DeviceError("no frame: the loop neither rendered one nor has a twin to render it")
+        return self.twin.render_frame()
+
 
 @dataclass
 class DeviceOutput:
@@ -33,6 +42,8 @@ class DeviceOutput:
     events: list[ControlEvent] = field(default_factory=list)
     active: bool = False      # the operator is giving input (a takeover while the autopilot drives)
     log: list = field(default_factory=list)   # (LogKind, dict) entries for the session's event log
+    label: np.ndarray | None = None   # [3] the demonstrator's action at this state (sessions with labels)
+    source: Source | None = None      # who produced this action, where a device mixes sources (DAgger)
 
 
 class Device(ABC):

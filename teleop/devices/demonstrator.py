@@ -1,12 +1,13 @@
-"""The demonstrator (`twin.demonstrator`, the scripted centerline driver) as an input
-device, for headless recording and as an autopilot. It follows the control loop's mode, starting over when the
-mode changes (a trigger mid-advance turns it round)."""
+"""The demonstrator (`twin.demonstrator`, the scripted driver) as an input device, for
+headless recording and as an autopilot. It follows the control loop's mode, starting
+over when the mode changes (a trigger mid-advance turns it round); each back-off it
+begins goes to the session's event log with its reason."""
 
 from __future__ import annotations
 
 from teleop.devices.base import ControlContext, Device, DeviceOutput, register_device
 from teleop.devices.config import DemonstratorDeviceConfig
-from teleop.sessions.events import Source
+from teleop.sessions.events import LogKind, Source
 from twin.demonstrator import Demonstrator
 
 
@@ -20,8 +21,7 @@ class DemonstratorDevice(Device):
         self._mode = None
 
     def start_episode(self, twin) -> None:
-        self.demonstrator = Demonstrator(twin.paths[twin.target], twin.cfg.scope, twin.start_s,
-                                         self.config.demonstrator)
+        self.demonstrator = Demonstrator.for_twin(twin, self.config.demonstrator)
         self._mode = None
 
     def get_action(self, ctx: ControlContext) -> DeviceOutput:
@@ -30,4 +30,6 @@ class DemonstratorDevice(Device):
         if self._mode is not None and ctx.mode != self._mode:
             self.demonstrator.reset()
         self._mode = ctx.mode
-        return DeviceOutput(self.demonstrator.act(ctx.obs, ctx.mode))
+        action = self.demonstrator.act(ctx.obs, ctx.mode)
+        log = [(LogKind.BACKOFF, {"reason": r, "mode": ctx.mode.value}) for r in self.demonstrator.pop_backoffs()]
+        return DeviceOutput(action, log=log)

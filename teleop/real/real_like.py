@@ -26,7 +26,7 @@ class Distortion:
 
 def make_real_like(phantom: str, steps: int, d: Distortion, reset_seed: int = 0) -> RealSession:
     from twin.config import TwinConfig
-    from twin.demonstrator import Demonstrator, DemonstratorConfig
+    from twin.demonstrator import Demonstrator
     from twin.sim import Twin
     from twin.tasks import Mode
 
@@ -39,7 +39,7 @@ def make_real_like(phantom: str, steps: int, d: Distortion, reset_seed: int = 0)
     with Twin(phantom, robot_cfg) as robot:
         obs = robot.reset(seed=reset_seed)
         start_depth, start_bend = obs.depth_mm, tuple(obs.bend_deg)
-        demonstrator = Demonstrator(robot.paths[robot.target], robot.cfg.scope, robot.start_s, DemonstratorConfig())
+        demonstrator = Demonstrator.for_twin(robot)
         targets, frames, frame_t = [], [obs.rgb], [0.0]
         commanded = robot.motors.copy()
         for k in range(steps):

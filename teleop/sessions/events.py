@@ -35,6 +35,7 @@ class LogKind(str, Enum):
     INTERVENTION = "intervention"        # the runtime's safety clamp or motor limit changed an action
     FAULT = "fault"                      # the policy raised or returned non-finite actions
     RELEASE = "release"                  # the autopilot handed control back to the operator
+    BACKOFF = "backoff"                  # the demonstrator eased off or pulled back on purpose, with its reason
     NOTE = "note"
 
 

@@ -93,6 +93,11 @@ class SessionReader:
     def has_frames(self) -> bool:
         return "steps/rgb" in self._f
 
+    @property
+    def has_labels(self) -> bool:
+        """Whether steps/label exists (the demonstrator's action at each state)."""
+        return "steps/label" in self._f
+
     @cached_property
     def num_steps(self) -> int:
         """Rows present in every per-step dataset (after a crash some may run ahead)."""

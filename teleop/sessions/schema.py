@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 FORMAT_NAME = "endolift-twin-session"
-FORMAT_VERSION = "1.0"
+FORMAT_VERSION = "1.1"          # 1.1: steps/label (DAgger rounds)
 MAJOR = int(FORMAT_VERSION.split(".")[0])
 
 ACTION_SCALE = (60.0, 150.0, 150.0)     # normalization of [a_fwd, a_ud, a_lr] (paper)
@@ -55,6 +55,8 @@ STEPS = (
     Entry("steps/human_takeover", "bool", (), "-", "the operator took control back at this step"),
     Entry("steps/rgb", "uint8", FRAME_SHAPE, "-", "tip-camera frame seen before the action, one chunk per frame",
           optional=True),
+    Entry("steps/label", "float64", (3,), "motor units", "the demonstrator's action from the state before the "
+          "step, where another source drove (DAgger rounds); training takes it as the target", optional=True),
 )
 
 # one row per episode, written when it starts (its length follows from steps/)
