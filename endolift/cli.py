@@ -11,6 +11,7 @@ import json
 import os
 import shlex
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 
@@ -18,11 +19,13 @@ def train_main(args) -> int:
     from endolift.policy.config import preset
     from endolift.training.trainer import TrainConfig, train
 
-    cfg = TrainConfig(data=args.data, out=args.out, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
+    cfg = TrainConfig(data=args.data[0] if len(args.data) == 1 else tuple(args.data), out=args.out, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                       seed=args.seed, stage=args.stage, val_every=args.val_every, ckpt_every=args.ckpt_every,
                       condition_frames=args.condition_frames, anchor_fraction=args.anchor_fraction,
-                      loader_workers=args.loader_workers)
+                      loader_workers=args.loader_workers, skip_failed=args.skip_failed)
     model_cfg = preset(args.preset, args.variant, weights=args.weights)
+    sizes = {k: v for k, v in (("image_size", args.image_size), ("patch_size", args.patch_size)) if v is not None}
+    model_cfg = replace(model_cfg, backbone=replace(model_cfg.backbone, **sizes), proprio=args.proprio)
     if args.stage == "condition" and not args.init:
         from endolift.errors import PolicyError
         raise PolicyError("--stage condition needs --init POLICY_DIR (the base-trained policy)")
@@ -81,7 +84,8 @@ def eval_offline_main(args) -> int:
     from endolift.evaluation.offline import EvalConfig, evaluate
 
     policy = _policy(args.checkpoint)
-    result = evaluate(policy, args.data, EvalConfig(bootstrap=args.bootstrap), progress=not args.quiet)
+    result = evaluate(policy, args.data, EvalConfig(bootstrap=args.bootstrap, split=args.split),
+                      progress=not args.quiet)
     result["checkpoint"] = args.checkpoint or "shipped"
     print(json.dumps(result) if args.json else json.dumps(result, indent=2, ensure_ascii=False))
     return 0
@@ -119,6 +123,37 @@ def eval_closed_loop_main(args) -> int:
     return 0
 
 
+def closed_loop_evaluator(phantom: str, trials: int, seed: int, workers: int, progress: bool):
+    """DAgger's per-round measure: closed-loop navigation and triggered retraction in
+    `phantom`, `trials` of each, the same starts every round."""
+    from endolift.evaluation.closed_loop import ClosedLoopConfig, run_closed_loop
+
+    def evaluate(policy: str, folder: Path) -> dict:
+        cfg = ClosedLoopConfig(phantoms=(phantom,), trials=trials, seed=seed, workers=workers)
+        report = run_closed_loop(cfg, {folder.name: policy}, folder / "closed_loop", progress=progress)
+        (folder / "closed_loop" / "closed_loop_report.json").write_text(json.dumps(report, indent=2))
+        return {f"{c['mode']}-{c['phantom']}": c["rate"] for c in report["cells"]} | {"wall_s": report["wall_s"]}
+    return evaluate
+
+
+def dagger_main(args) -> int:
+    from endolift.training.dagger import DaggerConfig, run_dagger
+
+    seeds = tuple(int(s) for s in args.phantom_seeds.split(","))
+    cfg = DaggerConfig(data=tuple(args.data), out=args.out, phantom=args.phantom, phantom_seeds=seeds,
+                       rounds=args.rounds, episodes_per_round=args.episodes_per_round, beta0=args.beta0,
+                       beta_decay=args.beta_decay, seed=args.seed, finetune_steps=args.finetune_steps,
+                       skip_failed=args.skip_failed, workers=args.workers)
+    evaluate = (closed_loop_evaluator(args.phantom, args.eval_trials, args.seed, args.workers, not args.quiet)
+                if args.eval_trials > 0 else None)
+    summary = run_dagger(cfg, args.init, evaluate, progress=not args.quiet)
+    short = {"policy": summary["policy"], "plot": summary.get("plot"),
+             "rounds": [{k: r.get(k) for k in ("round", "beta", "rollout_success", "evaluation")}
+                        for r in summary["rounds"]]}
+    print(json.dumps(short) if args.json else json.dumps(short, indent=2))
+    return 0
+
+
 def bench_policy_main(args) -> int:
     from endolift.policy.bench import bench_policy
 
@@ -144,11 +179,16 @@ def _register_policy_commands(sub, bench_sub) -> None:
     sub.choices["teleop"].add_argument("--checkpoint", help="--autopilot policy: policy folder (default: shipped)")
 
     p = sub.add_parser("train", help="train the EndoLIFT policy on recorded sessions (base or conditioning stage)")
-    p.add_argument("--data", required=True, help="folder of session files (with frames)")
+    p.add_argument("--data", required=True, action="append",
+                   help="folder of session files (with frames); repeat it to train on several")
     p.add_argument("--out", required=True, help="run folder: checkpoints, metrics.csv, metrics.png, policy/")
     p.add_argument("--preset", default="cpu", choices=["cpu", "paper", "dummy"])
     p.add_argument("--variant", default="endolift", choices=VARIANTS)
     p.add_argument("--weights", help="paper preset: local folder (or HF cache id) of PaliGemma 2 weights")
+    p.add_argument("--image-size", type=int, help="policy frame side in px (default: the preset's)")
+    p.add_argument("--patch-size", type=int, help="vision patch side in px (default: the preset's)")
+    p.add_argument("--proprio", action="store_true",
+                   help="add the robot's proprioception (depth and bend, achieved and commanded) to the state")
     p.add_argument("--stage", default="base", choices=["base", "condition"],
                    help="base imitation, or the instruction-conditioning stage (needs --init)")
     p.add_argument("--init", help="policy folder to start from (conditioning stage)")
@@ -161,6 +201,8 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--condition-frames", type=int, default=1200, help="frames sampled for the conditioning stage")
     p.add_argument("--anchor-fraction", type=float, default=0.2, help="canonical-anchor mixture of conditioning")
     p.add_argument("--loader-workers", type=int, default=1)
+    p.add_argument("--skip-failed", action="store_true",
+                   help="leave out demonstrations whose episode failed (DAgger rounds stay)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=train_main)
 
@@ -181,11 +223,33 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=handoff_main)
 
+    p = sub.add_parser("dagger", help="DAgger: roll the policy out in the twin, label every visited state with the "
+                                      "demonstrator's action, aggregate, fine-tune; per round a closed-loop result")
+    p.add_argument("--phantom", default="colon", help="where to roll out (default colon: the seen domain)")
+    p.add_argument("--phantom-seeds", default="0", help="comma-separated procedural phantom seeds, cycled")
+    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--episodes-per-round", type=int, default=16)
+    p.add_argument("--out", required=True, help="run folder: round_XX/ (sessions, policy, evaluation), dagger.json")
+    p.add_argument("--init", required=True, help="policy folder to start from (trained on the demonstrations)")
+    p.add_argument("--data", required=True, action="append", help="the demonstrations (repeatable)")
+    p.add_argument("--finetune-steps", type=int, default=1000, help="optimizer steps per round")
+    p.add_argument("--beta0", type=float, default=0.5, help="round 1's share of demonstrator steps")
+    p.add_argument("--beta-decay", type=float, default=0.5, help="beta_i = beta0 * decay^(i-1)")
+    p.add_argument("--eval-trials", type=int, default=10, help="closed-loop trials per mode and round (0: none)")
+    p.add_argument("--skip-failed", action="store_true", help="leave failed demonstrations out of the fine-tuning")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=dagger_main)
+
     p = sub.add_parser("eval", help="evaluate a policy (offline metrics on the test split)")
     ev = p.add_subparsers(dest="eval", required=True, metavar="WHAT")
     p = ev.add_parser("offline", help="paper metrics with 95%% episode-bootstrap intervals, and the diagnostics")
     p.add_argument("--checkpoint", help="policy folder (default: the shipped checkpoint)")
     p.add_argument("--data", required=True, help="folder of session files; its test split is evaluated")
+    p.add_argument("--split", default="test", choices=["test", "all"],
+                   help="the held-out test split, or every episode (a folder recorded with another seed)")
     p.add_argument("--bootstrap", type=int, default=1000)
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true")

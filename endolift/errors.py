@@ -5,3 +5,7 @@ from twin.errors import TwinError
 
 class PolicyError(TwinError):
     """Missing weights, a bad checkpoint, or input the policy cannot take."""
+
+
+class PolicyConfigError(PolicyError, ValueError):
+    """A policy configuration that cannot be built (an unknown variant, sizes that do not fit)."""

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from endolift.evaluation.closed_loop import ClosedLoopConfig, format_tables, plan_trials, run_closed_loop
+from endolift.runtime.episode import EpisodeLimits
 from endolift.policy import SHIPPED
 from endolift.stats import clopper_pearson, fisher_exact, rate_cell
 from endolift.evaluation.transition_graph import graph_figure, session_states, window_state
@@ -48,8 +49,8 @@ def test_trials_are_seeded_and_paired():
 
 
 def test_a_small_paired_run(tmp_path):
-    cfg = ClosedLoopConfig(phantoms=("colon",), trials=1, workers=2, nav_max_s=2.0, trigger_max_s=1.5,
-                           retract_max_s=4.0)
+    cfg = ClosedLoopConfig(phantoms=("colon",), trials=1, workers=2,
+                           limits=EpisodeLimits(nav_max_s=2.0, trigger_max_s=1.5, retract_max_s=4.0))
     rep = run_closed_loop(cfg, {"a": str(SHIPPED), "b": str(SHIPPED)}, tmp_path, progress=False)
     cells = {(c["policy"], c["mode"]): c for c in rep["cells"]}
     assert set(cells) == {(p, m) for p in "ab" for m in ("navigation", "retraction")}

@@ -100,3 +100,43 @@ def test_loader_errors_are_one_line(tmp_path):
         SessionDataset(tmp_path)
     with pytest.raises(SessionError, match="split must be one of"):
         SessionDataset(tmp_path, "training")
+
+
+def test_frames_come_from_a_cache_equal_to_resizing_the_stored_frame(folder, tmp_path, monkeypatch):
+    import os
+
+    from endolift.training.frame_cache import cache_dir, cached_frames, resize_frame
+    from teleop.sessions.reader import SessionReader
+
+    monkeypatch.setenv("ENDOLIFT_TWIN_CACHE", str(tmp_path))
+    path = folder / "b.h5"
+    frames = cached_frames(path, 64, progress=False)
+    with SessionReader(path) as r:
+        assert frames.shape == (r.num_steps, 64, 64, 3)
+        assert all(np.array_equal(frames[i], resize_frame(r.frame(i), 64)) for i in (0, r.num_steps - 1))
+    assert len(list(cache_dir().glob("b-*.npy"))) == 1
+    cached = SessionDataset(folder, "train", LoaderConfig(image_size=64))
+    direct = SessionDataset(folder, "train", LoaderConfig(image_size=64, frame_cache=False))
+    assert all(torch.equal(cached[i]["image"], direct[i]["image"]) for i in (0, len(cached) - 1))
+    os.utime(path, ns=(0, 0))                   # a replaced file is decoded again, under a new key
+    cached_frames(path, 64, progress=False)
+    assert len(list(cache_dir().glob("b-*.npy"))) == 2
+
+
+def test_proprioception_is_the_state_at_each_frame(folder):
+    from endolift.policy.proprio import proprio_vector
+    from teleop.sessions.reader import SessionReader
+
+    ds = SessionDataset(folder, "train", LoaderConfig(image_size=64, proprio=True))
+    s0, s5 = ds[0], ds[5]
+    assert s0["state"].shape == (9,)
+    e, _ = ds.locate(5)
+    ref = ds.episodes[e]
+    with SessionReader(ref.file) as r:
+        ep = r.episode(ref.episode)
+        want = proprio_vector(ep.steps["depth"][4], ep.steps["bend"][4], ep.steps["motors"][4])   # after step 4
+        m0 = ep.initial_state[-4:]
+    assert np.allclose(s5["state"][3:].numpy(), want)
+    # the first frame: the scope at rest where the episode starts, achieved = commanded
+    first = s0["state"][3:].numpy()
+    assert np.isclose(first[0], first[1], atol=1e-6) and np.isclose(first[1], -m0[0] / 6000.0, atol=1e-6)

@@ -27,13 +27,13 @@ class ScriptedPolicy:
     """Chunks that say where they came from: a_fwd -30 (forward) or +30 (retraction),
     a_ud = index in the chunk, a_lr = number of the plan."""
 
-    cfg = SimpleNamespace(variant="endolift")
+    cfg = SimpleNamespace(variant="endolift", proprio=False)
 
     def __init__(self, retract_fwd=30.0, fail_on=None, gate=None):
         self.plans, self.retract_fwd, self.fail_on, self.gate = 0, retract_fwd, fail_on, gate
         self.seen_instructions: list[str] = []
 
-    def predict(self, rgb, instructions, prev_action, seed=0):
+    def predict(self, rgb, instructions, prev_action, seed=0, proprio=None):
         if self.gate is not None and self.plans >= 1:
             self.gate.wait(timeout=30)
         self.plans += 1
@@ -51,7 +51,7 @@ class ScriptedPolicy:
 
 
 def _ctx(step, instruction=FORWARD_NAVIGATION):
-    obs = SimpleNamespace(step=step, rgb=np.zeros((8, 8, 3), np.uint8), action=np.zeros(3))
+    obs = SimpleNamespace(step=step, rgb=np.zeros((8, 8, 3), np.uint8), action=np.zeros(3), bend_deg=np.zeros(2))
     return ControlContext(obs, mode_of(instruction), instruction)
 
 
@@ -208,3 +208,19 @@ def test_process_inference_plans_with_the_shipped_policy():
         inf.close()
     with pytest.raises(PolicyError, match="could not load"):
         ProcessInference("/nonexistent/policy", "endolift", start_timeout_s=120)
+
+
+def test_the_clamp_holds_the_bend_at_its_limit_and_logs_it():
+    rt = _runtime(ScriptedPolicy(), lockstep_delay_steps=0, max_bend_deg=110.0)
+    ctx = _ctx(0)
+    ctx.obs.bend_deg = np.array([100.0, 60.0])               # 116.6 deg, beyond the limit
+    out = rt.get_action(ctx)                                 # the scripted chunk bends up and right
+    radial = np.array([100.0, 60.0]) / np.hypot(100.0, 60.0)
+    assert abs(out.action[1:] @ radial) < 1e-9               # nothing further out ...
+    assert out.action[0] == -30.0                            # ... the axial command untouched
+    iv = [d for k, d in out.log if k == LogKind.INTERVENTION]
+    assert iv and iv[-1]["message"] == "bend held at its limit"
+    ctx = _ctx(1)
+    ctx.obs.bend_deg = np.array([60.0, 40.0])                # within it: nothing changes
+    assert not [d for k, d in rt.get_action(ctx).log if k == LogKind.INTERVENTION]
+    rt.disconnect()

@@ -1,23 +1,31 @@
 """`endolift-twin eval closed-loop`: the paper's closed-loop phantom pilot in the twin.
 
-Per phantom, `trials` navigation trials (forward navigation from the start region to
-the seed's target) and `trials` triggered-retraction trials (forward navigation until a
+Per phantom, `trials` navigation trials (forward navigation from the start region into
+any of the phantom's target regions: the colon's and stomach's one, any of the lung's
+eight branch endpoints, as in the paper's protocol) and `trials` triggered-retraction trials (forward navigation until a
 monitor or speech trigger at a random point of the way, then urgent retraction back to
-the start region), each from a seeded start (target, depth +-3 mm, bend +-10 deg). The
+the start region), each from a seeded start (depth +-3 mm, bend +-10 deg). The
 policy drives through the same runtime and supervisor as the hand-off demo, with
 lockstep inference (plans arrive a fixed number of control steps after their frame), so
 every trial is reproducible. Trials run in worker processes, one per core; each writes
-its session (no frames) for replay and for the transition graph."""
+its session (no frames) for replay and for the transition graph.
+
+The twin renders only the frames the policy plans from (one per replan), at
+`render_px` (128 by default: the policy's 64 px frame area-resized from it differs from
+the one resized from 480 px by about half a grey level on average); `render_px=None`
+renders at 480. Each trial also reports its bending activity, contact forces and bend."""
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from endolift.runtime.episode import NAVIGATION, RETRACTION, EpisodeLimits, run_protocol_episode
 from endolift.runtime.policy_runtime import LOCKSTEP, PolicyRuntime, RuntimeConfig
 from endolift.stats import clopper_pearson, fisher_exact
 from endolift.supervisor.trigger_supervisor import SupervisorConfig, TriggerSupervisor
@@ -25,11 +33,6 @@ from teleop.control_loop import ControlLoop
 from teleop.errors import SessionError
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.supervision import MONITOR, SPEECH
-from twin.tasks import Mode, TaskMonitor
-
-NAVIGATION, RETRACTION = "navigation", "retraction"
-TRIGGER_DATA = {MONITOR: {"origin": "trial", "signal": "spo2", "value": 84.0},
-                SPEECH: {"origin": "trial", "utterance": "stop, pull back", "confidence": 0.9}}
 
 
 @dataclass(frozen=True)
@@ -37,13 +40,12 @@ class ClosedLoopConfig:
     phantoms: tuple[str, ...] = ("colon", "lung", "stomach")
     trials: int = 10                       # per phantom and mode
     seed: int = 0                          # draws every trial's reset seed and trigger
-    nav_max_s: float = 60.0                # a navigation trial not at the target by then fails
-    trigger_window: tuple[float, float] = (0.3, 0.7)   # trigger this far of the way to the target ...
-    trigger_max_s: float = 20.0            # ... or after this long, whichever comes first
-    retract_max_s: float = 30.0            # a retraction not back at the start by then fails
+    trigger_window: tuple[float, float] = (0.3, 0.7)   # trigger this far of the way to the target
+    limits: EpisodeLimits = EpisodeLimits()            # time limits of navigation, trigger and retraction
     workers: int = 2
     runtime: RuntimeConfig = field(default_factory=lambda: RuntimeConfig(inference=LOCKSTEP, lockstep_delay_steps=3))
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    render_px: int | None = 128            # tip-camera render size; None: the twin's 480
 
     def __post_init__(self):
         if self.trials < 1:
@@ -83,7 +85,7 @@ class _Cache:
     twin = None
 
     @classmethod
-    def get(cls, trial: Trial):
+    def get(cls, trial: Trial, render_px: int | None):
         from endolift.policy import Policy
         from twin.sim import Twin
 
@@ -91,7 +93,7 @@ class _Cache:
             cls.policies[trial.checkpoint] = Policy.load(trial.checkpoint)
         if cls.twin is None or cls.twin.phantom.name != trial.phantom:
             cls.close()
-            cls.twin = Twin(trial.phantom)
+            cls.twin = Twin(trial.phantom, twin_config(render_px))
         return cls.policies[trial.checkpoint], cls.twin
 
     @classmethod
@@ -101,57 +103,58 @@ class _Cache:
             cls.twin = None
 
 
+def twin_config(render_px: int | None):
+    """The twin of the trials: the nominal one, its camera at `render_px` when given."""
+    from twin.calibration import default_config
+
+    cfg = default_config()
+    if render_px is None:
+        return cfg
+    return replace(cfg, camera=replace(cfg.camera, width_px=render_px, height_px=render_px))
+
+
+def motion_stats(trace: np.ndarray) -> dict:
+    """Bending activity (the ex-vivo table's definition), contact and bend of a trial,
+    under forward navigation and after a switch to urgent retraction."""
+    from endolift.runtime.trigger_report import bending_active
+
+    out = {}
+    for name, rows in (("nav", trace[trace[:, 5] == 0]), ("ret", trace[trace[:, 5] == 1])):
+        if len(rows):
+            out[f"bending_active_{name}"] = float(bending_active(rows[:, :3]).mean())
+            out[f"contact_n_median_{name}"] = float(np.median(rows[:, 3]))
+            out[f"contact_n_max_{name}"] = float(rows[:, 3].max())
+            out[f"bend_deg_max_{name}"] = float(rows[:, 4].max())
+    return out
+
+
 def _run_trial(args) -> dict:
     trial, cfg, out_dir = args
     import torch
 
+    t0 = time.perf_counter()
+
     torch.set_num_threads(1)
-    policy, twin = _Cache.get(trial)
+    policy, twin = _Cache.get(trial, cfg.render_px)
     path = Path(out_dir) / trial.policy / f"{trial.phantom}_{trial.mode}_{trial.number:02d}.h5"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.unlink(missing_ok=True)
     writer = SessionWriter.create(path, SessionMeta.from_twin(twin, 0), RecorderConfig(frames=False))
     runtime = PolicyRuntime(policy, replace(cfg.runtime, seed=trial.seed % 100000))
     supervisor = TriggerSupervisor(cfg.supervisor, seed=trial.seed)
-    hz = twin.cfg.physics.control_hz
     try:
         with runtime:
-            loop = ControlLoop(twin, runtime, writer=writer, supervisor=supervisor)
-            obs = loop.start_episode(trial.seed, kind=f"closed_loop_{trial.mode}")
-            monitor = TaskMonitor(twin.phantom, twin.target, twin.cfg.task)
-            path_len = twin.paths[twin.target].length * 1e3
-            start_mm = monitor.update(obs.tip_pos_m, 0.0, Mode.ADVANCE).path_s_mm
-            trigger_mm = start_mm + trial.trigger_fraction * (path_len - start_mm)
-            outcome, triggered_at, switched_at = "timeout", None, None
-            limit = int(hz * (cfg.nav_max_s if trial.mode == NAVIGATION else cfg.trigger_max_s + cfg.retract_max_s))
-            for _ in range(limit):
-                obs = loop.step().obs
-                st = monitor.update(obs.tip_pos_m, obs.action[0], loop.mode)
-                if trial.mode == NAVIGATION:
-                    if st.at_target:
-                        outcome = "reached target"
-                        break
-                    continue
-                if triggered_at is None and (st.path_s_mm >= trigger_mm or obs.time_s >= cfg.trigger_max_s
-                                             or st.at_target):
-                    loop.trigger(trial.trigger, {**TRIGGER_DATA[trial.trigger], "path_mm": round(st.path_s_mm, 1)})
-                    triggered_at = obs.step
-                if switched_at is None and loop.mode == Mode.RETRACT:
-                    switched_at = obs.step
-                if switched_at is not None:
-                    if st.retracted:
-                        outcome = "back at start"
-                        break
-                    if (obs.step - switched_at) / hz > cfg.retract_max_s:
-                        break
-            success = outcome in ("reached target", "back at start")
-            loop.end_episode(success=success, outcome=outcome)
+            loop = ControlLoop(twin, runtime, writer=writer, supervisor=supervisor, render=False)
+            res = run_protocol_episode(loop, trial.seed, trial.mode, trial.trigger, trial.trigger_fraction,
+                                       cfg.limits)
     finally:
         writer.finalize()
     inf = runtime.stats["inference_s"]
-    return {**asdict(trial), "success": success, "outcome": outcome, "steps": int(obs.step),
-            "target": int(twin.target), "triggered_at_step": triggered_at, "switched_at_step": switched_at,
-            "wrong_direction_steps": st.wrong_direction_steps, "interventions": runtime.stats["interventions"],
+    return {**asdict(trial), "success": res.success, "outcome": res.outcome, "steps": res.steps,
+            **motion_stats(res.trace), "wall_s": round(time.perf_counter() - t0, 2),
+            "target": int(twin.target), "triggered_at_step": res.triggered_at_step,
+            "switched_at_step": res.switched_at_step, "wrong_direction_steps": res.wrong_direction_steps,
+            "interventions": runtime.stats["interventions"],
             "faults": runtime.stats["faults"], "inference_ms_median": 1e3 * float(np.median(inf)) if inf else None,
             "session": str(path)}
 
@@ -170,6 +173,7 @@ def run_closed_loop(cfg: ClosedLoopConfig, policies: dict[str, str], out_dir: st
         build_phantom(ph, 0)                # fill the mesh cache once, not per worker
     trials = plan_trials(cfg, policies)
     jobs = [(t, cfg, str(out)) for t in trials]
+    t0 = time.perf_counter()
     bar = tqdm(total=len(jobs), desc="closed-loop trials", unit="trial", disable=not progress)
     results = []
     try:
@@ -188,7 +192,15 @@ def run_closed_loop(cfg: ClosedLoopConfig, policies: dict[str, str], out_dir: st
         bar.close()
         _Cache.close()
     results.sort(key=lambda r: (r["policy"], r["phantom"], r["mode"], r["number"]))
-    return summarize(results, cfg, list(policies), out)
+    report = summarize(results, cfg, list(policies), out)
+    report["wall_s"] = round(time.perf_counter() - t0, 1)       # the trials, both workers together
+    return report
+
+
+def _cell_motion(trials: list[dict]) -> dict:
+    """Medians over a cell's trials of each trial's motion statistics."""
+    keys = sorted({k for r in trials for k in r if k.startswith(("bending_active_", "contact_n_", "bend_deg_"))})
+    return {k: float(np.median([r[k] for r in trials if k in r])) for k in keys}
 
 
 def summarize(results: list[dict], cfg: ClosedLoopConfig, labels: list[str], out: Path) -> dict:
@@ -199,7 +211,8 @@ def summarize(results: list[dict], cfg: ClosedLoopConfig, labels: list[str], out
                 rs = [r for r in results if r["policy"] == label and r["phantom"] == ph and r["mode"] == mode]
                 k = sum(r["success"] for r in rs)
                 cells.append({"policy": label, "phantom": ph, "mode": mode, "successes": k, "trials": len(rs),
-                              "rate": k / len(rs), "ci95": list(clopper_pearson(k, len(rs)))})
+                              "rate": k / len(rs), "ci95": list(clopper_pearson(k, len(rs))),
+                              **_cell_motion(rs)})
     overall = {}
     for label in labels:
         k = sum(c["successes"] for c in cells if c["policy"] == label)
@@ -208,7 +221,7 @@ def summarize(results: list[dict], cfg: ClosedLoopConfig, labels: list[str], out
     report = {"cells": cells, "overall": overall, "trials": results,
               "config": {"phantoms": list(cfg.phantoms), "trials": cfg.trials, "seed": cfg.seed,
                          "lockstep_delay_steps": cfg.runtime.lockstep_delay_steps,
-                         "execute_steps": cfg.runtime.execute_steps}}
+                         "execute_steps": cfg.runtime.execute_steps, "render_px": cfg.render_px}}
     if len(labels) == 2:
         a, b = labels
         cmp = []

@@ -38,6 +38,7 @@ class EvalConfig:
     seed: int = 0
     swap_frames: int = 256          # frames of the instruction-swap / shuffle diagnostics
     pool_per_mode: int = 20
+    split: str = "test"             # the held-out split; "all": every episode (a folder nobody trained on)
 
 
 def classes(a_fwd: np.ndarray) -> np.ndarray:
@@ -105,12 +106,12 @@ def _sum(counts: list[dict]) -> dict:
 def evaluate(policy, data: str, cfg: EvalConfig = EvalConfig(), progress: bool = False) -> dict:
     mc = policy.cfg
     loader_cfg = LoaderConfig(horizon=mc.expert.horizon, image_size=mc.backbone.image_size,
-                              action_scale=mc.action_scale)
-    test = SessionDataset(data, "test", loader_cfg)
+                              action_scale=mc.action_scale, proprio=mc.proprio)
+    test = SessionDataset(data, cfg.split, loader_cfg)
     if len(test) == 0:
         from endolift.errors import PolicyError
-        raise PolicyError(f"{data} has no test episodes (the 90/5/5 split needs at least 3 episodes)")
-    samples = [test[i] for i in tqdm(range(len(test)), desc="loading test split", disable=not progress)]
+        raise PolicyError(f"{data} has no {cfg.split} episodes (the 90/5/5 split needs at least 3 episodes)")
+    samples = [test[i] for i in tqdm(range(len(test)), desc=f"loading the {cfg.split} split", disable=not progress)]
     images = [s["image"] for s in samples]
     states = [s["state"] for s in samples]
     instr = [s["instruction"] for s in samples]

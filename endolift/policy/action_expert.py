@@ -81,12 +81,12 @@ class Block(nn.Module):
 class ActionExpert(nn.Module):
     """v_theta(P_t, s_t, x_tau, tau, z) -> [B, H, 3]."""
 
-    def __init__(self, cfg: ActionExpertConfig, prefix_width: int, modeflag: bool = False):
+    def __init__(self, cfg: ActionExpertConfig, prefix_width: int, modeflag: bool = False, state_dim: int = 3):
         super().__init__()
         w = cfg.width
         self.cfg = cfg
         self.prefix_in = nn.Linear(prefix_width, w)
-        self.state_in = nn.Linear(cfg.action_dim, w)
+        self.state_in = nn.Linear(state_dim, w)
         self.action_in = nn.Linear(cfg.action_dim, w)
         self.positions = nn.Parameter(torch.randn(cfg.horizon + 1, w) * 0.02)     # state token + H chunk steps
         self.time_mlp = nn.Sequential(nn.Linear(cfg.time_embed_dim, w), nn.SiLU(), nn.Linear(w, w))
@@ -123,7 +123,8 @@ class ActionExpert(nn.Module):
         return c
 
     def embed_suffix(self, state: torch.Tensor, x_tau: torch.Tensor) -> torch.Tensor:
-        """[B, 3] state and [B, H, 3] noisy chunk -> [B, 1 + H, W] tokens."""
+        """[B, S] state (previous action, + proprioception) and [B, H, 3] noisy chunk ->
+        [B, 1 + H, W] tokens."""
         tokens = torch.cat([self.state_in(state)[:, None], self.action_in(x_tau)], dim=1)
         return tokens + self.positions
 
@@ -140,11 +141,11 @@ class Posterior(nn.Module):
     """q_phi(z | P_t, s_t, A) = N(mu, diag sigma^2): pools the prefix, the previous action
     and the target chunk."""
 
-    def __init__(self, cfg: ActionExpertConfig):
+    def __init__(self, cfg: ActionExpertConfig, state_dim: int = 3):
         super().__init__()
         w = cfg.width
         self.chunk = nn.Sequential(nn.Linear(cfg.horizon * cfg.action_dim, w), nn.SiLU(), nn.Linear(w, w))
-        self.state = nn.Linear(cfg.action_dim, w)
+        self.state = nn.Linear(state_dim, w)
         self.head = nn.Sequential(nn.SiLU(), nn.Linear(3 * w, w), nn.SiLU(), nn.Linear(w, 2 * cfg.latent_dim))
 
     def forward(self, pooled_prefix, state, chunk) -> tuple[torch.Tensor, torch.Tensor]:

@@ -9,6 +9,7 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
+from endolift.errors import PolicyConfigError
 from twin.config import from_locked_dict
 
 VARIANTS = ("endolift", "no-vtl", "modeflag")
@@ -72,12 +73,23 @@ class PolicyConfig:
     expert: ActionExpertConfig = ActionExpertConfig()
     flow: FlowConfig = FlowConfig()
     action_scale: tuple[float, float, float] = (60.0, 150.0, 150.0)
+    # the state token: the previous executed action (the paper), plus the robot's own
+    # proprioception when set (`endolift.policy.proprio`: depth and bend, achieved and commanded)
+    proprio: bool = False
+
+    @property
+    def state_dim(self) -> int:
+        from endolift.policy.proprio import PROPRIO_DIM
+
+        return self.expert.action_dim + (PROPRIO_DIM if self.proprio else 0)
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
-            raise ValueError(f"unknown variant {self.variant!r}; choose from {VARIANTS}")
-        if self.backbone.image_size % self.backbone.patch_size:
-            raise ValueError("image_size must be a multiple of patch_size")
+            raise PolicyConfigError(f"unknown variant {self.variant!r}; choose from {VARIANTS}")
+        bb = self.backbone
+        if bb.patch_size < 1 or bb.image_size < bb.patch_size or bb.image_size % bb.patch_size:
+            raise PolicyConfigError(f"image size {bb.image_size} px must be a positive multiple of the patch "
+                                    f"size {bb.patch_size} px")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -108,4 +120,4 @@ def preset(name: str, variant: str = "endolift", weights: str | None = None) -> 
                             lora_rank=4, lora_alpha=8)
         return PolicyConfig("dummy", variant, bb, ActionExpertConfig(
             width=32, depth=2, heads=2, latent_dim=0 if variant == "no-vtl" else 8, time_embed_dim=16))
-    raise ValueError(f"unknown preset {name!r}; choose cpu, paper or dummy")
+    raise PolicyConfigError(f"unknown preset {name!r}; choose cpu, paper or dummy")

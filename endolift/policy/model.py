@@ -5,7 +5,7 @@
     sample_actions z ~ N(0, I), x_1 = eps, 20 Euler steps tau: 1 -> 0 (prefix reused)
 
 Actions are normalized ([60, 150, 150]); shapes: images [B, 3, S, S] uint8, state
-[B, 3], chunks [B, H=32, 3]. The network needs neither the twin nor pygame."""
+[B, 3] (the previous action; [B, 9] with proprioception), chunks [B, H=32, 3]. The network needs neither the twin nor pygame."""
 
 from __future__ import annotations
 
@@ -25,8 +25,9 @@ class EndoLIFT(nn.Module):
         self.cfg = cfg
         self.backbone = backbone or Backbone.build(cfg.backbone)
         ec = cfg.expert
-        self.expert = ActionExpert(ec, self.backbone.width, modeflag=cfg.variant == "modeflag")
-        self.posterior = Posterior(ec) if ec.latent_dim > 0 else None
+        self.expert = ActionExpert(ec, self.backbone.width, modeflag=cfg.variant == "modeflag",
+                                   state_dim=cfg.state_dim)
+        self.posterior = Posterior(ec, cfg.state_dim) if ec.latent_dim > 0 else None
 
     # -- prefix ------------------------------------------------------------------------------------------
     def embed_prefix(self, images: torch.Tensor, instructions: list[str], mode_bits: torch.Tensor | None = None):

@@ -67,16 +67,24 @@ class Policy:
             arr = np.stack([cv2.resize(a, (s, s), interpolation=cv2.INTER_AREA) for a in arr])
         return torch.from_numpy(np.ascontiguousarray(arr.transpose(0, 3, 1, 2)))
 
-    def predict(self, rgb, instruction, prev_action, seed: int = 0, mode_bit=None) -> Chunk:
+    def predict(self, rgb, instruction, prev_action, seed: int = 0, mode_bit=None, proprio=None) -> Chunk:
         """rgb [H, W, 3] (any size; resized like the training frames) or a batch of them;
-        instruction a string or list; prev_action [3] (or [B, 3]) executed motor units."""
+        instruction a string or list; prev_action [3] (or [B, 3]) executed motor units;
+        proprio [6] (or [B, 6]) from `endolift.policy.proprio.proprio_vector`, for a policy
+        trained with it."""
         images = self._images(rgb)
         b = images.shape[0]
         texts = [instruction] * b if isinstance(instruction, str) else list(instruction)
         prev = np.asarray(prev_action, dtype=np.float64).reshape(-1, 3)
         if len(texts) != b or prev.shape[0] not in (1, b):
             raise PolicyError(f"batch sizes differ: {b} images, {len(texts)} instructions, {prev.shape[0]} actions")
-        state = torch.from_numpy(np.clip(np.broadcast_to(prev / self.scale, (b, 3)), -1, 1).astype(np.float32))
+        state = np.clip(np.broadcast_to(prev / self.scale, (b, 3)), -1, 1).astype(np.float32)
+        if self.cfg.proprio:
+            if proprio is None:
+                raise PolicyError("this policy was trained with proprioception: pass proprio=proprio_vector(...)")
+            state = np.concatenate([state, np.broadcast_to(np.asarray(proprio, np.float32).reshape(-1, 6),
+                                                           (b, 6))], axis=1)
+        state = torch.from_numpy(np.ascontiguousarray(state))
         if mode_bit is None and self.cfg.variant == "modeflag":     # ModeFlag sees the mode as its bit, no text
             mode_bit = [int(mode_of(t) == Mode.RETRACT) for t in texts]
             texts = [""] * b

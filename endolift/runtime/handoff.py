@@ -148,7 +148,7 @@ def run_handoff(cfg: HandoffConfig, policy, out_dir: str | Path, *, window: bool
             runtime.connect()
             loop = ControlLoop(twin, operator, autopilot=runtime, writer=writer, supervisor=supervisor)
             obs = loop.start_episode(cfg.seed, kind="handoff")
-            director = _Director(cfg, loop, TaskMonitor(twin.phantom, twin.target, twin.cfg.task))
+            director = _Director(cfg, loop, TaskMonitor(twin.phantom, cfg=twin.cfg.task))
             if window:
                 from teleop.window import PanelState, TeleopWindow
                 view = TeleopWindow(twin, title="EndoLIFT hand-off")

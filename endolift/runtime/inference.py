@@ -30,6 +30,7 @@ class PlanRequest:
     instructions: tuple[str, ...]   # planned together, one chunk each (active first)
     prev_action: np.ndarray         # [3] last executed action, motor units
     seed: int
+    proprio: np.ndarray | None = None   # [6] the robot's proprioception (`endolift.policy.proprio`), if it uses it
 
 
 @dataclass
@@ -47,7 +48,8 @@ def chunk_planner(policy) -> Planner:
     """All instructions of a request from the same frame, as one batch."""
     def plan(req: PlanRequest) -> np.ndarray:
         n = len(req.instructions)
-        return policy.predict(np.stack([req.rgb] * n), list(req.instructions), req.prev_action, seed=req.seed).motor
+        return policy.predict(np.stack([req.rgb] * n), list(req.instructions), req.prev_action, seed=req.seed,
+                              proprio=req.proprio).motor
     return plan
 
 

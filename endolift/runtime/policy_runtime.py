@@ -27,11 +27,13 @@ import numpy as np
 import torch
 
 from endolift.errors import PolicyError
+from endolift.policy.proprio import proprio_vector
 from endolift.runtime.inference import (LockstepInference, PlanRequest, PlanResult, ProcessInference, ThreadedInference,
                                 chunk_planner)
 from teleop.devices.base import ControlContext, Device, DeviceOutput
 from teleop.sessions.events import ControlEvent, LogKind, Source
 from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
+from twin.errors import TwinError
 from twin.tasks import Mode
 
 PROCESS, THREAD, LOCKSTEP = "process", "thread", "lockstep"
@@ -46,6 +48,7 @@ class RuntimeConfig:
     lockstep_delay_steps: int = 2        # LOCKSTEP: control steps from a frame to its plan
     motor_limits: tuple[float, float, float] = (60.0, 150.0, 150.0)   # |a_fwd|, |a_ud|, |a_lr| per step
     clamp_advance_in_retract: bool = True
+    max_bend_deg: float = 110.0          # no bend command beyond this total bend (the demonstrator stays under 100)
     torch_threads: int | None = 1        # intra-op threads for inference (the twin needs the other core)
     seed: int = 0                        # flow-noise seed of the plan from step s is seed + s
     control_hz: float = 20.0             # to turn measured inference time into control steps
@@ -118,7 +121,7 @@ class PolicyRuntime(Device):
             if res is not None and (fault := self._accept(res, step)):
                 return self._fault(fault, log)
         action = self._next_action(step, log)
-        return DeviceOutput(self._safe(action, ctx.mode, step, log), log=log)
+        return DeviceOutput(self._safe(action, ctx.mode, np.asarray(ctx.obs.bend_deg, float), step, log), log=log)
 
     # -- planning -----------------------------------------------------------------------------------
     def _clear(self, instruction: str | None) -> None:
@@ -160,13 +163,17 @@ class PolicyRuntime(Device):
         return step - self.active_since >= self.config.execute_steps - self._lead_steps()
 
     def _request(self, ctx: ControlContext, step: int) -> None:
-        if ctx.obs.rgb is None:
-            raise PolicyError("the policy needs the tip camera: the twin must render frames")
         names = [self.instruction]
         if self.config.standby:
             names.append(other_anchor(self.instruction))
-        self.executor.submit(PlanRequest(step, ctx.obs.rgb, tuple(names), np.asarray(ctx.obs.action, float),
-                                         self.config.seed + step))
+        obs = ctx.obs
+        proprio = proprio_vector(obs.depth_mm, obs.bend_deg, obs.motors) if self.policy.cfg.proprio else None
+        try:
+            rgb = ctx.frame()
+        except TwinError as e:
+            raise PolicyError(f"the policy needs the tip camera: {e}") from None
+        self.executor.submit(PlanRequest(step, rgb, tuple(names), np.asarray(obs.action, float),
+                                         self.config.seed + step, proprio))
         self.replan_now = False
 
     def _accept(self, res: PlanResult, step: int) -> str | None:
@@ -195,15 +202,23 @@ class PolicyRuntime(Device):
         return np.zeros(3)
 
     # -- safety -------------------------------------------------------------------------------------
-    def _safe(self, action: np.ndarray, mode: Mode, step: int, log: list) -> np.ndarray:
+    def _safe(self, action: np.ndarray, mode: Mode, bend: np.ndarray, step: int, log: list) -> np.ndarray:
+        """Motor limits; no advance under urgent retraction; no bending further out once
+        the tip is bent `max_bend_deg` (bend [2] achieved, up/down and left/right)."""
         lim = np.asarray(self.config.motor_limits, dtype=np.float64)
         safe = np.clip(action, -lim, lim)
-        blocked = self.config.clamp_advance_in_retract and mode == Mode.RETRACT and safe[0] < 0
-        if blocked:
-            safe[0] = 0.0
+        what = "motor limit"
+        if self.config.clamp_advance_in_retract and mode == Mode.RETRACT and safe[0] < 0:
+            safe[0], what = 0.0, "advance blocked under urgent retraction"
+        total = float(np.hypot(*bend))
+        if total >= self.config.max_bend_deg:
+            radial = bend / total                      # (ud, lr) direction of the bend
+            outward = float(safe[1:] @ radial)
+            if outward > 0:                            # keep the part that bends along or back
+                safe[1:] -= outward * radial
+                what = "bend held at its limit"
         if np.any(safe != action):
             self.stats["interventions"] += 1
-            what = "advance blocked under urgent retraction" if blocked else "motor limit"
             log.append((LogKind.INTERVENTION, {"message": what, "step": step, "requested": action.round(3).tolist(),
                                                "sent": safe.round(3).tolist()}))
         return safe

@@ -40,6 +40,15 @@ def _spread(values: list[float]) -> dict:
             "min": float(v.min()), "max": float(v.max()), "median": float(np.median(v))}
 
 
+def bending_active(action: np.ndarray, cfg: ReportConfig | None = None) -> np.ndarray:
+    """[N] bool: steps whose bending command dominates (normalized, over the axial one)
+    and is above `bend_active_units`, from actions [N, 3] in motor units."""
+    cfg = cfg or ReportConfig()
+    action = np.asarray(action, dtype=np.float64).reshape(-1, 3)
+    bend = np.abs(action[:, 1:]).max(axis=1)
+    return (bend > cfg.bend_active_units) & (bend / ACTION_SCALE[1] > np.abs(action[:, 0]) / ACTION_SCALE[0])
+
+
 def is_triggered_switch(event: dict) -> bool:
     """An instruction switch to urgent retraction caused by a trigger (it carries the onset)."""
     d = event["data"]
@@ -72,7 +81,7 @@ def trigger_report(path, cfg: ReportConfig | None = None) -> dict:
     retract = a_fwd > cfg.axial_deadband_units
     advance = a_fwd < -cfg.axial_deadband_units
     axial_dom = (retract | advance) & (np.abs(a_fwd) / ACTION_SCALE[0] >= bend / ACTION_SCALE[1])
-    bending = (bend > cfg.bend_active_units) & (bend / ACTION_SCALE[1] > np.abs(a_fwd) / ACTION_SCALE[0])
+    bending = bending_active(action, cfg)
 
     switches, trigger_ms, first_ms, first_steps, adv_after = [], [], [], [], 0
     for e in events:

@@ -4,18 +4,25 @@ scales [60, 150, 150], on the paper's episode-level 90/5/5 split with seed 42.
 
 The horizon mask marks chunk steps that exist and that were commanded under the same
 instruction as the frame: past an episode's end, or past an instruction switch (a
-trigger mid-advance), the target is not what the frame's instruction asks for."""
+trigger mid-advance), the target is not what the frame's instruction asks for.
+
+The targets are the demonstrator's actions: a session that stores the demonstrator's
+label for each step (DAgger rounds, where the policy drove) is trained on the labels,
+any other on what was commanded. With `proprio` the state also holds the robot's
+proprioception at the frame (`endolift.policy.proprio`). Frames come from a cache at
+the policy's resolution (`frame_cache`), decoded once per session."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from endolift.policy.proprio import proprio_vector
+from endolift.training.frame_cache import cached_frames, resize_frame
 from teleop.errors import SessionError
 from teleop.sessions.schema import ACTION_SCALE, episode_name
 from teleop.sessions.reader import SessionReader
@@ -29,6 +36,9 @@ class LoaderConfig:
     action_scale: tuple[float, float, float] = ACTION_SCALE
     split_seed: int = 42
     split_fractions: tuple[float, float, float] = (0.9, 0.05, 0.05)
+    proprio: bool = False                       # append the proprioception to the state
+    keep_failed: bool = True                    # also failed demonstrations (see index_episodes)
+    frame_cache: bool = True                    # frames from the per-resolution cache (else decoded per sample)
 
 
 @dataclass(frozen=True)
@@ -56,13 +66,22 @@ def find_sessions(folder: str | Path) -> list[Path]:
     return files
 
 
-def index_episodes(files: list[Path]) -> list[EpisodeRef]:
+def index_episodes(files: list[Path], keep_failed: bool = True) -> list[EpisodeRef]:
+    """Every episode of the files; without `keep_failed`, not the demonstrations that
+    failed (their end record says so): a demonstrator stuck at a fold for a minute is not
+    worth imitating. Labelled episodes (DAgger) stay whatever their outcome: where the
+    policy failed is where its labels teach most."""
     refs = []
     for f in files:
         with SessionReader(f) as r:
             if not r.has_frames:
                 raise SessionError(f"{f} was recorded without frames; training needs them")
+            labelled = r.has_labels
+            failed = {ev["episode_index"] for ev in r.events()
+                      if ev["kind"] == "episode_end" and ev["data"].get("success") is False}
             for e in range(r.num_episodes):
+                if e in failed and not (keep_failed or labelled):
+                    continue
                 a, b = r.episode_bounds(e)
                 refs.append(EpisodeRef(f, e, a, b - a))
     return refs
@@ -92,22 +111,27 @@ class SessionDataset(Dataset):
     each DataLoader worker opening its own file handles."""
 
     def __init__(self, sessions: str | Path | list[Path], split: str = "train", config: LoaderConfig = LoaderConfig()):
-        if split not in SPLITS:
-            raise SessionError(f"split must be one of {SPLITS}, got {split!r}")
+        if split not in SPLITS + ("all",):
+            raise SessionError(f"split must be one of {SPLITS + ('all',)}, got {split!r}")
         self.cfg = config
         files = sessions if isinstance(sessions, list) else find_sessions(sessions)
-        self.episodes = split_episodes(index_episodes(files), config)[split]
+        refs = index_episodes(files, config.keep_failed)
+        self.episodes = refs if split == "all" else split_episodes(refs, config)[split]
         scale = np.asarray(config.action_scale, dtype=np.float64)
-        self._actions, self._prev, self._instr = [], [], []
+        self._actions, self._prev, self._instr, self._proprio = [], [], [], []
         readers: dict[Path, SessionReader] = {}     # each file opened once, closed before any fork
         try:
             for ref in self.episodes:
                 if ref.file not in readers:
                     readers[ref.file] = SessionReader(ref.file)
-                ep = readers[ref.file].episode(ref.episode)
-                self._actions.append(np.clip(ep.steps["action"] / scale, -1.0, 1.0).astype(np.float32))
+                reader = readers[ref.file]
+                ep = reader.episode(ref.episode)
+                target = ep.steps["label"] if "label" in ep.steps else ep.steps["action"]
+                self._actions.append(np.clip(target / scale, -1.0, 1.0).astype(np.float32))
                 self._prev.append(np.clip(ep.steps["prev_action"] / scale, -1.0, 1.0).astype(np.float32))
                 self._instr.append(ep.steps["instruction"])
+                if config.proprio:
+                    self._proprio.append(_episode_proprio(reader, ep))
         finally:
             for r in readers.values():
                 r.close()
@@ -128,19 +152,35 @@ class SessionDataset(Dataset):
     def __getitem__(self, i: int) -> dict:
         e, t = self.locate(i)
         ref = self.episodes[e]
+        frame = self._frame(ref, t)
+        target, mask = chunk_targets(self._actions[e], self._instr[e], t, self.cfg.horizon)
+        state = self._prev[e][t] if not self.cfg.proprio else np.concatenate([self._prev[e][t], self._proprio[e][t]])
+        return {"image": torch.from_numpy(np.ascontiguousarray(frame.transpose(2, 0, 1))),   # [3, S, S] uint8
+                "instruction": str(self._instr[e][t]),
+                "state": torch.from_numpy(state),                          # [3] normalized (+ [6] proprioception)
+                "actions": torch.from_numpy(target),                                     # [H, 3] normalized
+                "action_mask": torch.from_numpy(mask),                                   # [H] bool
+                "episode": ref.key, "frame_index": t}
+
+    def _frame(self, ref: EpisodeRef, t: int) -> np.ndarray:
+        size = self.cfg.image_size
+        if size is not None and self.cfg.frame_cache:
+            frames = self._readers.get(("cache", ref.file))
+            if frames is None:
+                frames = self._readers[("cache", ref.file)] = cached_frames(ref.file, size)
+            return np.asarray(frames[ref.start + t])
         reader = self._readers.get(ref.file)
         if reader is None:
             reader = self._readers[ref.file] = SessionReader(ref.file)
         frame = reader.frame(ref.start + t)
-        if self.cfg.image_size is not None and frame.shape[0] != self.cfg.image_size:
-            frame = cv2.resize(frame, (self.cfg.image_size,) * 2, interpolation=cv2.INTER_AREA)
-        target, mask = chunk_targets(self._actions[e], self._instr[e], t, self.cfg.horizon)
-        return {"image": torch.from_numpy(np.ascontiguousarray(frame.transpose(2, 0, 1))),   # [3, S, S] uint8
-                "instruction": str(self._instr[e][t]),
-                "state": torch.from_numpy(self._prev[e][t]),                             # [3] normalized
-                "actions": torch.from_numpy(target),                                     # [H, 3] normalized
-                "action_mask": torch.from_numpy(mask),                                   # [H] bool
-                "episode": ref.key, "frame_index": t}
+        return frame if size is None else resize_frame(frame, size)
+
+    def warm_cache(self) -> None:
+        """Build the frame cache of every file now (with a progress bar), not in the
+        middle of the first epoch."""
+        if self.cfg.image_size is not None and self.cfg.frame_cache:
+            for f in sorted({r.file for r in self.episodes}):
+                cached_frames(f, self.cfg.image_size)
 
     def valid_pairs(self) -> int:
         """Frame-chunk-step pairs left after the horizon mask (the paper's count)."""
@@ -157,5 +197,17 @@ class SessionDataset(Dataset):
 
     def __getstate__(self):
         d = dict(self.__dict__)
-        d["_readers"] = {}          # h5py handles do not cross processes
+        d["_readers"] = {}          # h5py handles and memory maps do not cross processes
         return d
+
+
+def _episode_proprio(reader: SessionReader, ep) -> np.ndarray:
+    """[L, 6] proprioception at each step's frame: after the step before it, and for the
+    first the episode's start, where the scope rests as commanded (achieved = motors)."""
+    st = ep.steps
+    calib = reader.attrs["calibration"]
+    m0 = np.asarray(ep.initial_state[-4:], dtype=np.float64)     # the state vector ends with M1..M4
+    depth = np.concatenate([[-m0[0] * calib["mm_per_unit"]], st["depth"][:-1]])
+    bend = np.concatenate([[[m0[3] * calib["deg_per_unit"], m0[2] * calib["deg_per_unit"]]], st["bend"][:-1]])
+    motors = np.concatenate([m0[None], st["motors"][:-1]])
+    return proprio_vector(depth, bend, motors)

@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from endolift.policy.checkpoint import save_policy
 from endolift.policy.config import PolicyConfig
-from endolift.training.data import LoaderConfig, SessionDataset
+from endolift.training.data import LoaderConfig, SessionDataset, find_sessions
 from endolift.errors import PolicyError
 from teleop.instructions import CANONICAL, mode_of
 from twin.tasks import Mode
@@ -27,7 +27,7 @@ from twin.tasks import Mode
 
 @dataclass(frozen=True)
 class TrainConfig:
-    data: str
+    data: str | tuple[str, ...]       # folder(s) of session files (DAgger: the demonstrations and its rounds)
     out: str
     steps: int = 3000                 # optimizer steps
     batch_size: int = 32
@@ -43,6 +43,7 @@ class TrainConfig:
     stage: str = "base"
     condition_frames: int = 1200      # frames sampled from the train split
     anchor_fraction: float = 0.2      # canonical-anchor mixture
+    skip_failed: bool = False         # leave out demonstrations that failed (DAgger rounds stay)
 
 
 class ModeFlagView(Dataset):
@@ -145,8 +146,12 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
 
 def _datasets(model_cfg: PolicyConfig, cfg: TrainConfig):
     loader_cfg = LoaderConfig(horizon=model_cfg.expert.horizon, image_size=model_cfg.backbone.image_size,
-                              action_scale=model_cfg.action_scale)
-    train, valid = SessionDataset(cfg.data, "train", loader_cfg), SessionDataset(cfg.data, "valid", loader_cfg)
+                              action_scale=model_cfg.action_scale, proprio=model_cfg.proprio,
+                              keep_failed=not cfg.skip_failed)
+    files = [f for folder in ((cfg.data,) if isinstance(cfg.data, str) else cfg.data) for f in find_sessions(folder)]
+    train, valid = SessionDataset(files, "train", loader_cfg), SessionDataset(files, "valid", loader_cfg)
+    train.warm_cache()
+    valid.warm_cache()
     if len(valid) == 0:
         valid = train                 # tiny folders (< 3 episodes) have no validation split
     if cfg.stage == "condition":

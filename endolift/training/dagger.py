@@ -1,0 +1,268 @@
+"""DAgger (Ross, Gordon and Bagnell 2011): the twin's demonstrator corrects the policy
+where the policy itself goes.
+
+Round i rolls the current policy out through the real runtime and trigger supervisor
+(navigation and triggered-retraction episodes of the closed-loop protocol, seeded),
+with the DAgger paper's mixing: each step runs the demonstrator's action with
+probability beta_i = beta0 * decay^(i-1), else the policy's. Every visited step is
+labelled with the demonstrator's action from that exact state
+(`twin.demonstrator.demonstrator_label`: a function of the state alone, so a replay
+that restores the state gives the same label). The round's sessions keep frames,
+the executed source of each step and its label; the policy is then fine-tuned on the
+demonstrations and all rounds so far (the trainer takes the labels as targets), and
+the round's closed-loop result is measured (an evaluator the caller passes in).
+
+    RUN/round_01/sessions/*.h5        rollouts (replayable; source and label per step)
+    RUN/round_01/rollouts.json        each rollout's outcome, with beta
+    RUN/round_01/train/policy         the fine-tuned policy (the next round's)
+    RUN/round_01/evaluation.json      the closed-loop result
+    RUN/dagger.json, RUN/success_per_round.png
+
+A killed run resumes: finished rounds are kept, an unfinished round's rollouts are
+recorded again, its fine-tuning resumes from its last checkpoint."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import shutil
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from tqdm import tqdm
+
+from endolift.errors import PolicyError
+from endolift.runtime.episode import NAVIGATION, RETRACTION, EpisodeLimits, run_protocol_episode
+from endolift.runtime.policy_runtime import LOCKSTEP, PolicyRuntime, RuntimeConfig
+from endolift.supervisor.trigger_supervisor import SupervisorConfig, TriggerSupervisor
+from teleop.control_loop import ControlLoop
+from teleop.devices.base import ControlContext, Device, DeviceOutput
+from teleop.sessions.events import Source
+from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
+from teleop.supervision import MONITOR, SPEECH
+from twin.demonstrator import DemonstratorConfig, demonstrator_label
+
+Evaluator = Callable[[str, Path], dict]      # (policy folder, round folder) -> {"navigation": rate, ...}
+
+
+@dataclass(frozen=True)
+class DaggerConfig:
+    data: tuple[str, ...]                  # the demonstrations the policy was trained on (aggregated every round)
+    out: str
+    phantom: str = "colon"
+    phantom_seeds: tuple[int, ...] = (0,)   # rollout phantoms, cycled over the episodes
+    rounds: int = 3
+    episodes_per_round: int = 16
+    retract_fraction: float = 0.5
+    beta0: float = 0.5                     # round 1's mixing (round 0 is the demonstrations: beta = 1)
+    beta_decay: float = 0.5
+    seed: int = 0
+    trigger_window: tuple[float, float] = (0.3, 0.7)
+    limits: EpisodeLimits = EpisodeLimits()
+    runtime: RuntimeConfig = field(default_factory=lambda: RuntimeConfig(inference=LOCKSTEP, lockstep_delay_steps=3))
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    demonstrator: DemonstratorConfig = DemonstratorConfig()
+    finetune_steps: int = 1000
+    batch_size: int = 32
+    lr: float = 1e-4
+    skip_failed: bool = False              # leave failed demonstrations out of the fine-tuning
+    workers: int = 2
+
+    def __post_init__(self):
+        if self.rounds < 1 or self.episodes_per_round < 1:
+            raise PolicyError(f"--rounds and --episodes-per-round must be at least 1, got {self.rounds} and "
+                              f"{self.episodes_per_round}")
+
+    def beta(self, round_: int) -> float:
+        return self.beta0 * self.beta_decay ** (round_ - 1)
+
+
+@dataclass(frozen=True)
+class Rollout:
+    round: int
+    number: int
+    seed: int
+    phantom_seed: int
+    mode: str                 # NAVIGATION or RETRACTION
+    trigger: str
+    trigger_fraction: float
+
+
+def plan_rollouts(cfg: DaggerConfig, round_: int) -> list[Rollout]:
+    rng = np.random.default_rng([cfg.seed, round_])
+    n_ret = int(round(cfg.retract_fraction * cfg.episodes_per_round))
+    modes = [RETRACTION] * n_ret + [NAVIGATION] * (cfg.episodes_per_round - n_ret)
+    return [Rollout(round_, k, int(rng.integers(2**31)), cfg.phantom_seeds[k % len(cfg.phantom_seeds)], mode,
+                    str(rng.choice([MONITOR, SPEECH])), float(rng.uniform(*cfg.trigger_window)))
+            for k, mode in enumerate(modes)]
+
+
+class MixedControl(Device):
+    """The policy's runtime and the demonstrator, mixed per step with probability beta;
+    every step carries the demonstrator's label and the source that acted."""
+
+    source = Source.POLICY
+
+    def __init__(self, runtime: PolicyRuntime, beta: float, seed: int, demonstrator: DemonstratorConfig):
+        super().__init__(None)
+        self.runtime, self.beta, self.demonstrator = runtime, beta, demonstrator
+        self.rng = np.random.default_rng(seed)
+
+    def connect(self) -> None:
+        self.runtime.connect()
+        super().connect()
+
+    def disconnect(self) -> None:
+        self.runtime.disconnect()
+        super().disconnect()
+
+    def start_episode(self, twin) -> None:
+        self.runtime.start_episode(twin)
+
+    def get_action(self, ctx: ControlContext) -> DeviceOutput:
+        out = self.runtime.get_action(ctx)        # the runtime plans on, whoever acts
+        label = demonstrator_label(ctx.twin, ctx.obs, ctx.mode, self.demonstrator)
+        if self.rng.random() < self.beta:
+            return DeviceOutput(label, log=out.log, label=label, source=Source.DEMONSTRATOR)
+        return DeviceOutput(out.action, out.events, log=out.log, label=label, source=Source.POLICY)
+
+
+def _roll_out(args) -> list[dict]:
+    """One worker: its share of a round's rollouts into one session file."""
+    cfg, policy_path, rollouts, path, beta = args
+    import torch
+
+    from endolift.policy import Policy
+    from twin.sim import Twin
+
+    torch.set_num_threads(1)
+    policy = Policy.load(policy_path)
+    results, twin, writer, phantom_seed = [], None, None, None
+    try:
+        for r in sorted(rollouts, key=lambda r: (r.phantom_seed, r.number)):    # one twin and file per phantom
+            if r.phantom_seed != phantom_seed:
+                if writer is not None:
+                    writer.finalize()
+                if twin is not None:
+                    twin.close()
+                phantom_seed = r.phantom_seed
+                twin = Twin(cfg.phantom, phantom_seed=r.phantom_seed)
+                part = Path(path).with_name(f"{Path(path).stem}_ph{r.phantom_seed}.h5")
+                writer = SessionWriter.create(part, SessionMeta.from_twin(twin, r.phantom_seed),
+                                              RecorderConfig(frames=True, labels=True))
+            runtime = PolicyRuntime(policy, replace(cfg.runtime, seed=r.seed % 100000))
+            device = MixedControl(runtime, beta, r.seed, cfg.demonstrator)
+            with device:
+                loop = ControlLoop(twin, device, writer=writer, supervisor=TriggerSupervisor(cfg.supervisor,
+                                                                                             seed=r.seed))
+                res = run_protocol_episode(loop, r.seed, r.mode, r.trigger, r.trigger_fraction, cfg.limits,
+                                           kind=f"dagger_{r.mode}")
+            results.append({**asdict(r), "beta": beta, "success": res.success, "outcome": res.outcome,
+                            "steps": res.steps})
+    finally:
+        if writer is not None:
+            writer.finalize()
+        if twin is not None:
+            twin.close()
+    return results
+
+
+def _roll_out_round(cfg: DaggerConfig, round_: int, policy_path: str, folder: Path, progress: bool) -> list[dict]:
+    sessions = folder / "sessions"
+    if sessions.exists():                 # an interrupted round: its rollouts are recorded again
+        shutil.rmtree(sessions)
+    sessions.mkdir(parents=True)
+    plans = plan_rollouts(cfg, round_)
+    n = min(cfg.workers, len(plans))
+    jobs = [(cfg, policy_path, plans[k::n], str(sessions / f"round{round_:02d}_part{k}.h5"), cfg.beta(round_))
+            for k in range(n)]
+    if n == 1:
+        results = _roll_out(jobs[0])
+    else:
+        with mp.get_context("spawn").Pool(n) as pool:
+            results = [r for part in tqdm(pool.imap(_roll_out, jobs), total=n, desc=f"DAgger round {round_} rollouts",
+                                          unit="worker", disable=not progress) for r in part]
+    results.sort(key=lambda r: r["number"])
+    return results
+
+
+def run_dagger(cfg: DaggerConfig, init: str, evaluate: Evaluator | None = None, progress: bool = True) -> dict:
+    """Run (or resume) the rounds; returns the summary written to RUN/dagger.json."""
+    from endolift.training.trainer import TrainConfig, train
+    from endolift.policy.checkpoint import load_policy_model
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if not Path(init).exists():
+        raise PolicyError(f"--init {init} does not exist")
+    summary_path = out / "dagger.json"
+    rounds = []
+    policy = str(init)
+    if evaluate is not None:                # round 0: the policy trained on the demonstrations alone
+        zero = out / "round_00"
+        if not (zero / "evaluation.json").exists():
+            zero.mkdir(parents=True, exist_ok=True)
+            (zero / "evaluation.json").write_text(json.dumps(evaluate(policy, zero)))
+        rounds.append({"round": 0, "beta": 1.0, "policy": policy,
+                       "evaluation": json.loads((zero / "evaluation.json").read_text())})
+    for i in range(1, cfg.rounds + 1):
+        folder = out / f"round_{i:02d}"
+        done = folder / "done.json"
+        if done.exists():
+            info = json.loads(done.read_text())
+            rounds.append(info)
+            policy = info["policy"]
+            continue
+        folder.mkdir(parents=True, exist_ok=True)
+        rollouts_json = folder / "rollouts.json"
+        if not rollouts_json.exists():
+            results = _roll_out_round(cfg, i, policy, folder, progress)
+            rollouts_json.write_text(json.dumps(results, indent=2))
+        results = json.loads(rollouts_json.read_text())
+        data = tuple(cfg.data) + tuple(str(out / f"round_{k:02d}" / "sessions") for k in range(1, i + 1))
+        model_cfg = load_policy_model(policy)[0].cfg
+        tcfg = TrainConfig(data=data, out=str(folder / "train"), steps=cfg.finetune_steps,
+                           batch_size=cfg.batch_size, lr=cfg.lr, warmup_steps=50, seed=cfg.seed + i,
+                           val_every=max(cfg.finetune_steps // 4, 1), ckpt_every=max(cfg.finetune_steps // 4, 1),
+                           skip_failed=cfg.skip_failed)
+        new_policy = str(train(model_cfg, tcfg, init=policy, progress=progress,
+                               command=f"dagger round {i} of {cfg.out}"))
+        evaluation = evaluate(new_policy, folder) if evaluate is not None else None
+        info = {"round": i, "beta": cfg.beta(i), "policy": new_policy, "rollouts": len(results),
+                "rollout_success": sum(r["success"] for r in results) / len(results),
+                "rollout_steps": sum(r["steps"] for r in results), "evaluation": evaluation}
+        done.write_text(json.dumps(info, indent=2))
+        rounds.append(info)
+        policy = new_policy
+    summary = {"config": json.loads(json.dumps(asdict(cfg), default=str)), "init": str(init), "rounds": rounds,
+               "policy": policy}
+    summary_path.write_text(json.dumps(summary, indent=2))
+    if any(r.get("evaluation") for r in rounds):
+        summary["plot"] = str(success_plot(rounds, out / "success_per_round.png"))
+    return summary
+
+
+def success_plot(rounds: list[dict], png: Path) -> Path:
+    """Closed-loop success per round, one line per cell of the evaluation."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.4))
+    cells = sorted({k for r in rounds if r.get("evaluation") for k in r["evaluation"]})
+    for key in cells:
+        xs = [r["round"] for r in rounds if r.get("evaluation") and key in r["evaluation"]]
+        ys = [100 * r["evaluation"][key] for r in rounds if r.get("evaluation") and key in r["evaluation"]]
+        ax.plot(xs, ys, "o-", label=key)
+    ax.set_xlabel("DAgger round (0: the demonstrations only)")
+    ax.set_ylabel("closed-loop success (%)")
+    ax.set_ylim(-5, 105)
+    ax.set_xticks(sorted({r["round"] for r in rounds}))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+    return png

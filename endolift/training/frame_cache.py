@@ -1,0 +1,57 @@
+"""Training frames at the policy's resolution, decoded once.
+
+A session stores 480x480 frames, each a Blosc chunk; decoding and area-resizing one
+costs far more than the 64 px sample the policy sees, and a training run reads every
+frame many times. The first use of a session at a resolution writes all its frames,
+resized, into one `.npy` file beside the phantom cache (keyed by the session's path,
+size and modification time, so an edited or replaced file is decoded again); training
+then memory-maps it."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from teleop.sessions.reader import SessionReader
+
+
+def cache_dir() -> Path:
+    root = Path(os.environ.get("ENDOLIFT_TWIN_CACHE", Path.home() / ".cache" / "endolift-twin"))
+    return root / "frames"
+
+
+def _key(session: Path, size: int) -> str:
+    st = session.stat()
+    ident = f"{session.resolve()}|{st.st_size}|{st.st_mtime_ns}|{size}"
+    return hashlib.sha1(ident.encode()).hexdigest()[:16]
+
+
+def resize_frame(frame: np.ndarray, size: int) -> np.ndarray:
+    """The policy's input from a stored frame: an area resize (what `Policy` does too)."""
+    if frame.shape[0] == size:
+        return frame
+    return cv2.resize(frame, (size, size), interpolation=cv2.INTER_AREA)
+
+
+def cached_frames(session: str | Path, size: int, progress: bool = True) -> np.ndarray:
+    """[N, size, size, 3] uint8, memory-mapped: every frame of the session at `size` px."""
+    session = Path(session)
+    path = cache_dir() / f"{session.stem}-{_key(session, size)}.npy"
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with SessionReader(session) as r:
+            n = r.num_steps
+            tmp = path.with_suffix(f".tmp{os.getpid()}.npy")
+            out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=(n, size, size, 3))
+            for i in tqdm(range(n), desc=f"frame cache {session.name} at {size} px", unit="frame",
+                          disable=not progress, leave=False, mininterval=1.0):
+                out[i] = resize_frame(r.frame(i), size)
+            out.flush()
+            del out
+        os.replace(tmp, path)      # atomic: a killed build leaves no half cache behind
+    return np.load(path, mmap_mode="r")
