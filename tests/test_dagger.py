@@ -15,7 +15,7 @@ from endolift.policy.checkpoint import save_policy
 from endolift.policy.config import preset
 from endolift.policy.model import EndoLIFT
 from endolift.runtime.episode import EpisodeLimits
-from endolift.training.dagger import DaggerConfig, plan_rollouts, run_dagger
+from endolift.training.dagger import DaggerConfig, plan_rollouts, run_dagger, success_curves
 from sessions import TRIGGERED, plan, record_short
 from teleop.sessions.reader import SessionReader
 from twin.demonstrator import demonstrator_label
@@ -40,13 +40,16 @@ def test_a_round_records_labelled_mixed_rollouts_and_fine_tunes(run):
     (info,) = summary["rounds"]
     assert info["round"] == 1 and info["beta"] == 0.5 and info["rollouts"] == 2
     files = sorted((Path(cfg.out) / "round_01" / "sessions").glob("*.h5"))
-    assert files
-    with SessionReader(files[0]) as r:
-        assert r.complete and r.has_frames and r.num_episodes == 2
-        src, label = r.column("source"), r.column("label")
-        kinds = {e["data"]["kind"] for e in r.events() if e["kind"] == "episode_start"}
-    assert label.shape == (r.num_steps, 3) and np.all(np.isfinite(label))
-    assert {"policy", "expert"} <= set(src)            # beta 0.5: both acted
+    assert len(files) == 2                             # one session per rollout
+    src, kinds = set(), set()
+    for f in files:
+        with SessionReader(f) as r:
+            assert r.complete and r.has_frames and r.num_episodes == 1
+            label = r.column("label")
+            assert label.shape == (r.num_steps, 3) and np.all(np.isfinite(label))
+            src |= set(r.column("source"))
+            kinds |= {e["data"]["kind"] for e in r.events() if e["kind"] == "episode_start"}
+    assert {"policy", "expert"} <= src                 # beta 0.5: both acted
     assert kinds == {"dagger_navigation", "dagger_retraction"}
     policy = Path(info["policy"])
     assert (policy / "model.pt").exists() and json.loads((policy / "metadata.json").read_text())["steps"] == 3
@@ -55,17 +58,16 @@ def test_a_round_records_labelled_mixed_rollouts_and_fine_tunes(run):
 
 def test_labels_are_the_demonstrators_action_at_the_restored_state(run, colon_twin):
     cfg, _, _ = run
-    path = next((Path(cfg.out) / "round_01" / "sessions").glob("*.h5"))
     tw = colon_twin
-    with SessionReader(path) as r:
-        for e in range(r.num_episodes):
-            ep = r.episode(e)
-            st = ep.steps
-            for k in (0, 3, ep.length - 1):
-                state = ep.initial_state if k == 0 else st["state"][k - 1]
-                obs = tw.set_state(state, step=k)
-                got = demonstrator_label(tw, obs, Mode(st["mode"][k]), cfg.demonstrator)
-                assert np.allclose(got, st["label"][k], atol=1e-6), (e, k, got, st["label"][k])
+    for path in sorted((Path(cfg.out) / "round_01" / "sessions").glob("*.h5")):
+        with SessionReader(path) as r:
+            ep = r.episode(0)
+        st = ep.steps
+        for k in (0, 3, ep.length - 1):
+            state = ep.initial_state if k == 0 else st["state"][k - 1]
+            obs = tw.set_state(state, step=k)
+            got = demonstrator_label(tw, obs, Mode(st["mode"][k]), cfg.demonstrator)
+            assert np.allclose(got, st["label"][k], atol=1e-6), (path.name, k, got, st["label"][k])
 
 
 def test_an_interrupted_run_resumes_without_new_rollouts(run):
@@ -78,3 +80,20 @@ def test_an_interrupted_run_resumes_without_new_rollouts(run):
     assert {p.name: p.stat().st_mtime_ns for p in (rd / "sessions").glob("*.h5")} == before
     assert (rd / "train" / "policy" / "model.pt").exists() and again["rounds"][0]["rollouts"] == 2
     assert run_dagger(cfg, str(init), progress=False)["rounds"] == again["rounds"]     # a finished run: nothing to do
+
+
+def test_an_evaluator_gives_round_zero_and_the_success_curve(run):
+    cfg, init, _ = run
+    calls = []
+
+    def evaluate(policy, folder):
+        calls.append((policy, folder.name))
+        return {"navigation-colon": 0.3 if folder.name == "round_00" else 0.7, "wall_s": 12.0}
+
+    summary = run_dagger(cfg, str(init), evaluate, progress=False)
+    assert calls == [(str(init), "round_00")]          # round 1 was finished before: not evaluated again
+    assert summary["rounds"][0] == {"round": 0, "beta": 1.0, "policy": str(init),
+                                    "evaluation": {"navigation-colon": 0.3, "wall_s": 12.0}}
+    assert Path(summary["plot"]).stat().st_size > 0
+    rounds = summary["rounds"] + [{"round": 2, "evaluation": {"navigation-colon": 0.7, "wall_s": 9.0}}]
+    assert success_curves(rounds) == {"navigation-colon": ([0, 2], [30.0, 70.0])}

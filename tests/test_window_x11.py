@@ -67,7 +67,7 @@ def test_keyboard_drives_the_scope_in_a_real_window_and_the_session_replays(x_di
         x_display.xdotool("key", "Escape")       # quit
     finally:
         out = _finish(proc)
-    assert json.loads(out.strip().splitlines()[-1])["recorded_steps"] > 40
+    assert json.loads(out.strip().splitlines()[-1])["recorded_steps"] > 20      # 3.5 s of keys at 20 Hz, or less on a busy machine
     _looks_like_the_window(img)
     with SessionReader(rec) as s:
         a, depth, bend = s.column("action"), s.column("depth"), s.column("bend")

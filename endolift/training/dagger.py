@@ -12,7 +12,7 @@ the executed source of each step and its label; the policy is then fine-tuned on
 demonstrations and all rounds so far (the trainer takes the labels as targets), and
 the round's closed-loop result is measured (an evaluator the caller passes in).
 
-    RUN/round_01/sessions/*.h5        rollouts (replayable; source and label per step)
+    RUN/round_01/sessions/*.h5        one rollout each (replayable; source and label per step)
     RUN/round_01/rollouts.json        each rollout's outcome, with beta
     RUN/round_01/train/policy         the fine-tuned policy (the next round's)
     RUN/round_01/evaluation.json      the closed-loop result
@@ -129,44 +129,33 @@ class MixedControl(Device):
         return DeviceOutput(out.action, out.events, log=out.log, label=label, source=Source.POLICY)
 
 
-def _roll_out(args) -> list[dict]:
-    """One worker: its share of a round's rollouts into one session file."""
-    cfg, policy_path, rollouts, path, beta = args
+_WORKER: dict = {}        # per worker process: the loaded policy and the twin of the last phantom
+
+
+def _roll_out(args) -> dict:
+    """One rollout into its own session file (a worker keeps its policy and twin between rollouts)."""
+    cfg, policy_path, r, path, beta = args
     import torch
 
     from endolift.policy import Policy
     from twin.sim import Twin
 
     torch.set_num_threads(1)
-    policy = Policy.load(policy_path)
-    results, twin, writer, phantom_seed = [], None, None, None
-    try:
-        for r in sorted(rollouts, key=lambda r: (r.phantom_seed, r.number)):    # one twin and file per phantom
-            if r.phantom_seed != phantom_seed:
-                if writer is not None:
-                    writer.finalize()
-                if twin is not None:
-                    twin.close()
-                phantom_seed = r.phantom_seed
-                twin = Twin(cfg.phantom, phantom_seed=r.phantom_seed)
-                part = Path(path).with_name(f"{Path(path).stem}_ph{r.phantom_seed}.h5")
-                writer = SessionWriter.create(part, SessionMeta.from_twin(twin, r.phantom_seed),
-                                              RecorderConfig(frames=True, labels=True))
-            runtime = PolicyRuntime(policy, replace(cfg.runtime, seed=r.seed % 100000))
-            device = MixedControl(runtime, beta, r.seed, cfg.demonstrator)
-            with device:
-                loop = ControlLoop(twin, device, writer=writer, supervisor=TriggerSupervisor(cfg.supervisor,
-                                                                                             seed=r.seed))
-                res = run_protocol_episode(loop, r.seed, r.mode, r.trigger, r.trigger_fraction, cfg.limits,
-                                           kind=f"dagger_{r.mode}")
-            results.append({**asdict(r), "beta": beta, "success": res.success, "outcome": res.outcome,
-                            "steps": res.steps})
-    finally:
-        if writer is not None:
-            writer.finalize()
-        if twin is not None:
-            twin.close()
-    return results
+    if _WORKER.get("policy_path") != policy_path:
+        _WORKER.update(policy_path=policy_path, policy=Policy.load(policy_path))
+    if _WORKER.get("phantom_seed") != r.phantom_seed:
+        if "twin" in _WORKER:
+            _WORKER["twin"].close()
+        _WORKER.update(phantom_seed=r.phantom_seed, twin=Twin(cfg.phantom, phantom_seed=r.phantom_seed))
+    twin = _WORKER["twin"]
+    runtime = PolicyRuntime(_WORKER["policy"], replace(cfg.runtime, seed=r.seed % 100000))
+    with SessionWriter.create(path, SessionMeta.from_twin(twin, r.phantom_seed),
+                              RecorderConfig(frames=True, labels=True)) as writer, \
+            MixedControl(runtime, beta, r.seed, cfg.demonstrator) as device:
+        loop = ControlLoop(twin, device, writer=writer, supervisor=TriggerSupervisor(cfg.supervisor, seed=r.seed))
+        res = run_protocol_episode(loop, r.seed, r.mode, r.trigger, r.trigger_fraction, cfg.limits,
+                                   kind=f"dagger_{r.mode}")
+    return {**asdict(r), "beta": beta, "success": res.success, "outcome": res.outcome, "steps": res.steps}
 
 
 def _roll_out_round(cfg: DaggerConfig, round_: int, policy_path: str, folder: Path, progress: bool) -> list[dict]:
@@ -174,18 +163,21 @@ def _roll_out_round(cfg: DaggerConfig, round_: int, policy_path: str, folder: Pa
     if sessions.exists():                 # an interrupted round: its rollouts are recorded again
         shutil.rmtree(sessions)
     sessions.mkdir(parents=True)
-    plans = plan_rollouts(cfg, round_)
-    n = min(cfg.workers, len(plans))
-    jobs = [(cfg, policy_path, plans[k::n], str(sessions / f"round{round_:02d}_part{k}.h5"), cfg.beta(round_))
-            for k in range(n)]
-    if n == 1:
-        results = _roll_out(jobs[0])
+    plans = sorted(plan_rollouts(cfg, round_), key=lambda r: (r.phantom_seed, r.number))   # fewer twin builds
+    jobs = [(cfg, policy_path, r, str(sessions / f"round{round_:02d}_{r.number:03d}_ph{r.phantom_seed}.h5"),
+             cfg.beta(round_)) for r in plans]
+    bar = dict(total=len(jobs), desc=f"DAgger round {round_} rollouts", unit="episode", disable=not progress)
+    if cfg.workers == 1:
+        try:
+            results = [_roll_out(j) for j in tqdm(jobs, **bar)]
+        finally:                          # this process goes on: let go of the twin
+            if "twin" in _WORKER:
+                _WORKER.pop("twin").close()
+            _WORKER.clear()
     else:
-        with mp.get_context("spawn").Pool(n) as pool:
-            results = [r for part in tqdm(pool.imap(_roll_out, jobs), total=n, desc=f"DAgger round {round_} rollouts",
-                                          unit="worker", disable=not progress) for r in part]
-    results.sort(key=lambda r: r["number"])
-    return results
+        with mp.get_context("spawn").Pool(min(cfg.workers, len(jobs))) as pool:
+            results = list(tqdm(pool.imap_unordered(_roll_out, jobs), **bar))
+    return sorted(results, key=lambda r: r["number"])
 
 
 def run_dagger(cfg: DaggerConfig, init: str, evaluate: Evaluator | None = None, progress: bool = True) -> dict:
@@ -244,6 +236,14 @@ def run_dagger(cfg: DaggerConfig, init: str, evaluate: Evaluator | None = None, 
     return summary
 
 
+def success_curves(rounds: list[dict]) -> dict[str, tuple[list[int], list[float]]]:
+    """Per evaluation cell (e.g. navigation-colon): the rounds and their success in %."""
+    cells = sorted({k for r in rounds if r.get("evaluation") for k in r["evaluation"] if k != "wall_s"})
+    return {key: ([r["round"] for r in rounds if key in (r.get("evaluation") or {})],
+                  [100 * r["evaluation"][key] for r in rounds if key in (r.get("evaluation") or {})])
+            for key in cells}
+
+
 def success_plot(rounds: list[dict], png: Path) -> Path:
     """Closed-loop success per round, one line per cell of the evaluation."""
     import matplotlib
@@ -251,10 +251,7 @@ def success_plot(rounds: list[dict], png: Path) -> Path:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5.5, 3.4))
-    cells = sorted({k for r in rounds if r.get("evaluation") for k in r["evaluation"]})
-    for key in cells:
-        xs = [r["round"] for r in rounds if r.get("evaluation") and key in r["evaluation"]]
-        ys = [100 * r["evaluation"][key] for r in rounds if r.get("evaluation") and key in r["evaluation"]]
+    for key, (xs, ys) in success_curves(rounds).items():
         ax.plot(xs, ys, "o-", label=key)
     ax.set_xlabel("DAgger round (0: the demonstrations only)")
     ax.set_ylabel("closed-loop success (%)")
