@@ -121,3 +121,15 @@ def test_cli_bench_policy_prints_latency_and_parameters():
     d = json.loads(r.stdout)
     assert d["chunk_ms_p50"] > 0 and d["chunk_ms_p95"] >= d["chunk_ms_p50"] and d["euler_steps"] == 20
     assert d["parameters"]["paper"]["backbone"] > 2.9e9 and d["parameters"]["cpu"]["total"] < 2e7
+
+
+def test_bench_policy_times_a_policy_with_proprioception(tmp_path):
+    from dataclasses import replace
+
+    from endolift.policy.bench import bench_policy
+    from endolift.policy.checkpoint import save_policy
+    from endolift.policy.model import EndoLIFT
+
+    folder = save_policy(EndoLIFT(replace(preset("dummy"), proprio=True)), tmp_path / "p", {"steps": 0})
+    d = bench_policy(str(folder), runs=2)
+    assert d["runs"] == 2 and d["chunk_ms_p50"] > 0

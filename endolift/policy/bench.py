@@ -10,6 +10,8 @@ import time
 import numpy as np
 import torch
 
+from endolift.policy.proprio import PROPRIO_DIM
+
 
 def preset_parameters(name: str) -> dict:
     from endolift.policy.config import preset
@@ -53,10 +55,11 @@ def bench_policy(checkpoint: str | None = None, runs: int = 50) -> dict:
         torch.manual_seed(0)
         policy, name = Policy(EndoLIFT(preset("cpu"))), "fresh cpu preset"
     rgb = np.random.default_rng(0).integers(0, 255, (480, 480, 3), dtype=np.uint8)
+    proprio = np.zeros(PROPRIO_DIM, np.float32) if policy.cfg.proprio else None     # the scope at rest
     times = []
     for k in range(runs + 5):
         t0 = time.perf_counter()
-        policy.predict(rgb, "urgent retraction", [0.0, 0.0, 0.0], seed=k)
+        policy.predict(rgb, "urgent retraction", [0.0, 0.0, 0.0], seed=k, proprio=proprio)
         if k >= 5:                              # warm-up calls excluded
             times.append((time.perf_counter() - t0) * 1e3)
     return {"policy": name, "preset": policy.cfg.preset, "variant": policy.cfg.variant, "runs": runs,
