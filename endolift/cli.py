@@ -22,7 +22,9 @@ def train_main(args) -> int:
     cfg = TrainConfig(data=args.data[0] if len(args.data) == 1 else tuple(args.data), out=args.out, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                       seed=args.seed, stage=args.stage, val_every=args.val_every, ckpt_every=args.ckpt_every,
                       condition_frames=args.condition_frames, anchor_fraction=args.anchor_fraction,
-                      loader_workers=args.loader_workers, skip_failed=args.skip_failed)
+                      loader_workers=args.loader_workers, skip_failed=args.skip_failed,
+                      counterfactual=args.counterfactual, train_language=args.train_language,
+                      prior_fraction=args.prior_fraction)
     model_cfg = preset(args.preset, args.variant, weights=args.weights)
     sizes = {k: v for k, v in (("image_size", args.image_size), ("patch_size", args.patch_size)) if v is not None}
     model_cfg = replace(model_cfg, backbone=replace(model_cfg.backbone, **sizes), proprio=args.proprio)
@@ -144,7 +146,7 @@ def dagger_main(args) -> int:
     cfg = DaggerConfig(data=tuple(args.data), out=args.out, phantom=args.phantom, phantom_seeds=seeds,
                        rounds=args.rounds, episodes_per_round=args.episodes_per_round, beta0=args.beta0,
                        beta_decay=args.beta_decay, seed=args.seed, finetune_steps=args.finetune_steps,
-                       skip_failed=args.skip_failed, workers=args.workers)
+                       skip_failed=args.skip_failed, workers=args.workers, counterfactual=args.counterfactual)
     evaluate = (closed_loop_evaluator(args.phantom, args.eval_trials, args.seed, args.workers, not args.quiet)
                 if args.eval_trials > 0 else None)
     summary = run_dagger(cfg, args.init, evaluate, progress=not args.quiet)
@@ -152,6 +154,18 @@ def dagger_main(args) -> int:
              "rounds": [{k: r.get(k) for k in ("round", "beta", "rollout_success", "evaluation")}
                         for r in summary["rounds"]]}
     print(json.dumps(short) if args.json else json.dumps(short, indent=2))
+    return 0
+
+
+def relabel_main(args) -> int:
+    from endolift.training.data import find_sessions
+    from endolift.training.relabel import relabel_sessions
+
+    files = [f for folder in args.data for f in find_sessions(folder)]
+    results = relabel_sessions(files, workers=args.workers, progress=not args.quiet)
+    done = [r for r in results if r["labelled"]]
+    print(json.dumps({"sessions": len(results), "labelled": len(done), "steps": sum(r["steps"] for r in done),
+                      "already_labelled": len(results) - len(done)}))
     return 0
 
 
@@ -204,8 +218,21 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--loader-workers", type=int, default=1)
     p.add_argument("--skip-failed", action="store_true",
                    help="leave out demonstrations whose episode failed (DAgger rounds stay)")
+    p.add_argument("--counterfactual", action="store_true",
+                   help="also train every frame that has steps/label_other (see relabel) under the other instruction")
+    p.add_argument("--prior-fraction", type=float, default=0.0,
+                   help="share of training samples whose latent is drawn from the prior, as at inference")
+    p.add_argument("--train-language", action="store_true",
+                   help="the random-init language model learns in full, not only its LoRA adapters (cpu preset)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=train_main)
+
+    p = sub.add_parser("relabel", help="counterfactual labels: replay sessions and store the demonstrator's action "
+                                       "under the other axial mode at every state (steps/label_other)")
+    p.add_argument("data", nargs="+", help="session files or folders")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=relabel_main)
 
     p = sub.add_parser("handoff", help="main demo: operator -> EndoLIFT hand-off, triggered retraction, "
                                        "the ex-vivo table (session, video, timeline)")
@@ -238,6 +265,8 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--beta-decay", type=float, default=0.5, help="beta_i = beta0 * decay^(i-1)")
     p.add_argument("--eval-trials", type=int, default=10, help="closed-loop trials per mode and round (0: none)")
     p.add_argument("--skip-failed", action="store_true", help="leave failed demonstrations out of the fine-tuning")
+    p.add_argument("--counterfactual", action="store_true",
+                   help="fine-tune each frame with counterfactual labels under both instructions (see relabel)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--json", action="store_true")

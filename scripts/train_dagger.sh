@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# How the DAgger policy (endolift/checkpoints/endolift-cpu-dagger) is made from a fresh clone on
+# How the shipped policy (endolift/checkpoints/endolift-cpu-dagger) is made from a fresh clone on
 # a 2-core CPU, colon data only (lung and stomach stay unseen):
 #   1. demonstrations by the demonstrator in four colon phantoms (procedural seeds 0-3:
 #      other bends, folds and mucosa textures), 12 episodes each, half of them triggered
@@ -9,13 +9,20 @@
 #   3. DAgger in the colon phantoms, three rounds: the policy drives (beta-mixed with the
 #      demonstrator), the demonstrator labels every state it visits, the policy is
 #      fine-tuned on everything so far; each round's closed-loop result in the colon;
-#   4. the instruction-conditioning stage (LoRA only) for held-out commands.
+#   4. counterfactual labels: every recorded state also labelled with the demonstrator's
+#      action under the other instruction (relabel), and fine-tuning that trains each frame
+#      under both, so only the instruction tells advance from retract: first with the
+#      random-init language model learning in full (frozen, it blurs the text into the 64
+#      image tokens), then with half the samples' latent drawn from the prior as at
+#      inference (the posterior reads the mode off the target chunk: a shortcut past the text);
+#   5. the instruction-conditioning stage (LoRA only) for held-out commands, on both too.
 # Every step resumes where it stopped when the script is run again. DATA and RUNS may be moved.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${DATA:-data/colon-v2}
 RUNS=${RUNS:-runs/dagger-cpu}
 STEPS=${STEPS:-3000}
+EVAL_TRIALS=${EVAL_TRIALS:-10}     # closed-loop colon trials per mode after each DAgger round (0: none, 21 min less)
 POLICY_ARGS=(--preset cpu --variant endolift --image-size 64 --patch-size 8 --proprio)
 t0=$(date +%s)
 
@@ -26,12 +33,19 @@ for ps in 0 1 2 3; do
 done
 endolift-twin train --data "$DATA" --out "$RUNS/base" "${POLICY_ARGS[@]}" --steps "$STEPS" --skip-failed --quiet
 endolift-twin dagger --phantom colon --phantom-seeds 0,1,2 --rounds 3 --episodes-per-round 16 \
-    --init "$RUNS/base/policy" --data "$DATA" --out "$RUNS/dagger" --finetune-steps 600 --eval-trials 10 --skip-failed \
+    --init "$RUNS/base/policy" --data "$DATA" --out "$RUNS/dagger" --finetune-steps 600 --eval-trials "$EVAL_TRIALS" --skip-failed \
     --quiet
-endolift-twin train --data "$DATA" --data "$RUNS/dagger/round_01/sessions" --data "$RUNS/dagger/round_02/sessions" \
-    --data "$RUNS/dagger/round_03/sessions" \
-    --out "$RUNS/condition" "${POLICY_ARGS[@]}" --stage condition --init "$RUNS/dagger/round_03/train/policy" \
-    --steps 2000 --condition-frames 1200 --anchor-fraction 0.2 --skip-failed --quiet
+ALL=(--data "$DATA" --data "$RUNS/dagger/round_01/sessions" --data "$RUNS/dagger/round_02/sessions"
+     --data "$RUNS/dagger/round_03/sessions")
+endolift-twin relabel "$DATA" "$RUNS"/dagger/round_0{1,2,3}/sessions --quiet
+CF=(--counterfactual --skip-failed --quiet)
+endolift-twin train "${ALL[@]}" --out "$RUNS/cf-lang" "${POLICY_ARGS[@]}" --init "$RUNS/dagger/round_03/train/policy" \
+    --steps 1500 --lr 2e-4 --train-language --val-every 500 --ckpt-every 500 "${CF[@]}"
+endolift-twin train "${ALL[@]}" --out "$RUNS/cf-prior" "${POLICY_ARGS[@]}" --init "$RUNS/cf-lang/policy" \
+    --steps 1000 --lr 2e-4 --train-language --prior-fraction 0.5 --val-every 500 --ckpt-every 500 "${CF[@]}"
+endolift-twin train "${ALL[@]}" --out "$RUNS/condition" "${POLICY_ARGS[@]}" --stage condition \
+    --init "$RUNS/cf-prior/policy" --steps 2000 --condition-frames 1200 --anchor-fraction 0.2 \
+    --prior-fraction 0.5 "${CF[@]}"
 mkdir -p endolift/checkpoints && rm -rf endolift/checkpoints/endolift-cpu-dagger
 cp -r "$RUNS/condition/policy" endolift/checkpoints/endolift-cpu-dagger
 python3 - "$DATA" "$(( $(date +%s) - t0 ))" <<'PY'      # the recipe joins the training commands in the metadata
@@ -39,7 +53,7 @@ import json, pathlib, sys
 p = pathlib.Path("endolift/checkpoints/endolift-cpu-dagger/metadata.json")
 meta = json.loads(p.read_text())
 meta["data_command"] = f"endolift-twin record --phantom colon --phantom-seed K --seed K --episodes 12 --out {sys.argv[1]} (K = 0..3)"
-meta["recipe"] = "scripts/train_shipped.sh"
+meta["recipe"] = "scripts/train_dagger.sh"
 meta["recipe_wall_s"] = int(sys.argv[2])
 p.write_text(json.dumps(meta, indent=2, ensure_ascii=False))
 PY

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# How the shipped policy (endolift/checkpoints/endolift-cpu) and the ablations were made,
+# How the first release's policy (endolift/checkpoints/endolift-cpu) and the ablations were made,
 # on a 2-core CPU: record colon demonstrations, train the base policy, run the
 # instruction-conditioning stage, then the ablations (2000 steps each). DATA and RUNS may be moved.
 set -euo pipefail

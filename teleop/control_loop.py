@@ -183,7 +183,7 @@ class ControlLoop:
             row = StepRow.from_step(before, after, action=action, state=self.twin.get_state(),
                                     episode_index=self.episode_index, instruction=self.instruction, mode=self.mode,
                                     source=source, human_takeover=takeover, wall_time=wall)
-            row.label = out.label
+            row.label, row.label_other = out.label, out.label_other
             self.writer.append(row)
         self.obs = after
         return StepInfo(after, source, takeover, caller)

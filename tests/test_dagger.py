@@ -1,21 +1,29 @@
 """DAgger end to end on a tiny policy: one round rolls the policy out through the
 runtime and the supervisor with beta-mixing, every visited step carries the
-demonstrator's label, which equals the demonstrator's action at the restored state;
-the round fine-tunes on the demonstrations plus the round, and an interrupted run
-resumes without recording its rollouts again."""
+demonstrator's labels under its mode and the other one, which equal the demonstrator's
+actions at the restored state; `relabel` gives a session recorded without them the same
+counterfactual labels by exact replay, and the loader pairs those frames with the other
+instruction; the round fine-tunes on the demonstrations plus the round, and an
+interrupted run resumes without recording its rollouts again."""
 
 import json
 import shutil
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
+import torch
 
+from endolift.cli import main
 from endolift.policy.checkpoint import save_policy
 from endolift.policy.config import preset
 from endolift.policy.model import EndoLIFT
 from endolift.runtime.episode import EpisodeLimits
 from endolift.training.dagger import DaggerConfig, plan_rollouts, run_dagger, success_curves
+from endolift.training.data import LoaderConfig, SessionDataset
+from endolift.training.relabel import relabel_file
+from teleop.errors import SessionError
 from sessions import TRIGGERED, plan, record_short
 from teleop.sessions.reader import SessionReader
 from twin.demonstrator import demonstrator_label
@@ -66,8 +74,76 @@ def test_labels_are_the_demonstrators_action_at_the_restored_state(run, colon_tw
         for k in (0, 3, ep.length - 1):
             state = ep.initial_state if k == 0 else st["state"][k - 1]
             obs = tw.set_state(state, step=k)
-            got = demonstrator_label(tw, obs, Mode(st["mode"][k]), cfg.demonstrator)
+            mode = Mode(st["mode"][k])
+            got = demonstrator_label(tw, obs, mode, cfg.demonstrator)
             assert np.allclose(got, st["label"][k], atol=1e-6), (path.name, k, got, st["label"][k])
+            other = demonstrator_label(tw, obs, mode.other, cfg.demonstrator)
+            assert np.allclose(other, st["label_other"][k], atol=1e-6), (path.name, k, other, st["label_other"][k])
+        advancing = st["mode"] == "advance"
+        assert np.all(st["label_other"][advancing, 0] > 0)     # urgent retraction pulls back wherever it is asked
+
+
+def _round_session(cfg, tmp_path) -> Path:
+    src = sorted((Path(cfg.out) / "round_01" / "sessions").glob("*.h5"))[0]
+    copy = tmp_path / src.name
+    shutil.copy(src, copy)
+    return src, copy
+
+
+def test_relabel_replays_a_session_into_the_same_counterfactual_labels(run, tmp_path):
+    cfg, _, _ = run
+    src, copy = _round_session(cfg, tmp_path)
+    with h5py.File(copy, "a") as f:
+        del f["steps/label_other"]
+    assert relabel_file(copy, cfg.demonstrator)["labelled"]
+    with h5py.File(src, "r") as a, h5py.File(copy, "r") as b:
+        assert np.array_equal(a["steps/label_other"][:], b["steps/label_other"][:])
+        assert b.attrs["format_version"] == "1.2"
+    assert relabel_file(copy, cfg.demonstrator) == {"file": str(copy), "steps": 0, "labelled": False}
+
+
+def test_relabel_command_labels_a_folder_and_reports_counts(run, tmp_path, capsys):
+    cfg, _, _ = run
+    _, copy = _round_session(cfg, tmp_path)
+    with h5py.File(copy, "a") as f:
+        del f["steps/label_other"]
+        n = f["steps/action"].shape[0]
+    shutil.copy(copy, tmp_path / "second.h5")
+    assert main(["relabel", str(tmp_path), "--workers", "1", "--quiet"]) == 0
+    assert json.loads(capsys.readouterr().out) == {"sessions": 2, "labelled": 2, "steps": 2 * n, "already_labelled": 0}
+    assert main(["relabel", str(tmp_path / "missing")]) == 2
+    assert capsys.readouterr().err.strip().startswith("error: session folder")
+
+
+def test_relabel_refuses_a_session_that_does_not_replay_and_writes_nothing(run, tmp_path):
+    cfg, _, _ = run
+    _, copy = _round_session(cfg, tmp_path)
+    with h5py.File(copy, "a") as f:
+        del f["steps/label_other"]
+        f["steps/tip_pos"][2] += 0.001
+    with pytest.raises(SessionError, match="does not replay exactly .* step 2"):
+        relabel_file(copy, cfg.demonstrator)
+    with h5py.File(copy, "r") as f:
+        assert "steps/label_other" not in f
+
+
+def test_counterfactual_samples_pair_each_frame_with_the_other_instruction(run):
+    cfg, _, _ = run
+    folder = Path(cfg.out) / "round_01" / "sessions"
+    plain = SessionDataset(folder, "all", LoaderConfig(horizon=16, image_size=32))
+    both = SessionDataset(folder, "all", LoaderConfig(horizon=16, image_size=32, counterfactual=True,
+                                                      counterfactual_steps=4))
+    assert len(both) == 2 * len(plain)
+    for i in (0, 5, len(plain) - 1):
+        a, b = plain[i], both[len(plain) + i]
+        assert torch.equal(a["image"], b["image"]) and torch.equal(a["state"], b["state"])
+        assert {a["instruction"], b["instruction"]} >= {"urgent retraction"} and a["instruction"] != b["instruction"]
+        e, t = plain.locate(i)
+        with SessionReader(plain.episodes[e].file) as r:
+            other = r.episode(plain.episodes[e].episode).steps["label_other"]
+        n = int(b["action_mask"].sum())
+        assert 1 <= n <= 4 and not b["action_mask"][4:].any()
+        assert np.allclose(b["actions"][:n].numpy(), np.clip(other[t:t + n] / (60.0, 150.0, 150.0), -1, 1), atol=1e-6)
 
 
 def test_an_interrupted_run_resumes_without_new_rollouts(run):

@@ -49,6 +49,26 @@ def test_flow_path_and_euler_integration():
     assert seen[0] == 1.0 and seen[-1] == pytest.approx(0.05)
 
 
+def test_prior_fraction_one_conditions_the_flow_on_the_prior_not_the_posterior():
+    torch.manual_seed(0)
+    m = EndoLIFT(preset("dummy"))
+    with torch.no_grad():
+        for p in m.expert.parameters():
+            p.add_(0.3 * torch.randn_like(p))        # zero-initialized modulation: let the latent matter
+    other = EndoLIFT(preset("dummy"))
+    other.load_state_dict(m.state_dict())
+    with torch.no_grad():
+        for p in other.posterior.parameters():
+            p.add_(torch.randn_like(p))              # another posterior, the same everything else
+
+    def flow(model, fraction):
+        return model.compute_loss(_batch(), 10, torch.Generator().manual_seed(3), fraction)["flow"].item()
+
+    assert flow(m, 1.0) == flow(other, 1.0)          # the latent came from the prior: the posterior is unread
+    assert flow(m, 0.0) != flow(other, 0.0)
+    assert flow(m, 0.5) != flow(other, 0.5)          # half the samples read it
+
+
 def test_no_vtl_has_no_latent_parameters_and_is_otherwise_matched():
     torch.manual_seed(0)
     full, ablation = EndoLIFT(preset("dummy", "endolift")), EndoLIFT(preset("dummy", "no-vtl"))

@@ -13,6 +13,7 @@ import torch
 
 from endolift.policy.config import preset
 from endolift.policy import SHIPPED, Policy
+from endolift.policy.proprio import proprio_vector
 from endolift.training.trainer import TrainConfig, train
 from sessions import TRIGGERED, plan, record_short
 
@@ -67,6 +68,21 @@ def test_resume_refuses_other_settings(data, tmp_path):
         train(preset("dummy"), _cfg(data, tmp_path, steps=20, lr=5e-4), progress=False)
 
 
+def test_train_language_lets_the_random_language_model_learn(data, tmp_path):
+    from endolift.policy.checkpoint import load_policy_model
+    from endolift.policy.model import EndoLIFT
+
+    torch.manual_seed(0)
+    init = EndoLIFT(preset("dummy"))
+    embed = "backbone.vlm.base_model.model.model.language_model.embed_tokens.weight"
+    before = init.state_dict()[embed].clone()
+    frozen = load_policy_model(train(preset("dummy"), _cfg(data, tmp_path / "a", steps=5), progress=False))[0]
+    free = load_policy_model(train(preset("dummy"), _cfg(data, tmp_path / "b", steps=5, train_language=True),
+                                   progress=False))[0]
+    assert torch.equal(frozen.state_dict()[embed], before)          # only LoRA on a frozen language model
+    assert not torch.equal(free.state_dict()[embed], before)
+
+
 def test_conditioning_stage_and_offline_evaluation(data, tmp_path):
     base = train(preset("dummy"), _cfg(data, tmp_path / "base", steps=20), progress=False)
     cond = train(preset("dummy"), _cfg(data, tmp_path / "cond", steps=10, stage="condition", condition_frames=40),
@@ -107,9 +123,10 @@ def test_shipped_checkpoint_follows_the_instruction_in_a_straight_lumen(colon_tw
     policy = Policy.shipped()
     assert policy.cfg.preset == "cpu" and policy.metadata["command"].startswith("endolift-twin train")
     obs = colon_twin.reset(seed=0, options={"bend_deg": (0.0, 0.0), "depth_mm": 0.0})   # the straight rectum
+    proprio = proprio_vector(obs.depth_mm, obs.bend_deg, obs.motors) if policy.cfg.proprio else None
     means = {}
     for text in ("urgent retraction", "forward navigation"):
-        chunks = policy.predict(np.stack([obs.rgb] * 4), [text] * 4, [0.0, 0.0, 0.0], seed=0).motor
+        chunks = policy.predict(np.stack([obs.rgb] * 4), [text] * 4, [0.0, 0.0, 0.0], seed=0, proprio=proprio).motor
         means[text] = chunks[..., 0].mean()
     assert means["urgent retraction"] > 0 > means["forward navigation"]
 

@@ -191,7 +191,7 @@ def test_process_inference_plans_with_the_shipped_policy():
     inf = ProcessInference(SHIPPED, "endolift")
     try:
         rgb = np.random.default_rng(0).integers(0, 255, (480, 480, 3), dtype=np.uint8)
-        inf.submit(PlanRequest(0, rgb, CANONICAL, np.zeros(3), 0))
+        inf.submit(PlanRequest(0, rgb, CANONICAL, np.zeros(3), 0, proprio=np.zeros(6)))
         deadline = time.monotonic() + 60
         while (res := inf.poll()) is None and time.monotonic() < deadline:
             time.sleep(0.01)
@@ -199,7 +199,7 @@ def test_process_inference_plans_with_the_shipped_policy():
         assert np.all(np.abs(res.chunks) <= np.array([60, 150, 150]) + 1e-9)
         inf._proc.kill()                       # the planner dies: the next plan is a fault, not a traceback
         inf._proc.join(timeout=10)
-        inf.submit(PlanRequest(1, rgb, CANONICAL, np.zeros(3), 1))
+        inf.submit(PlanRequest(1, rgb, CANONICAL, np.zeros(3), 1, proprio=np.zeros(6)))
         deadline = time.monotonic() + 30
         while (res := inf.poll()) is None and time.monotonic() < deadline:
             time.sleep(0.01)

@@ -19,6 +19,10 @@ class Mode(str, Enum):
     ADVANCE = "advance"     # forward navigation: a_fwd < 0 expected
     RETRACT = "retract"     # urgent retraction: a_fwd > 0 expected
 
+    @property
+    def other(self) -> "Mode":
+        return Mode.RETRACT if self is Mode.ADVANCE else Mode.ADVANCE
+
 
 @dataclass(frozen=True)
 class TaskStatus:

@@ -44,8 +44,13 @@ class EndoLIFT(nn.Module):
         return self.expert.encode_prefix(prefix, mask.to(images.device), mode_bits)
 
     # -- training ------------------------------------------------------------------------------------------
-    def compute_loss(self, batch: dict, step: int, generator: torch.Generator | None = None) -> dict:
-        """batch: image, instruction, state, actions, action_mask (and mode_bit for modeflag)."""
+    def compute_loss(self, batch: dict, step: int, generator: torch.Generator | None = None,
+                     prior_fraction: float = 0.0) -> dict:
+        """batch: image, instruction, state, actions, action_mask (and mode_bit for modeflag).
+        `prior_fraction` of the samples condition on z from the prior, as at inference,
+        instead of the posterior's, which sees the target chunk: where the latent may carry
+        the mode of the chunk (the posterior reads it off the actions), those samples can
+        only get it from the instruction."""
         actions, state, mask = batch["actions"], batch["state"], batch["action_mask"]
         encoded = self.embed_prefix(batch["image"], list(batch["instruction"]), batch.get("mode_bit"))
         b = actions.shape[0]
@@ -57,6 +62,9 @@ class EndoLIFT(nn.Module):
             mu, logvar = self.posterior(encoded[2], state, actions)
             z = mu + (0.5 * logvar).exp() * torch.randn(mu.shape, generator=generator, dtype=mu.dtype)
             kl = losses.free_bits_kl(mu, logvar, self.cfg.flow.free_bits_nats)
+            if prior_fraction > 0:
+                prior = torch.rand(b, generator=generator) < prior_fraction
+                z = torch.where(prior[:, None], torch.randn(mu.shape, generator=generator, dtype=mu.dtype), z)
         v = self.expert.velocity(encoded, state, x_tau, tau, z)
         flow = losses.flow_loss(v, u, mask)
         beta = losses.beta(step, self.cfg.flow.beta_max, self.cfg.flow.beta_ramp_steps)

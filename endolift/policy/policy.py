@@ -1,6 +1,6 @@
 """`Policy`: a trained EndoLIFT for inference.
 
-    policy = Policy.load("endolift/checkpoints/endolift-cpu")      # or Policy.shipped()
+    policy = Policy.load("endolift/checkpoints/endolift-cpu-dagger")      # or Policy.shipped()
     chunk = policy.predict(rgb, "urgent retraction", prev_action, seed=0)
     chunk.motor        # [32, 3] motor units per step (a_fwd < 0 advances)
     chunk.normalized   # [32, 3] in [-1, 1] scale units
@@ -21,7 +21,7 @@ from endolift.errors import PolicyError
 from teleop.instructions import mode_of
 from twin.tasks import Mode
 
-SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints" / "endolift-cpu"
+SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints" / "endolift-cpu-dagger"
 
 
 @dataclass

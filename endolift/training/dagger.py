@@ -68,6 +68,7 @@ class DaggerConfig:
     batch_size: int = 32
     lr: float = 1e-4
     skip_failed: bool = False              # leave failed demonstrations out of the fine-tuning
+    counterfactual: bool = False           # fine-tune each labelled frame under both instructions
     workers: int = 2
 
     def __post_init__(self):
@@ -101,7 +102,8 @@ def plan_rollouts(cfg: DaggerConfig, round_: int) -> list[Rollout]:
 
 class MixedControl(Device):
     """The policy's runtime and the demonstrator, mixed per step with probability beta;
-    every step carries the demonstrator's label and the source that acted."""
+    every step carries the demonstrator's labels (under the active mode and the other one)
+    and the source that acted."""
 
     source = Source.POLICY
 
@@ -124,9 +126,10 @@ class MixedControl(Device):
     def get_action(self, ctx: ControlContext) -> DeviceOutput:
         out = self.runtime.get_action(ctx)        # the runtime plans on, whoever acts
         label = demonstrator_label(ctx.twin, ctx.obs, ctx.mode, self.demonstrator)
+        other = demonstrator_label(ctx.twin, ctx.obs, ctx.mode.other, self.demonstrator)
         if self.rng.random() < self.beta:
-            return DeviceOutput(label, log=out.log, label=label, source=Source.DEMONSTRATOR)
-        return DeviceOutput(out.action, out.events, log=out.log, label=label, source=Source.POLICY)
+            return DeviceOutput(label, log=out.log, label=label, label_other=other, source=Source.DEMONSTRATOR)
+        return DeviceOutput(out.action, out.events, log=out.log, label=label, label_other=other, source=Source.POLICY)
 
 
 _WORKER: dict = {}        # per worker process: the loaded policy and the twin of the last phantom
@@ -218,7 +221,7 @@ def run_dagger(cfg: DaggerConfig, init: str, evaluate: Evaluator | None = None, 
         tcfg = TrainConfig(data=data, out=str(folder / "train"), steps=cfg.finetune_steps,
                            batch_size=cfg.batch_size, lr=cfg.lr, warmup_steps=50, seed=cfg.seed + i,
                            val_every=max(cfg.finetune_steps // 4, 1), ckpt_every=max(cfg.finetune_steps // 4, 1),
-                           skip_failed=cfg.skip_failed)
+                           skip_failed=cfg.skip_failed, counterfactual=cfg.counterfactual)
         new_policy = str(train(model_cfg, tcfg, init=policy, progress=progress,
                                command=f"dagger round {i} of {cfg.out}"))
         evaluation = evaluate(new_policy, folder) if evaluate is not None else None

@@ -8,7 +8,13 @@ trigger mid-advance), the target is not what the frame's instruction asks for.
 
 The targets are the demonstrator's actions: a session that stores the demonstrator's
 label for each step (DAgger rounds, where the policy drove) is trained on the labels,
-any other on what was commanded. With `proprio` the state also holds the robot's
+any other on what was commanded. With `counterfactual`, a frame whose session also
+stores the demonstrator's action under the other axial mode (`steps/label_other`) is a
+second sample: the other mode's instruction and that label, for the chunk's first
+`counterfactual_steps` (later states are where the actual instruction led). The same
+frame and state then ask for opposite actions, so the instruction is the only way to
+tell them apart: a policy cannot read the mode off its previous action or proprioception.
+With `proprio` the state also holds the robot's
 proprioception at the frame (`endolift.policy.proprio`). Frames come from a cache at
 the policy's resolution (`frame_cache`), decoded once per session."""
 
@@ -24,6 +30,7 @@ from torch.utils.data import Dataset
 from endolift.policy.proprio import proprio_vector
 from endolift.training.frame_cache import cached_frames, resize_frame
 from teleop.errors import SessionError
+from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION
 from teleop.sessions.schema import ACTION_SCALE, episode_name
 from teleop.sessions.reader import SessionReader
 from teleop.sessions.splits import SPLITS, split_names
@@ -39,6 +46,8 @@ class LoaderConfig:
     proprio: bool = False                       # append the proprioception to the state
     keep_failed: bool = True                    # also failed demonstrations (see index_episodes)
     frame_cache: bool = True                    # frames from the per-resolution cache (else decoded per sample)
+    counterfactual: bool = False                # also each labelled frame under the other mode (see above)
+    counterfactual_steps: int = 8               # chunk steps a counterfactual sample trains (the runtime's execute_steps)
 
 
 @dataclass(frozen=True)
@@ -118,7 +127,8 @@ class SessionDataset(Dataset):
         refs = index_episodes(files, config.keep_failed)
         self.episodes = refs if split == "all" else split_episodes(refs, config)[split]
         scale = np.asarray(config.action_scale, dtype=np.float64)
-        self._actions, self._prev, self._instr, self._proprio = [], [], [], []
+        self._actions, self._prev, self._instr, self._proprio, self._counter = [], [], [], [], []
+        others = []                         # (entry, label under the other mode, the other instruction)
         readers: dict[Path, SessionReader] = {}     # each file opened once, closed before any fork
         try:
             for ref in self.episodes:
@@ -132,9 +142,20 @@ class SessionDataset(Dataset):
                 self._instr.append(ep.steps["instruction"])
                 if config.proprio:
                     self._proprio.append(_episode_proprio(reader, ep))
+                self._counter.append(False)
+                if config.counterfactual and "label_other" in ep.steps:
+                    others.append((len(self._counter) - 1, ep.steps["label_other"], other_instructions(ep.steps)))
         finally:
             for r in readers.values():
                 r.close()
+        for e, label_other, instr in others:        # entries after all actual ones, same frames and state
+            self.episodes.append(self.episodes[e])
+            self._actions.append(np.clip(label_other / scale, -1.0, 1.0).astype(np.float32))
+            self._prev.append(self._prev[e])
+            self._instr.append(instr)
+            if config.proprio:
+                self._proprio.append(self._proprio[e])
+            self._counter.append(True)
         lengths = np.array([r.length for r in self.episodes], dtype=np.int64)
         self._offsets = np.concatenate([[0], np.cumsum(lengths)])
         self._readers: dict[Path, SessionReader] = {}
@@ -154,6 +175,9 @@ class SessionDataset(Dataset):
         ref = self.episodes[e]
         frame = self._frame(ref, t)
         target, mask = chunk_targets(self._actions[e], self._instr[e], t, self.cfg.horizon)
+        if self._counter[e]:
+            mask[self.cfg.counterfactual_steps:] = False
+            target[~mask] = 0.0
         state = self._prev[e][t] if not self.cfg.proprio else np.concatenate([self._prev[e][t], self._proprio[e][t]])
         return {"image": torch.from_numpy(np.ascontiguousarray(frame.transpose(2, 0, 1))),   # [3, S, S] uint8
                 "instruction": str(self._instr[e][t]),
@@ -185,9 +209,10 @@ class SessionDataset(Dataset):
     def valid_pairs(self) -> int:
         """Frame-chunk-step pairs left after the horizon mask (the paper's count)."""
         total = 0
-        for a, ins in zip(self._actions, self._instr):
+        for a, ins, counter in zip(self._actions, self._instr, self._counter):
             for t in range(len(a)):
-                total += int(chunk_targets(a, ins, t, self.cfg.horizon)[1].sum())
+                mask = chunk_targets(a, ins, t, self.cfg.horizon)[1]
+                total += int(mask[: self.cfg.counterfactual_steps].sum() if counter else mask.sum())
         return total
 
     def instruction_counts(self) -> dict[str, int]:
@@ -199,6 +224,13 @@ class SessionDataset(Dataset):
         d = dict(self.__dict__)
         d["_readers"] = {}          # h5py handles and memory maps do not cross processes
         return d
+
+
+def other_instructions(steps: dict) -> np.ndarray:
+    """Per step the instruction of the other axial mode: urgent retraction for an advancing
+    step, for a retracting one the episode's own forward form (canonical where it has none)."""
+    forward = next((i for i, m in zip(steps["instruction"], steps["mode"]) if m == "advance"), FORWARD_NAVIGATION)
+    return np.where(steps["mode"] == "advance", URGENT_RETRACTION, forward)
 
 
 def _episode_proprio(reader: SessionReader, ep) -> np.ndarray:

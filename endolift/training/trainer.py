@@ -44,6 +44,13 @@ class TrainConfig:
     condition_frames: int = 1200      # frames sampled from the train split
     anchor_fraction: float = 0.2      # canonical-anchor mixture
     skip_failed: bool = False         # leave out demonstrations that failed (DAgger rounds stay)
+    counterfactual: bool = False      # also train each frame with steps/label_other under the other instruction
+    train_language: bool = False      # base stage: the language model's own weights learn too, not only its LoRA
+    prior_fraction: float = 0.0       # share of samples whose latent comes from the prior (EndoLIFT.compute_loss)
+
+    def __post_init__(self):
+        if not 0.0 <= self.prior_fraction <= 1.0:
+            raise PolicyError(f"--prior-fraction must be between 0 and 1, got {self.prior_fraction}")
 
 
 class ModeFlagView(Dataset):
@@ -147,7 +154,7 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
 def _datasets(model_cfg: PolicyConfig, cfg: TrainConfig):
     loader_cfg = LoaderConfig(horizon=model_cfg.expert.horizon, image_size=model_cfg.backbone.image_size,
                               action_scale=model_cfg.action_scale, proprio=model_cfg.proprio,
-                              keep_failed=not cfg.skip_failed)
+                              keep_failed=not cfg.skip_failed, counterfactual=cfg.counterfactual)
     files = [f for folder in ((cfg.data,) if isinstance(cfg.data, str) else cfg.data) for f in find_sessions(folder)]
     train, valid = SessionDataset(files, "train", loader_cfg), SessionDataset(files, "valid", loader_cfg)
     train.warm_cache()
@@ -248,6 +255,14 @@ def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, pr
         # frames are few enough to be memorized, and the policy learns to ignore the text
         for name, p in model.named_parameters():
             p.requires_grad_("lora_" in name)
+    elif cfg.train_language:
+        if model_cfg.backbone.weights is not None:
+            raise PolicyError("--train-language is for the random-init language model; pretrained weights stay "
+                              "frozen under their LoRA")
+        # a random-init stand-in has nothing to keep, and frozen it dilutes the few text
+        # tokens into the image tokens (their states barely differ between instructions)
+        for p in model.backbone.vlm.base_model.model.model.language_model.parameters():
+            p.requires_grad_(True)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     start = 0
@@ -277,7 +292,7 @@ def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, pr
             for g in opt.param_groups:
                 g["lr"] = lr_at(step, cfg)
             gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
-            losses = model.compute_loss(batch, step, gen)
+            losses = model.compute_loss(batch, step, gen, cfg.prior_fraction)
             opt.zero_grad(set_to_none=True)
             losses["loss"].backward()
             loss_value = float(losses["loss"].detach())

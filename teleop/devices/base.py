@@ -43,6 +43,7 @@ class DeviceOutput:
     active: bool = False      # the operator is giving input (a takeover while the autopilot drives)
     log: list = field(default_factory=list)   # (LogKind, dict) entries for the session's event log
     label: np.ndarray | None = None   # [3] the demonstrator's action at this state (sessions with labels)
+    label_other: np.ndarray | None = None   # [3] ... under the other axial mode
     source: Source | None = None      # who produced this action, where a device mixes sources (DAgger)
 
 

@@ -98,6 +98,11 @@ class SessionReader:
         """Whether steps/label exists (the demonstrator's action at each state)."""
         return "steps/label" in self._f
 
+    @property
+    def has_counterfactual_labels(self) -> bool:
+        """Whether steps/label_other exists (the demonstrator's action under the other mode)."""
+        return "steps/label_other" in self._f
+
     @cached_property
     def num_steps(self) -> int:
         """Rows present in every per-step dataset (after a crash some may run ahead)."""

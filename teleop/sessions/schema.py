@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 FORMAT_NAME = "endolift-twin-session"
-FORMAT_VERSION = "1.1"          # 1.1: steps/label (DAgger rounds)
+FORMAT_VERSION = "1.2"          # 1.1: steps/label (DAgger rounds); 1.2: steps/label_other
 MAJOR = int(FORMAT_VERSION.split(".")[0])
 
 ACTION_SCALE = (60.0, 150.0, 150.0)     # normalization of [a_fwd, a_ud, a_lr] (paper)
@@ -57,6 +57,9 @@ STEPS = (
           optional=True),
     Entry("steps/label", "float64", (3,), "motor units", "the demonstrator's action from the state before the "
           "step, where another source drove (DAgger rounds); training takes it as the target", optional=True),
+    Entry("steps/label_other", "float64", (3,), "motor units", "the demonstrator's action from the same state under "
+          "the other axial mode (the counterfactual instruction); from DAgger rounds or `endolift-twin relabel`",
+          optional=True),
 )
 
 # one row per episode, written when it starts (its length follows from steps/)

@@ -52,7 +52,8 @@ class RecorderConfig:
     compression: str = "blosc-lz4-bitshuffle"   # filter for the frames (COMPRESSORS)
     flush_every_s: float = 1.0                  # most a crash can lose (wall-clock)
     flush_every_steps: int = 20                 # ... or this many steps, whichever first
-    labels: bool = False                        # store steps/label: the demonstrator's action at each state
+    labels: bool = False                        # store steps/label and steps/label_other (the demonstrator's
+                                                # action at each state, under its mode and under the other)
 
     def __post_init__(self):
         if self.compression not in COMPRESSORS:
@@ -112,6 +113,7 @@ class StepRow:
     human_takeover: bool = False
     rgb: np.ndarray | None = field(default=None, repr=False)
     label: np.ndarray | None = None     # the demonstrator's action at this state (sessions with labels)
+    label_other: np.ndarray | None = None   # ... and under the other axial mode
 
     @classmethod
     def from_step(cls, before, after, *, action, state, episode_index: int, instruction: str, mode: Mode,
@@ -133,6 +135,8 @@ def _shape(entry: schema.Entry, n_state: int) -> tuple:
     """Per-row shape with the state length filled in."""
     return tuple(n_state if d == "S" else d for d in entry.shape)
 
+
+LABELS = ("steps/label", "steps/label_other")      # stored together, only with RecorderConfig.labels
 
 # the array fields of a StepRow, validated against the schema's shapes (the frame on its own)
 _ARRAY_STEPS = [(e.name.split("/", 1)[1], e) for e in schema.STEPS
@@ -191,7 +195,7 @@ class SessionWriter:
         a["frame_compression"] = cfg.compression if cfg.frames else "none"
         n_state = len(meta.state_names)
         for e in schema.ALL:
-            if (e.name == "steps/rgb" and not cfg.frames) or (e.name == "steps/label" and not cfg.labels):
+            if (e.name == "steps/rgb" and not cfg.frames) or (e.name in LABELS and not cfg.labels):
                 continue
             shape = _shape(e, n_state)
             dtype = h5py.string_dtype() if e.dtype == schema.STR else np.dtype(e.dtype)
@@ -261,9 +265,11 @@ class SessionWriter:
         if not row.instruction:
             raise SessionError("step has an empty instruction")
         if self.cfg.labels:
-            v = None if row.label is None else np.asarray(row.label, dtype=np.float64)
-            if v is None or v.shape != (3,) or not np.all(np.isfinite(v)):
-                raise SessionError(f"this session records labels: each step needs a finite [3] label, got {v}")
+            for name in ("label", "label_other"):
+                v = getattr(row, name)
+                v = None if v is None else np.asarray(v, dtype=np.float64)
+                if v is None or v.shape != (3,) or not np.all(np.isfinite(v)):
+                    raise SessionError(f"this session records labels: each step needs a finite [3] {name}, got {v}")
         if self.cfg.frames:
             if row.rgb is None or row.rgb.shape != schema.FRAME_SHAPE or row.rgb.dtype != np.uint8:
                 got = None if row.rgb is None else (row.rgb.shape, row.rgb.dtype)
