@@ -15,7 +15,8 @@
 #      random-init language model learning in full (frozen, it blurs the text into the 64
 #      image tokens), then with half the samples' latent drawn from the prior as at
 #      inference (the posterior reads the mode off the target chunk: a shortcut past the text);
-#   5. the instruction-conditioning stage (LoRA only) for held-out commands, on both too.
+#   5. the instruction-conditioning stage (LoRA only) for held-out commands, on both too,
+#      and a second one on 2,400 other frames (held-out commands 0.83 -> 0.88).
 # Every step resumes where it stopped when the script is run again. DATA and RUNS may be moved.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -46,8 +47,11 @@ endolift-twin train "${ALL[@]}" --out "$RUNS/cf-prior" "${POLICY_ARGS[@]}" --ini
 endolift-twin train "${ALL[@]}" --out "$RUNS/condition" "${POLICY_ARGS[@]}" --stage condition \
     --init "$RUNS/cf-prior/policy" --steps 2000 --condition-frames 1200 --anchor-fraction 0.2 \
     --prior-fraction 0.5 "${CF[@]}"
+endolift-twin train "${ALL[@]}" --out "$RUNS/condition2" "${POLICY_ARGS[@]}" --stage condition \
+    --init "$RUNS/condition/policy" --steps 2000 --condition-frames 2400 --anchor-fraction 0.2 \
+    --prior-fraction 0.5 --seed 1 "${CF[@]}"
 mkdir -p endolift/checkpoints && rm -rf endolift/checkpoints/endolift-cpu-dagger
-cp -r "$RUNS/condition/policy" endolift/checkpoints/endolift-cpu-dagger
+cp -r "$RUNS/condition2/policy" endolift/checkpoints/endolift-cpu-dagger
 python3 - "$DATA" "$(( $(date +%s) - t0 ))" <<'PY'      # the recipe joins the training commands in the metadata
 import json, pathlib, sys
 p = pathlib.Path("endolift/checkpoints/endolift-cpu-dagger/metadata.json")
