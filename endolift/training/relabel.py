@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from teleop.errors import SessionError
 from teleop.sessions.reader import SessionReader
-from teleop.sessions.replay import twin_for
+from teleop.sessions.replay import replay_episode, twin_for
 from twin.demonstrator import DemonstratorConfig, demonstrator_label
 from twin.tasks import Mode
 
@@ -33,16 +33,15 @@ def counterfactual_labels(path: str | Path, demonstrator: DemonstratorConfig | N
         try:
             for e in range(r.num_episodes):
                 ep = r.episode(e)
-                st = ep.steps
-                twin.reset(seed=ep.seed, options=ep.reset_options)
-                obs = twin.set_state(ep.initial_state)
-                for i in range(ep.length):
-                    labels[ep.start + i] = demonstrator_label(twin, obs, Mode(st["mode"][i]).other, demonstrator)
-                    obs = twin.step(st["action"][i], render=False)
-                    if not np.array_equal(obs.tip_pos_m, st["tip_pos"][i]):
-                        drift = np.linalg.norm(obs.tip_pos_m - st["tip_pos"][i]) * 1e3
-                        raise SessionError(f"{path}: episode {e} does not replay exactly (tip {drift:.3g} mm off at "
-                                           f"step {i}); not labelled")
+                modes = [Mode(m).other for m in ep.steps["mode"]]
+
+                def label(i, obs):
+                    labels[ep.start + i] = demonstrator_label(twin, obs, modes[i], demonstrator)
+
+                drift = replay_episode(twin, r, ep, 0.0, 0.0, frames=False, before_step=label).first_drift
+                if drift is not None:
+                    raise SessionError(f"{path}: episode {e} does not replay exactly ({drift.quantity} "
+                                       f"{drift.value:.3g} {drift.unit} off at step {drift.step}); not labelled")
         finally:
             twin.close()
     return labels

@@ -94,7 +94,9 @@ def twin_for(reader: SessionReader, render: bool):
 
 
 def replay_episode(twin, reader: SessionReader, ep: Episode, tolerance_mm: float, bend_tolerance_deg: float,
-                   frames: bool, bar=None) -> EpisodeReplay:
+                   frames: bool, bar=None, before_step=None) -> EpisodeReplay:
+    """`before_step(i, obs)`, if given, sees each step's state before its action is
+    replayed (e.g. to label it)."""
     twin.reset(seed=ep.seed, options=ep.reset_options)
     obs = twin.set_state(ep.initial_state)
     s = ep.steps
@@ -112,6 +114,8 @@ def replay_episode(twin, reader: SessionReader, ep: Episode, tolerance_mm: float
             diff = np.abs(obs.rgb.astype(np.int16) - reader.frame(ep.start + i).astype(np.int16)).max()
             frame_dev.append(float(diff))
             check("frame", diff, 0.0, "grey levels", i)
+        if before_step is not None:
+            before_step(i, obs)
         obs = twin.step(s["action"][i], render=frames)
         tip_dev.append(np.linalg.norm(obs.tip_pos_m - s["tip_pos"][i]) * 1e3)
         bend_dev.append(float(np.abs(obs.bend_deg - s["bend"][i]).max()))

@@ -265,7 +265,7 @@ class SessionWriter:
         if not row.instruction:
             raise SessionError("step has an empty instruction")
         if self.cfg.labels:
-            for name in ("label", "label_other"):
+            for name in (e.split("/", 1)[1] for e in LABELS):
                 v = getattr(row, name)
                 v = None if v is None else np.asarray(v, dtype=np.float64)
                 if v is None or v.shape != (3,) or not np.all(np.isfinite(v)):
