@@ -24,7 +24,7 @@ def train_main(args) -> int:
                       condition_frames=args.condition_frames, anchor_fraction=args.anchor_fraction,
                       loader_workers=args.loader_workers, skip_failed=args.skip_failed,
                       counterfactual=args.counterfactual, train_language=args.train_language,
-                      prior_fraction=args.prior_fraction)
+                      prior_fraction=args.prior_fraction, mirror=args.mirror)
     model_cfg = preset(args.preset, args.variant, weights=args.weights)
     sizes = {k: v for k, v in (("image_size", args.image_size), ("patch_size", args.patch_size)) if v is not None}
     model_cfg = replace(model_cfg, backbone=replace(model_cfg.backbone, **sizes), proprio=args.proprio)
@@ -145,8 +145,9 @@ def dagger_main(args) -> int:
     seeds = tuple(int(s) for s in args.phantom_seeds.split(","))
     cfg = DaggerConfig(data=tuple(args.data), out=args.out, phantom=args.phantom, phantom_seeds=seeds,
                        rounds=args.rounds, episodes_per_round=args.episodes_per_round, beta0=args.beta0,
-                       beta_decay=args.beta_decay, seed=args.seed, finetune_steps=args.finetune_steps,
-                       skip_failed=args.skip_failed, workers=args.workers, counterfactual=args.counterfactual)
+                       beta_decay=args.beta_decay, seed=args.seed, finetune_steps=args.finetune_steps, lr=args.lr,
+                       skip_failed=args.skip_failed, workers=args.workers, counterfactual=args.counterfactual,
+                       prior_fraction=args.prior_fraction, mirror=args.mirror)
     evaluate = (closed_loop_evaluator(args.phantom, args.eval_trials, args.seed, args.workers, not args.quiet)
                 if args.eval_trials > 0 else None)
     summary = run_dagger(cfg, args.init, evaluate, progress=not args.quiet)
@@ -224,6 +225,8 @@ def _register_policy_commands(sub, bench_sub) -> None:
                    help="share of training samples whose latent is drawn from the prior, as at inference")
     p.add_argument("--train-language", action="store_true",
                    help="the random-init language model learns in full, not only its LoRA adapters (cpu preset)")
+    p.add_argument("--mirror", action="store_true",
+                   help="mirror training samples at random, left/right and up/down (frame, bends and actions)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=train_main)
 
@@ -261,12 +264,16 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--init", required=True, help="policy folder to start from (trained on the demonstrations)")
     p.add_argument("--data", required=True, action="append", help="the demonstrations (repeatable)")
     p.add_argument("--finetune-steps", type=int, default=1000, help="optimizer steps per round")
+    p.add_argument("--lr", type=float, default=1e-4, help="fine-tuning learning rate")
     p.add_argument("--beta0", type=float, default=0.5, help="round 1's share of demonstrator steps")
     p.add_argument("--beta-decay", type=float, default=0.5, help="beta_i = beta0 * decay^(i-1)")
     p.add_argument("--eval-trials", type=int, default=10, help="closed-loop trials per mode and round (0: none)")
     p.add_argument("--skip-failed", action="store_true", help="leave failed demonstrations out of the fine-tuning")
     p.add_argument("--counterfactual", action="store_true",
                    help="fine-tune each frame with counterfactual labels under both instructions (see relabel)")
+    p.add_argument("--prior-fraction", type=float, default=0.0,
+                   help="fine-tuning: share of samples whose latent is drawn from the prior (see train)")
+    p.add_argument("--mirror", action="store_true", help="fine-tuning: mirrored samples (see train)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--json", action="store_true")

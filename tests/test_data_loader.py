@@ -140,3 +140,41 @@ def test_proprioception_is_the_state_at_each_frame(folder):
     # the first frame: the scope at rest where the episode starts, achieved = commanded
     first = s0["state"][3:].numpy()
     assert np.isclose(first[0], first[1], atol=1e-6) and np.isclose(first[1], -m0[0] / 6000.0, atol=1e-6)
+
+
+def test_mirror_negates_exactly_the_left_right_and_up_down_quantities(folder):
+    from endolift.policy.proprio import LR_INDICES, UD_INDICES, proprio_vector
+    from endolift.training.mirror import MirrorView, mirror_sample
+
+    # the indices the mirror negates are those of the proprioception's bends and motors
+    depth, bend, motors = 80.0, np.array([12.0, -30.0]), np.array([-1600.0, 0.0, -1500.0, 600.0])
+    p = proprio_vector(depth, bend, motors)
+    lr = proprio_vector(depth, bend * [1, -1], motors * [1, 1, -1, 1])
+    ud = proprio_vector(depth, bend * [-1, 1], motors * [1, 1, 1, -1])
+    assert np.allclose(lr[list(LR_INDICES)], -p[list(LR_INDICES)]) and np.delete(lr, LR_INDICES).tolist() == \
+        np.delete(p, LR_INDICES).tolist()
+    assert np.allclose(ud[list(UD_INDICES)], -p[list(UD_INDICES)]) and np.delete(ud, UD_INDICES).tolist() == \
+        np.delete(p, UD_INDICES).tolist()
+
+    ds = SessionDataset(folder, "train", LoaderConfig(image_size=64, proprio=True))
+    s = ds[7]
+    m = mirror_sample(s, left_right=True, up_down=False)
+    assert torch.equal(m["image"], s["image"].flip(-1)) and not torch.equal(m["image"], s["image"])
+    assert torch.equal(m["actions"][:, 2], -s["actions"][:, 2]) and torch.equal(m["actions"][:, :2], s["actions"][:, :2])
+    assert torch.equal(m["state"][[2, 6, 8]], -s["state"][[2, 6, 8]])          # previous a_lr, bend lr, M3
+    assert torch.equal(m["state"][[0, 1, 3, 4, 5, 7]], s["state"][[0, 1, 3, 4, 5, 7]])
+    both = mirror_sample(s, left_right=True, up_down=True)
+    assert torch.equal(both["image"], s["image"].flip(-1).flip(-2))
+    assert torch.equal(both["state"][[1, 5, 7]], -s["state"][[1, 5, 7]])       # previous a_ud, bend ud, M4
+    back = mirror_sample(both, left_right=True, up_down=True)
+    assert all(torch.equal(back[k], s[k]) for k in ("image", "state", "actions", "action_mask"))
+    assert mirror_sample(s, False, False) is s
+
+    # the draw: a function of (seed, sample, step), about half of each axis mirrored
+    view = MirrorView(ds, seed=0)
+    assert torch.equal(view.sample(7, 3)["image"], view.sample(7, 3)["image"])
+    flips = np.array([[not torch.equal(view.sample(i % len(ds), step)["actions"][:, k], ds[i % len(ds)]["actions"][:, k])
+                       for k in (1, 2)] for step, i in enumerate(range(200))])
+    moving = np.array([[bool(ds[i % len(ds)]["actions"][:, k].abs().sum() > 0) for k in (1, 2)] for i in range(200)])
+    rate = flips.sum(0) / moving.sum(0)
+    assert np.all((rate > 0.35) & (rate < 0.65)), rate

@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from endolift.runtime.episode import NAVIGATION, RETRACTION, EpisodeLimits, run_protocol_episode
 from endolift.runtime.policy_runtime import LOCKSTEP, PolicyRuntime, RuntimeConfig
+from endolift.runtime.worker_cache import WORKER
 from endolift.stats import clopper_pearson, fisher_exact
 from endolift.supervisor.trigger_supervisor import SupervisorConfig, TriggerSupervisor
 from teleop.control_loop import ControlLoop
@@ -78,31 +79,6 @@ def plan_trials(cfg: ClosedLoopConfig, policies: dict[str, str]) -> list[Trial]:
     return [Trial(label, ckpt, *b) for label, ckpt in policies.items() for b in base]
 
 
-class _Cache:
-    """What a worker keeps between trials: loaded policies and the twin of one phantom."""
-
-    policies: dict = {}
-    twin = None
-
-    @classmethod
-    def get(cls, trial: Trial, render_px: int | None):
-        from endolift.policy import Policy
-        from twin.sim import Twin
-
-        if trial.checkpoint not in cls.policies:
-            cls.policies[trial.checkpoint] = Policy.load(trial.checkpoint)
-        if cls.twin is None or cls.twin.phantom.name != trial.phantom:
-            cls.close()
-            cls.twin = Twin(trial.phantom, twin_config(render_px))
-        return cls.policies[trial.checkpoint], cls.twin
-
-    @classmethod
-    def close(cls):
-        if cls.twin is not None:
-            cls.twin.close()
-            cls.twin = None
-
-
 def twin_config(render_px: int | None):
     """The twin of the trials: the nominal one, its camera at `render_px` when given."""
     from twin.calibration import default_config
@@ -132,10 +108,12 @@ def _run_trial(args) -> dict:
     trial, cfg, out_dir = args
     import torch
 
-    t0 = time.perf_counter()
+    from twin.sim import Twin
 
+    t0 = time.perf_counter()
     torch.set_num_threads(1)
-    policy, twin = _Cache.get(trial, cfg.render_px)
+    policy = WORKER.policy(trial.checkpoint)
+    twin = WORKER.twin((trial.phantom, cfg.render_px), lambda: Twin(trial.phantom, twin_config(cfg.render_px)))
     path = Path(out_dir) / trial.policy / f"{trial.phantom}_{trial.mode}_{trial.number:02d}.h5"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.unlink(missing_ok=True)
@@ -190,7 +168,7 @@ def run_closed_loop(cfg: ClosedLoopConfig, policies: dict[str, str], out_dir: st
                     bar.set_postfix(ok=sum(r["success"] for r in results), refresh=False)
     finally:
         bar.close()
-        _Cache.close()
+        WORKER.clear()
     results.sort(key=lambda r: (r["policy"], r["phantom"], r["mode"], r["number"]))
     report = summarize(results, cfg, list(policies), out)
     report["wall_s"] = round(time.perf_counter() - t0, 1)       # the trials, both workers together

@@ -16,6 +16,8 @@ DEPTH_SCALE_MM = 300.0           # achieved depth
 M1_SCALE_UNITS = 6000.0          # commanded depth in M1 units (300 mm at 0.05 mm per unit)
 BEND_SCALE_DEG = 90.0            # achieved bend
 BEND_SCALE_UNITS = 4500.0        # commanded bend in M3/M4 units (90 deg at 0.02 deg per unit)
+UD_INDICES = (2, 4)              # entries that change sign with the up/down bend (mirror augmentation)
+LR_INDICES = (3, 5)              # ... with the left/right bend
 
 
 def proprio_vector(depth_mm, bend_deg, motors) -> np.ndarray:

@@ -36,6 +36,7 @@ from tqdm import tqdm
 from endolift.errors import PolicyError
 from endolift.runtime.episode import NAVIGATION, RETRACTION, EpisodeLimits, run_protocol_episode
 from endolift.runtime.policy_runtime import LOCKSTEP, PolicyRuntime, RuntimeConfig
+from endolift.runtime.worker_cache import WORKER
 from endolift.supervisor.trigger_supervisor import SupervisorConfig, TriggerSupervisor
 from teleop.control_loop import ControlLoop
 from teleop.devices.base import ControlContext, Device, DeviceOutput
@@ -69,6 +70,8 @@ class DaggerConfig:
     lr: float = 1e-4
     skip_failed: bool = False              # leave failed demonstrations out of the fine-tuning
     counterfactual: bool = False           # fine-tune each labelled frame under both instructions
+    prior_fraction: float = 0.0            # fine-tuning: share of latents drawn from the prior (TrainConfig)
+    mirror: bool = False                   # fine-tuning: mirrored samples (TrainConfig)
     workers: int = 2
 
     def __post_init__(self):
@@ -132,26 +135,16 @@ class MixedControl(Device):
         return DeviceOutput(out.action, out.events, log=out.log, label=label, label_other=other, source=Source.POLICY)
 
 
-_WORKER: dict = {}        # per worker process: the loaded policy and the twin of the last phantom
-
-
 def _roll_out(args) -> dict:
     """One rollout into its own session file (a worker keeps its policy and twin between rollouts)."""
     cfg, policy_path, r, path, beta = args
     import torch
 
-    from endolift.policy import Policy
     from twin.sim import Twin
 
     torch.set_num_threads(1)
-    if _WORKER.get("policy_path") != policy_path:
-        _WORKER.update(policy_path=policy_path, policy=Policy.load(policy_path))
-    if _WORKER.get("phantom_seed") != r.phantom_seed:
-        if "twin" in _WORKER:
-            _WORKER["twin"].close()
-        _WORKER.update(phantom_seed=r.phantom_seed, twin=Twin(cfg.phantom, phantom_seed=r.phantom_seed))
-    twin = _WORKER["twin"]
-    runtime = PolicyRuntime(_WORKER["policy"], replace(cfg.runtime, seed=r.seed % 100000))
+    twin = WORKER.twin((cfg.phantom, r.phantom_seed), lambda: Twin(cfg.phantom, phantom_seed=r.phantom_seed))
+    runtime = PolicyRuntime(WORKER.policy(policy_path), replace(cfg.runtime, seed=r.seed % 100000))
     with SessionWriter.create(path, SessionMeta.from_twin(twin, r.phantom_seed),
                               RecorderConfig(frames=True, labels=True)) as writer, \
             MixedControl(runtime, beta, r.seed, cfg.demonstrator) as device:
@@ -174,9 +167,7 @@ def _roll_out_round(cfg: DaggerConfig, round_: int, policy_path: str, folder: Pa
         try:
             results = [_roll_out(j) for j in tqdm(jobs, **bar)]
         finally:                          # this process goes on: let go of the twin
-            if "twin" in _WORKER:
-                _WORKER.pop("twin").close()
-            _WORKER.clear()
+            WORKER.clear()
     else:
         with mp.get_context("spawn").Pool(min(cfg.workers, len(jobs))) as pool:
             results = list(tqdm(pool.imap_unordered(_roll_out, jobs), **bar))
@@ -221,7 +212,8 @@ def run_dagger(cfg: DaggerConfig, init: str, evaluate: Evaluator | None = None, 
         tcfg = TrainConfig(data=data, out=str(folder / "train"), steps=cfg.finetune_steps,
                            batch_size=cfg.batch_size, lr=cfg.lr, warmup_steps=50, seed=cfg.seed + i,
                            val_every=max(cfg.finetune_steps // 4, 1), ckpt_every=max(cfg.finetune_steps // 4, 1),
-                           skip_failed=cfg.skip_failed, counterfactual=cfg.counterfactual)
+                           skip_failed=cfg.skip_failed, counterfactual=cfg.counterfactual,
+                           prior_fraction=cfg.prior_fraction, mirror=cfg.mirror)
         new_policy = str(train(model_cfg, tcfg, init=policy, progress=progress,
                                command=f"dagger round {i} of {cfg.out}"))
         evaluation = evaluate(new_policy, folder) if evaluate is not None else None

@@ -20,6 +20,7 @@ from tqdm import tqdm
 from endolift.policy.checkpoint import save_policy
 from endolift.policy.config import PolicyConfig
 from endolift.training.data import LoaderConfig, SessionDataset, find_sessions
+from endolift.training.mirror import MirrorView
 from endolift.errors import PolicyError
 from teleop.instructions import CANONICAL, mode_of
 from twin.tasks import Mode
@@ -47,6 +48,7 @@ class TrainConfig:
     counterfactual: bool = False      # also train each frame with steps/label_other under the other instruction
     train_language: bool = False      # base stage: the language model's own weights learn too, not only its LoRA
     prior_fraction: float = 0.0       # share of samples whose latent comes from the prior (EndoLIFT.compute_loss)
+    mirror: bool = False              # training samples mirrored at random, left/right and up/down (training.mirror)
 
     def __post_init__(self):
         if not 0.0 <= self.prior_fraction <= 1.0:
@@ -168,6 +170,8 @@ def _datasets(model_cfg: PolicyConfig, cfg: TrainConfig):
         valid = ConditioningView(valid, cfg.batch_size * cfg.val_batches, cfg.anchor_fraction, cfg.seed + 1)
     if model_cfg.variant == "modeflag":
         train, valid = ModeFlagView(train), ModeFlagView(valid)
+    if cfg.mirror:
+        train = MirrorView(train, cfg.seed)
     return train, valid
 
 
