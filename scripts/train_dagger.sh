@@ -16,7 +16,11 @@
 #      image tokens), then with half the samples' latent drawn from the prior as at
 #      inference (the posterior reads the mode off the target chunk: a shortcut past the text);
 #   5. the instruction-conditioning stage (LoRA only) for held-out commands, on both too,
-#      and a second one on 2,400 other frames (held-out commands 0.83 -> 0.88).
+#      and a second one on 2,400 other frames (held-out commands 0.83 -> 0.88);
+#   6. mirrored samples (--mirror: frames flipped, left/right and up/down quantities
+#      negated): two more DAgger rounds and a longer fine-tune, so that the colon
+#      phantoms' shared layout stops telling which way a turn goes (the stomach's
+#      navigation 0/10 -> 4/10 on --seed 0).
 # Every step resumes where it stopped when the script is run again. DATA and RUNS may be moved.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -50,8 +54,16 @@ endolift-twin train "${ALL[@]}" --out "$RUNS/condition" "${POLICY_ARGS[@]}" --st
 endolift-twin train "${ALL[@]}" --out "$RUNS/condition2" "${POLICY_ARGS[@]}" --stage condition \
     --init "$RUNS/condition/policy" --steps 2000 --condition-frames 2400 --anchor-fraction 0.2 \
     --prior-fraction 0.5 --seed 1 "${CF[@]}"
+MIRROR=(--counterfactual --prior-fraction 0.5 --mirror --skip-failed --quiet)
+endolift-twin dagger --phantom colon --phantom-seeds 0,1,2 --rounds 2 --episodes-per-round 16 \
+    --init "$RUNS/condition2/policy" --data "$DATA" --out "$RUNS/dagger-mirror" --finetune-steps 800 --lr 2e-4 \
+    --beta0 0.25 --eval-trials 0 "${MIRROR[@]}"
+endolift-twin train --data "$DATA" --data "$RUNS/dagger-mirror/round_01/sessions" \
+    --data "$RUNS/dagger-mirror/round_02/sessions" --out "$RUNS/mirror" "${POLICY_ARGS[@]}" \
+    --init "$RUNS/dagger-mirror/round_02/train/policy" --steps 2000 --lr 3e-4 --val-every 500 --ckpt-every 500 \
+    "${MIRROR[@]}"
 mkdir -p endolift/checkpoints && rm -rf endolift/checkpoints/endolift-cpu-dagger
-cp -r "$RUNS/condition2/policy" endolift/checkpoints/endolift-cpu-dagger
+cp -r "$RUNS/mirror/policy" endolift/checkpoints/endolift-cpu-dagger
 python3 - "$DATA" "$(( $(date +%s) - t0 ))" <<'PY'      # the recipe joins the training commands in the metadata
 import json, pathlib, sys
 p = pathlib.Path("endolift/checkpoints/endolift-cpu-dagger/metadata.json")
