@@ -175,3 +175,13 @@ def test_an_evaluator_gives_round_zero_and_the_success_curve(run):
     assert Path(summary["plot"]).stat().st_size > 0
     rounds = summary["rounds"] + [{"round": 2, "evaluation": {"navigation-colon": 0.7, "wall_s": 9.0}}]
     assert success_curves(rounds) == {"navigation-colon": ([0, 2], [30.0, 70.0])}
+
+
+def test_a_bad_setting_is_refused_before_any_rollout(tmp_path):
+    from endolift.errors import PolicyError
+
+    with pytest.raises(PolicyError, match="--prior-fraction must be between 0 and 1, got 1.5"):
+        DaggerConfig(data=(str(tmp_path),), out=str(tmp_path / "run"), prior_fraction=1.5)
+    with pytest.raises(PolicyError, match="--rounds and --episodes-per-round must be at least 1"):
+        DaggerConfig(data=(str(tmp_path),), out=str(tmp_path / "run"), rounds=0)
+    assert not (tmp_path / "run").exists()

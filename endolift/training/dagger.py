@@ -78,6 +78,9 @@ class DaggerConfig:
         if self.rounds < 1 or self.episodes_per_round < 1:
             raise PolicyError(f"--rounds and --episodes-per-round must be at least 1, got {self.rounds} and "
                               f"{self.episodes_per_round}")
+        from endolift.training.trainer import check_prior_fraction
+
+        check_prior_fraction(self.prior_fraction)      # refused before any rollout, not after a round
 
     def beta(self, round_: int) -> float:
         return self.beta0 * self.beta_decay ** (round_ - 1)

@@ -226,6 +226,12 @@ class SessionDataset(Dataset):
         return d
 
 
+def sample_at(dataset: Dataset, i: int, step: int) -> dict:
+    """Sample `i` as drawn at optimizer step `step`: views that draw per visit
+    (conditioning, mirror) have `sample(i, step)`; any other dataset is indexed."""
+    return dataset.sample(i, step) if hasattr(dataset, "sample") else dataset[i]
+
+
 def other_instructions(steps: dict) -> np.ndarray:
     """Per step the instruction of the other axial mode: urgent retraction for an advancing
     step, for a retracting one the episode's own forward form (canonical where it has none)."""

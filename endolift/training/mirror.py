@@ -9,12 +9,11 @@ lumen, from a tip whose left/right bend is negated, where the demonstrator bends
 left/right the other way; up/down likewise. The flipped sample negates every
 left/right (or up/down) quantity of the state and of the target chunk.
 
-Why: the colon phantoms share one layout (the sigmoid turns the same way in all of
-them), so the direction of each turn is readable from the insertion depth and the bend
-so far; a policy that learned that steers by memory and turns the wrong way where the
-next organ turns the other way (the twin's stomach turns right past the cardia, where
-the colon's sigmoid turns left).
-With mirrored samples only the view tells which way the lumen goes. The draw is a
+Why: the colon phantoms share one layout, so the direction of each turn is readable
+from the insertion depth and the bend so far; a policy that learned that steers by
+memory and turns the wrong way where another organ turns the other way (the twin's
+stomach turns right past the cardia, where the colon's sigmoid turns left). With
+mirrored samples only the view tells which way the lumen goes. The draw is a
 function of (seed, sample, step), so a resumed run sees the same flips."""
 
 from __future__ import annotations
@@ -24,6 +23,7 @@ import torch
 from torch.utils.data import Dataset
 
 from endolift.policy.proprio import LR_INDICES, UD_INDICES
+from endolift.training.data import sample_at
 
 UD, LR = 1, 2                   # action axes (a_fwd, a_ud, a_lr)
 
@@ -62,6 +62,6 @@ class MirrorView(Dataset):
         return self.sample(i, 0)
 
     def sample(self, i: int, step: int) -> dict:
-        s = self.base.sample(i, step) if hasattr(self.base, "sample") else self.base[i]
+        s = sample_at(self.base, i, step)
         left_right, up_down = np.random.default_rng([self.seed, i, step, 1]).random(2) < 0.5
         return mirror_sample(s, bool(left_right), bool(up_down))

@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from endolift.policy.checkpoint import save_policy
 from endolift.policy.config import PolicyConfig
-from endolift.training.data import LoaderConfig, SessionDataset, find_sessions
+from endolift.training.data import LoaderConfig, SessionDataset, find_sessions, sample_at
 from endolift.training.mirror import MirrorView
 from endolift.errors import PolicyError
 from teleop.instructions import CANONICAL, mode_of
@@ -51,8 +51,12 @@ class TrainConfig:
     mirror: bool = False              # training samples mirrored at random, left/right and up/down (training.mirror)
 
     def __post_init__(self):
-        if not 0.0 <= self.prior_fraction <= 1.0:
-            raise PolicyError(f"--prior-fraction must be between 0 and 1, got {self.prior_fraction}")
+        check_prior_fraction(self.prior_fraction)
+
+
+def check_prior_fraction(value: float) -> None:
+    if not 0.0 <= value <= 1.0:
+        raise PolicyError(f"--prior-fraction must be between 0 and 1, got {value}")
 
 
 class ModeFlagView(Dataset):
@@ -112,7 +116,7 @@ class _StepKeyed(Dataset):
 
     def __getitem__(self, key):
         i, step = key
-        return self.base.sample(i, step) if hasattr(self.base, "sample") else self.base[i]
+        return sample_at(self.base, i, step)
 
 
 def _collate(samples: list[dict]) -> dict:
