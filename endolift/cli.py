@@ -141,13 +141,15 @@ def closed_loop_evaluator(phantom: str, trials: int, seed: int, workers: int, pr
 
 def dagger_main(args) -> int:
     from endolift.training.dagger import DaggerConfig, run_dagger
+    from twin.demonstrator import DemonstratorConfig
 
     seeds = tuple(int(s) for s in args.phantom_seeds.split(","))
     cfg = DaggerConfig(data=tuple(args.data), out=args.out, phantom=args.phantom, phantom_seeds=seeds,
                        rounds=args.rounds, episodes_per_round=args.episodes_per_round, beta0=args.beta0,
                        beta_decay=args.beta_decay, seed=args.seed, finetune_steps=args.finetune_steps, lr=args.lr,
                        skip_failed=args.skip_failed, workers=args.workers, counterfactual=args.counterfactual,
-                       prior_fraction=args.prior_fraction, mirror=args.mirror)
+                       prior_fraction=args.prior_fraction, mirror=args.mirror,
+                       demonstrator=DemonstratorConfig(retract_min_speed=args.retract_min_speed))
     evaluate = (closed_loop_evaluator(args.phantom, args.eval_trials, args.seed, args.workers, not args.quiet)
                 if args.eval_trials > 0 else None)
     summary = run_dagger(cfg, args.init, evaluate, progress=not args.quiet)
@@ -161,9 +163,12 @@ def dagger_main(args) -> int:
 def relabel_main(args) -> int:
     from endolift.training.data import find_sessions
     from endolift.training.relabel import relabel_sessions
+    from twin.demonstrator import DemonstratorConfig
 
     files = [f for folder in args.data for f in find_sessions(folder)]
-    results = relabel_sessions(files, workers=args.workers, progress=not args.quiet)
+    demonstrator = DemonstratorConfig(retract_min_speed=args.retract_min_speed)
+    results = relabel_sessions(files, demonstrator, workers=args.workers, progress=not args.quiet,
+                               retraction=args.retraction)
     done = [r for r in results if r["labelled"]]
     print(json.dumps({"sessions": len(results), "labelled": len(done), "steps": sum(r["steps"] for r in done),
                       "already_labelled": len(results) - len(done)}))
@@ -190,6 +195,7 @@ def _register_policy_commands(sub, bench_sub) -> None:
     """The policy layer's subcommands: train, handoff, eval offline / closed-loop, bench policy."""
     from endolift.policy.config import VARIANTS
     from teleop.app import AUTOPILOTS
+    from twin.cli import retract_speed_arg
 
     AUTOPILOTS["policy"] = _policy_autopilot
     sub.choices["teleop"].add_argument("--checkpoint", help="--autopilot policy: policy folder (default: shipped)")
@@ -233,6 +239,10 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p = sub.add_parser("relabel", help="counterfactual labels: replay sessions and store the demonstrator's action "
                                        "under the other axial mode at every state (steps/label_other)")
     p.add_argument("data", nargs="+", help="session files or folders")
+    p.add_argument("--retraction", action="store_true",
+                   help="instead: re-label every state's retraction (actual or counterfactual) with the demonstrator "
+                        "as now configured, for a changed urgent retraction; the advance labels stay")
+    retract_speed_arg(p)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=relabel_main)
@@ -274,6 +284,7 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--prior-fraction", type=float, default=0.0,
                    help="fine-tuning: share of samples whose latent is drawn from the prior (see train)")
     p.add_argument("--mirror", action="store_true", help="fine-tuning: mirrored samples (see train)")
+    retract_speed_arg(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--json", action="store_true")

@@ -20,7 +20,12 @@
 #   6. mirrored samples (--mirror: frames flipped, left/right and up/down quantities
 #      negated): two more DAgger rounds and a longer fine-tune, so that the colon
 #      phantoms' shared layout stops telling which way a turn goes (the stomach's
-#      navigation 0/10 -> 4/10 on --seed 0).
+#      navigation 0/10 -> 4/10 on --seed 0);
+#   7. urgent retraction at full speed: stages 1-6 ran with the earlier demonstrator, which
+#      slowed its pull to 0.3 while the tip was bent over 30 degrees (--retract-min-speed 0.3),
+#      so straightening outweighed the pull on 19-30 % of its retraction steps; every
+#      recorded state's retraction is re-labelled with today's demonstrator (relabel
+#      --retraction) and the policy fine-tuned on it.
 # Every step resumes where it stopped when the script is run again. DATA and RUNS may be moved.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -29,20 +34,22 @@ RUNS=${RUNS:-runs/dagger-cpu}
 STEPS=${STEPS:-3000}
 EVAL_TRIALS=${EVAL_TRIALS:-10}     # closed-loop colon trials per mode after each DAgger round (0: none, 21 min less)
 POLICY_ARGS=(--preset cpu --variant endolift --image-size 64 --patch-size 8 --proprio)
+EARLIER=(--retract-min-speed 0.3)   # the demonstrator of stages 1-6 (see 7)
 t0=$(date +%s)
 
 for ps in 0 1 2 3; do
   [ -f "$DATA/colon_seed${ps}_summary.json" ] || \
     endolift-twin record --phantom colon --phantom-seed "$ps" --seed "$ps" --episodes 12 --out "$DATA" --quiet \
+      "${EARLIER[@]}" \
       || true     # a failed demonstration is kept and reported in the summary; the run goes on
 done
 endolift-twin train --data "$DATA" --out "$RUNS/base" "${POLICY_ARGS[@]}" --steps "$STEPS" --skip-failed --quiet
 endolift-twin dagger --phantom colon --phantom-seeds 0,1,2 --rounds 3 --episodes-per-round 16 \
     --init "$RUNS/base/policy" --data "$DATA" --out "$RUNS/dagger" --finetune-steps 600 --eval-trials "$EVAL_TRIALS" --skip-failed \
-    --quiet
+    --quiet "${EARLIER[@]}"
 ALL=(--data "$DATA" --data "$RUNS/dagger/round_01/sessions" --data "$RUNS/dagger/round_02/sessions"
      --data "$RUNS/dagger/round_03/sessions")
-endolift-twin relabel "$DATA" "$RUNS"/dagger/round_0{1,2,3}/sessions --quiet
+endolift-twin relabel "$DATA" "$RUNS"/dagger/round_0{1,2,3}/sessions --quiet "${EARLIER[@]}"
 CF=(--counterfactual --skip-failed --quiet)
 endolift-twin train "${ALL[@]}" --out "$RUNS/cf-lang" "${POLICY_ARGS[@]}" --init "$RUNS/dagger/round_03/train/policy" \
     --steps 1500 --lr 2e-4 --train-language --val-every 500 --ckpt-every 500 "${CF[@]}"
@@ -57,13 +64,17 @@ endolift-twin train "${ALL[@]}" --out "$RUNS/condition2" "${POLICY_ARGS[@]}" --s
 MIRROR=(--counterfactual --prior-fraction 0.5 --mirror --skip-failed --quiet)
 endolift-twin dagger --phantom colon --phantom-seeds 0,1,2 --rounds 2 --episodes-per-round 16 \
     --init "$RUNS/condition2/policy" --data "$DATA" --out "$RUNS/dagger-mirror" --finetune-steps 800 --lr 2e-4 \
-    --beta0 0.25 --eval-trials 0 "${MIRROR[@]}"
+    --beta0 0.25 --eval-trials 0 "${MIRROR[@]}" "${EARLIER[@]}"
 endolift-twin train --data "$DATA" --data "$RUNS/dagger-mirror/round_01/sessions" \
     --data "$RUNS/dagger-mirror/round_02/sessions" --out "$RUNS/mirror" "${POLICY_ARGS[@]}" \
     --init "$RUNS/dagger-mirror/round_02/train/policy" --steps 2000 --lr 3e-4 --val-every 500 --ckpt-every 500 \
     "${MIRROR[@]}"
+endolift-twin relabel --retraction "$DATA" "$RUNS"/dagger-mirror/round_0{1,2}/sessions --quiet
+endolift-twin train --data "$DATA" --data "$RUNS/dagger-mirror/round_01/sessions" \
+    --data "$RUNS/dagger-mirror/round_02/sessions" --out "$RUNS/retract" "${POLICY_ARGS[@]}" \
+    --init "$RUNS/mirror/policy" --steps 1500 --lr 2e-4 --val-every 500 --ckpt-every 500 "${MIRROR[@]}"
 mkdir -p endolift/checkpoints && rm -rf endolift/checkpoints/endolift-cpu-dagger
-cp -r "$RUNS/mirror/policy" endolift/checkpoints/endolift-cpu-dagger
+cp -r "$RUNS/retract/policy" endolift/checkpoints/endolift-cpu-dagger
 python3 - "$DATA" "$(( $(date +%s) - t0 ))" <<'PY'      # the recipe joins the training commands in the metadata
 import json, pathlib, sys
 p = pathlib.Path("endolift/checkpoints/endolift-cpu-dagger/metadata.json")

@@ -22,11 +22,11 @@ from endolift.policy.model import EndoLIFT
 from endolift.runtime.episode import EpisodeLimits
 from endolift.training.dagger import DaggerConfig, plan_rollouts, run_dagger, success_curves
 from endolift.training.data import LoaderConfig, SessionDataset
-from endolift.training.relabel import relabel_file
+from endolift.training.relabel import relabel_file, retraction_labels
 from teleop.errors import SessionError
 from sessions import TRIGGERED, plan, record_short
 from teleop.sessions.reader import SessionReader
-from twin.demonstrator import demonstrator_label
+from twin.demonstrator import DemonstratorConfig, demonstrator_label
 from twin.tasks import Mode
 
 
@@ -113,8 +113,42 @@ def test_relabel_command_labels_a_folder_and_reports_counts(run, tmp_path, capsy
     shutil.copy(copy, tmp_path / "second.h5")
     assert main(["relabel", str(tmp_path), "--workers", "1", "--quiet"]) == 0
     assert json.loads(capsys.readouterr().out) == {"sessions": 2, "labelled": 2, "steps": 2 * n, "already_labelled": 0}
+    assert main(["relabel", "--retraction", "--retract-min-speed", "0.3", str(tmp_path), "--workers", "1",
+                 "--quiet"]) == 0
+    assert json.loads(capsys.readouterr().out)["labelled"] == 2
+    with SessionReader(copy) as r:
+        assert r.attrs["retraction_labels_by"]["retract_min_speed"] == 0.3
     assert main(["relabel", str(tmp_path / "missing")]) == 2
     assert capsys.readouterr().err.strip().startswith("error: session folder")
+
+
+def test_retraction_relabel_gives_every_retraction_label_to_the_changed_demonstrator(run, colon_twin, tmp_path):
+    cfg, _, _ = run
+    copy = tmp_path / "d.h5"
+    shutil.copy(Path(cfg.data[0]) / "d.h5", copy)        # a demonstration: no steps/label of its own
+    with pytest.raises(SessionError, match="no counterfactual labels yet"):
+        retraction_labels(copy)
+    relabel_file(copy, cfg.demonstrator)
+    with SessionReader(copy) as r:
+        before = {k: r.column(k) for k in ("action", "label_other", "mode")}
+    slow = DemonstratorConfig(retract_min_speed=0.3)     # the earlier demonstrator's retraction
+    assert retraction_labels(copy, slow)["labelled"]
+    assert retraction_labels(copy, slow)["labelled"] is False        # already labelled by it
+    with SessionReader(copy) as r:
+        ep = r.episode(1)                                   # the triggered one
+        label, other, action = r.column("label"), r.column("label_other"), r.column("action")
+        assert r.attrs["retraction_labels_by"]["retract_min_speed"] == 0.3
+    retracting = before["mode"] == "retract"
+    assert retracting.any() and (~retracting).any()
+    assert np.array_equal(action, before["action"])                    # the recording stays
+    assert np.array_equal(label[~retracting], action[~retracting])     # advancing: the recorded action
+    assert np.array_equal(other[retracting], before["label_other"][retracting])   # advance labels stay
+    for k in range(ep.length):
+        state = ep.initial_state if k == 0 else ep.steps["state"][k - 1]
+        obs = colon_twin.set_state(state, step=k)
+        want = demonstrator_label(colon_twin, obs, Mode.RETRACT, slow)
+        got = label[ep.start + k] if ep.steps["mode"][k] == "retract" else other[ep.start + k]
+        assert np.allclose(got, want, atol=1e-6), (k, got, want)
 
 
 def test_relabel_refuses_a_session_that_does_not_replay_and_writes_nothing(run, tmp_path):

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from twin.episode import run_demonstrator_episode
+from twin.errors import TwinError
 from twin.sim import Twin
 
 
@@ -54,24 +55,44 @@ def test_lumen_steering_is_proportional_and_never_at_the_motor_limit():
     assert jerk(lumen) < 0.6 * jerk(old)                            # measured 17.8 against 34.9 units/step
 
 
-def test_urgent_retraction_straightens_the_tip_while_pulling_back():
+def _retract_from_a_flexure(cfg):
+    """40 steps of urgent retraction from a bent tip in a colon flexure: (bend at the
+    switch, depth at the switch, the bends, the actions, the final depth)."""
     from twin.demonstrator import Demonstrator
     from twin.tasks import Mode
 
     with Twin("colon", render=False) as tw:
         obs = tw.reset(seed=2)
-        d = Demonstrator.for_twin(tw)
+        d = Demonstrator.for_twin(tw, cfg)
         while np.hypot(*obs.bend_deg) < 40.0 and obs.step < 400:      # into a flexure, tip bent
             obs = tw.step(d.act(obs, Mode.ADVANCE))
         bend0, depth0 = np.hypot(*obs.bend_deg), obs.depth_mm
-        assert bend0 >= 40.0
         d.reset()
-        bends = []
+        bends, actions = [], []
         for _ in range(40):
-            obs = tw.step(d.act(obs, Mode.RETRACT))
+            actions.append(d.act(obs, Mode.RETRACT))
+            obs = tw.step(actions[-1])
             bends.append(np.hypot(*obs.bend_deg))
-    assert obs.depth_mm < depth0 - 30.0                      # pulled back more than 3 cm
-    assert bends[-1] < 0.5 * bend0 and max(bends) <= bend0 + 2.0
+    return bend0, depth0, np.array(bends), np.array(actions), obs.depth_mm
+
+
+def test_urgent_retraction_straightens_the_tip_while_pulling_back_at_full_speed():
+    from twin.demonstrator import DemonstratorConfig
+
+    cfg = DemonstratorConfig()
+    bend0, depth0, bends, actions, depth = _retract_from_a_flexure(cfg)
+    assert bend0 >= 40.0
+    assert depth < depth0 - 60.0                             # pulled back more than 6 cm
+    assert bends[-1] < 0.5 * bend0 and bends.max() <= bend0 + 2.0
+    assert np.all(actions[:, 0] == cfg.retract_units)        # never slower, however bent
+    # bending never outweighs the pull (normalized by the full scales, 150 and 60 units: the
+    # hand-off report's bending-active test)
+    assert np.all(np.abs(actions[:, 1:]).max(axis=1) / 150.0 <= actions[:, 0] / 60.0 + 1e-9)
+    # the earlier demonstrator, still selectable: slower while bent over 30 degrees
+    _, _, _, slow, slow_depth = _retract_from_a_flexure(DemonstratorConfig(retract_min_speed=0.3))
+    assert slow[0, 0] < cfg.retract_units and slow_depth > depth
+    with pytest.raises(TwinError, match="--retract-min-speed must be in"):
+        DemonstratorConfig(retract_min_speed=0.0)
 
 
 def test_back_offs_are_reported_once_each_with_their_reason():

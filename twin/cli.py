@@ -29,6 +29,12 @@ def add_phantom_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--units", default="mm", choices=["mm", "m"], help="units of --mesh and --centerline")
 
 
+def retract_speed_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--retract-min-speed", type=float, default=DemonstratorConfig.retract_min_speed,
+                   help="the demonstrator's urgent retraction: share of full speed it keeps with the tip bent "
+                        "far, straightening (default %(default)s; the earlier demonstrator slowed to 0.3)")
+
+
 def _twin(args, render: bool = True) -> Twin:
     if args.mesh and not args.centerline:
         raise TwinError("--mesh needs --centerline (the lumen's centerline file)")

@@ -6,8 +6,9 @@ Two steering styles, selectable so that one can be measured against the other:
   camera shows (`twin.lumen_view`), by a bend proportional to the angle to it and
   limited in rate, never saturating the motors; advance fast when the opening is
   centred, slowly when it is off axis. Under urgent retraction straighten the tip while
-  pulling back, re-centring only when the opening leaves the view. With no opening in
-  view (the lens against the wall) pull back gently and re-aim along the centerline.
+  pulling back at full speed, re-centring only when the opening leaves the view. With no
+  opening in view (the lens against the wall) pull back gently and re-aim along the
+  centerline.
 - `centerline`: the first demonstrator. Steer the tip towards a look-ahead point on the
   path, correcting a fixed fraction of the error per step (the per-step motor limit
   caps most corrections, so it bends bang-bang), and keep aiming there while
@@ -68,7 +69,9 @@ class DemonstratorConfig:
     hooked_mm: float = 0.3            # pulling back, the shaft moving less than this per step: the tip is hooked
     straighten_rate: float = 0.05     # retraction: fraction of the bend released per step ...
     straighten_max_deg: float = 2.5   # ... at most this much per step and axis
-    retract_bent_deg: float = 30.0    # retraction: above this bend pull back slower, straightening first
+    retract_bent_deg: float = 30.0    # retraction: above this bend pull back slower, straightening first ...
+    retract_min_speed: float = 1.0    # ... down to this share of retract_units (1: never slower; the first
+                                      # lumen demonstrator slowed to 0.3, so straightening outweighed the pull)
     recentre_deg: float = 20.0        # retraction: re-centre only when the opening is this far off axis
     aim_memory: float = 0.3           # weight of the opening followed a step ago against the route's
     report_gap_steps: int = 10        # a condition off for this long is reported again when it returns
@@ -76,6 +79,8 @@ class DemonstratorConfig:
     def __post_init__(self):
         if self.steering not in (LUMEN, CENTERLINE):
             raise TwinError(f"steering must be {LUMEN!r} or {CENTERLINE!r}, got {self.steering!r}")
+        if not 0.0 < self.retract_min_speed <= 1.0:
+            raise TwinError(f"--retract-min-speed must be in (0, 1], got {self.retract_min_speed}")
 
 
 class Demonstrator:
@@ -194,7 +199,8 @@ class Demonstrator:
             if sight.visible and off > recentre:
                 d = d + c.lumen_gain * sight.error_deg * (1.0 - recentre / off)
             magnitude = float(np.hypot(*bend))
-            speed = c.retract_units * float(np.clip(1.0 - (magnitude - c.retract_bent_deg) / 60.0, 0.3, 1.0))
+            slower = 1.0 - (magnitude - c.retract_bent_deg) / 60.0
+            speed = c.retract_units * float(np.clip(slower, c.retract_min_speed, 1.0))
             return speed, self._limit(bend, d, c.straighten_max_deg)
         if self._condition(NO_VIEW, not sight.visible):
             return 0.5 * c.backoff_units, self._limit(bend, c.lumen_gain * self._aim_error(obs, s))

@@ -5,11 +5,20 @@ demonstrator's action under the *other* axial mode (`steps/label_other`). The tr
 these labels as they go; this is for demonstrations and older rounds.
 
 The file gains one dataset and nothing else changes; a replay that drifts from the
-recording is refused before anything is written (its labels would be of other states)."""
+recording is refused before anything is written (its labels would be of other states).
+
+`retraction_labels` re-labels a session's retraction for a changed demonstrator (its
+urgent retraction): every state's label under the retract mode, actual
+(`steps/label`) or counterfactual (`steps/label_other`), becomes the given
+demonstrator's; the advance labels stay (a demonstration's `steps/label` starts as its
+recorded actions), the recorded actions stay as they are, and the file notes the
+demonstrator that gave the labels (`retraction_labels_by`)."""
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
+from dataclasses import asdict
 from pathlib import Path
 
 import h5py
@@ -25,15 +34,15 @@ from twin.tasks import Mode
 LABEL_VERSION = "1.2"           # the session format that declares steps/label_other
 
 
-def counterfactual_labels(path: str | Path, demonstrator: DemonstratorConfig | None = None) -> np.ndarray:
-    """[N, 3] the demonstrator's action under the other mode at each step's state."""
+def _labels_under(path: str | Path, demonstrator: DemonstratorConfig | None, mode_of) -> np.ndarray:
+    """[N, 3] the demonstrator's action at each step's state under `mode_of(recorded mode)`."""
     with SessionReader(path) as r:
         labels = np.zeros((r.num_steps, 3))
         twin = twin_for(r, render=False)
         try:
             for e in range(r.num_episodes):
                 ep = r.episode(e)
-                modes = [Mode(m).other for m in ep.steps["mode"]]
+                modes = [mode_of(Mode(m)) for m in ep.steps["mode"]]
 
                 def label(i, obs):
                     labels[ep.start + i] = demonstrator_label(twin, obs, modes[i], demonstrator)
@@ -45,6 +54,37 @@ def counterfactual_labels(path: str | Path, demonstrator: DemonstratorConfig | N
         finally:
             twin.close()
     return labels
+
+
+def counterfactual_labels(path: str | Path, demonstrator: DemonstratorConfig | None = None) -> np.ndarray:
+    """[N, 3] the demonstrator's action under the other mode at each step's state."""
+    return _labels_under(path, demonstrator, lambda m: m.other)
+
+
+def retraction_labels(path: str | Path, demonstrator: DemonstratorConfig | None = None) -> dict:
+    """Make every retraction label of one counterfactually labelled session `demonstrator`'s
+    (see the module docstring); a session already labelled by it is left as it is."""
+    demonstrator = demonstrator or DemonstratorConfig()
+    with SessionReader(path) as r:
+        if not r.has_counterfactual_labels:
+            raise SessionError(f"{path}: no counterfactual labels yet (run `endolift-twin relabel` without "
+                               f"--retraction first)")
+        if r.attrs.get("retraction_labels_by") == asdict(demonstrator):
+            return {"file": str(path), "steps": 0, "labelled": False}
+        retracting = np.array([Mode(m) == Mode.RETRACT for m in r.column("mode")])
+        label = r.column("label") if r.has_labels else r.column("action")
+        other = r.column("label_other")
+    new = _labels_under(path, demonstrator, lambda m: Mode.RETRACT)
+    label[retracting] = new[retracting]
+    other[~retracting] = new[~retracting]
+    with h5py.File(path, "a") as f:
+        if "steps/label" in f:
+            f["steps/label"][: len(label)] = label
+        else:
+            f.create_dataset("steps/label", data=label, chunks=True, maxshape=(None, 3))
+        f["steps/label_other"][: len(other)] = other
+        f.attrs["retraction_labels_by"] = json.dumps(asdict(demonstrator), sort_keys=True)
+    return {"file": str(path), "steps": len(label), "labelled": True}
 
 
 def relabel_file(path: str | Path, demonstrator: DemonstratorConfig | None = None) -> dict:
@@ -61,14 +101,17 @@ def relabel_file(path: str | Path, demonstrator: DemonstratorConfig | None = Non
 
 
 def _relabel(args) -> dict:
-    return relabel_file(*args)
+    path, demonstrator, retraction = args
+    return (retraction_labels if retraction else relabel_file)(path, demonstrator)
 
 
 def relabel_sessions(files: list[Path], demonstrator: DemonstratorConfig | None = None, workers: int = 2,
-                     progress: bool = True) -> list[dict]:
-    """Label every session of `files` that lacks counterfactual labels; one file per task."""
-    jobs = [(str(f), demonstrator) for f in files]
-    bar = dict(total=len(jobs), desc="counterfactual labels", unit="session", disable=not progress)
+                     progress: bool = True, retraction: bool = False) -> list[dict]:
+    """Label every session of `files` that lacks counterfactual labels (with `retraction`:
+    re-label their retraction, `retraction_labels`); one file per task."""
+    jobs = [(str(f), demonstrator, retraction) for f in files]
+    bar = dict(total=len(jobs), desc="retraction labels" if retraction else "counterfactual labels",
+               unit="session", disable=not progress)
     if workers <= 1 or len(jobs) <= 1:
         return [_relabel(j) for j in tqdm(jobs, **bar)]
     with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:

@@ -56,7 +56,8 @@ STEPS = (
     Entry("steps/rgb", "uint8", FRAME_SHAPE, "-", "tip-camera frame seen before the action, one chunk per frame",
           optional=True),
     Entry("steps/label", "float64", (3,), "motor units", "the demonstrator's action from the state before the "
-          "step, where another source drove (DAgger rounds); training takes it as the target", optional=True),
+          "step, where another source drove (DAgger rounds), or under a changed demonstrator's retraction "
+          "(`relabel --retraction`); training takes it as the target", optional=True),
     Entry("steps/label_other", "float64", (3,), "motor units", "the demonstrator's action from the same state under "
           "the other axial mode (the counterfactual instruction); from DAgger rounds or `endolift-twin relabel`",
           optional=True),
@@ -101,6 +102,8 @@ ATTRS = {
     "complete": "written by finalize(); absent when the recording was interrupted",
     "num_steps": "steps recorded (written by finalize)",
     "num_episodes": "episodes recorded (written by finalize)",
+    "retraction_labels_by": "JSON of the DemonstratorConfig whose retraction the labels are (`relabel "
+                            "--retraction`); absent otherwise",
 }
 
 MASK_DOC = ("mask/train, mask/valid, mask/test: names ('episode_000003') of the episodes in each split "
