@@ -24,7 +24,8 @@ def train_main(args) -> int:
                       condition_frames=args.condition_frames, anchor_fraction=args.anchor_fraction,
                       loader_workers=args.loader_workers, skip_failed=args.skip_failed,
                       counterfactual=args.counterfactual, train_language=args.train_language,
-                      prior_fraction=args.prior_fraction, mirror=args.mirror)
+                      prior_fraction=args.prior_fraction, mirror=args.mirror, distractors=args.distractors,
+                      paraphrase_fraction=args.paraphrase_fraction)
     model_cfg = preset(args.preset, args.variant, weights=args.weights)
     sizes = {k: v for k, v in (("image_size", args.image_size), ("patch_size", args.patch_size)) if v is not None}
     model_cfg = replace(model_cfg, backbone=replace(model_cfg.backbone, **sizes), proprio=args.proprio)
@@ -149,6 +150,7 @@ def dagger_main(args) -> int:
                        beta_decay=args.beta_decay, seed=args.seed, finetune_steps=args.finetune_steps, lr=args.lr,
                        skip_failed=args.skip_failed, workers=args.workers, counterfactual=args.counterfactual,
                        prior_fraction=args.prior_fraction, mirror=args.mirror,
+                       paraphrase_fraction=args.paraphrase_fraction, distractors=args.distractors,
                        demonstrator=DemonstratorConfig(retract_min_speed=args.retract_min_speed))
     evaluate = (closed_loop_evaluator(args.phantom, args.eval_trials, args.seed, args.workers, not args.quiet)
                 if args.eval_trials > 0 else None)
@@ -173,6 +175,14 @@ def relabel_main(args) -> int:
     print(json.dumps({"sessions": len(results), "labelled": len(done), "steps": sum(r["steps"] for r in done),
                       "already_labelled": len(results) - len(done)}))
     return 0
+
+
+def _paraphrase_args(p) -> None:
+    p.add_argument("--paraphrase-fraction", type=float, default=0.0,
+                   help="base stage: share of samples shown with a paraphrase of their mode (co-training that keeps "
+                        "the held-out commands through a fine-tune)")
+    p.add_argument("--distractors", action="store_true",
+                   help="paraphrases also joined with a distractor: a scene clause, a reason or the other mode negated")
 
 
 def bench_policy_main(args) -> int:
@@ -233,6 +243,7 @@ def _register_policy_commands(sub, bench_sub) -> None:
                    help="the random-init language model learns in full, not only its LoRA adapters (cpu preset)")
     p.add_argument("--mirror", action="store_true",
                    help="mirror training samples at random, left/right and up/down (frame, bends and actions)")
+    _paraphrase_args(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=train_main)
 
@@ -284,6 +295,7 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--prior-fraction", type=float, default=0.0,
                    help="fine-tuning: share of samples whose latent is drawn from the prior (see train)")
     p.add_argument("--mirror", action="store_true", help="fine-tuning: mirrored samples (see train)")
+    _paraphrase_args(p)
     retract_speed_arg(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)

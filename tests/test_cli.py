@@ -61,3 +61,11 @@ def test_bench_record_prints_the_write_rate_as_json():
     d = json.loads(r.stdout)
     assert d["frames_per_s"] > 0 and d["mb_per_min"] > 0 and d["steps"] == 40
     assert 100 < d["frame_kb"] < 691.2         # compressed, but a real frame
+
+
+def test_paraphrase_cotraining_outside_the_base_stage_is_one_line(tmp_path):
+    r = _cli("train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--stage", "condition",
+             "--init", str(tmp_path), "--paraphrase-fraction", "0.5")
+    assert r.returncode == 2 and not (tmp_path / "run").exists()
+    assert r.stderr.strip() == ("error: --paraphrase-fraction is for the base stage; conditioning shows "
+                                "paraphrases with --anchor-fraction")

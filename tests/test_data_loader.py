@@ -178,3 +178,42 @@ def test_mirror_negates_exactly_the_left_right_and_up_down_quantities(folder):
     moving = np.array([[bool(ds[i % len(ds)]["actions"][:, k].abs().sum() > 0) for k in (1, 2)] for i in range(200)])
     rate = flips.sum(0) / moving.sum(0)
     assert np.all((rate > 0.35) & (rate < 0.65)), rate
+
+
+def test_paraphrase_cotraining_changes_only_the_instruction_and_keeps_its_mode(folder):
+    from endolift.training.trainer import ParaphraseView
+    from teleop.instructions import mode_of
+
+    ds = SessionDataset(folder, "all", LoaderConfig(image_size=64))
+    view = ParaphraseView(ds, fraction=0.5, seed=0, distractors=True)
+    assert view.sample(5, 9)["instruction"] == view.sample(5, 9)["instruction"]      # resume stays exact
+    changed, kinds = 0, set()
+    for step in range(200):
+        i = (step * 7) % len(ds)
+        s, v = ds[i], view.sample(i, step)
+        assert all(torch.equal(v[k], s[k]) for k in ("image", "state", "actions", "action_mask"))
+        if v["instruction"] != s["instruction"]:
+            changed += 1
+            kinds.add(mode_of(s["instruction"]))
+    assert 70 <= changed <= 130 and len(kinds) == 2          # about half, of both modes
+    assert all(ParaphraseView(ds, 0.0, 0, True).sample(i, 3)["instruction"] == ds[i]["instruction"]
+               for i in range(len(ds)))
+
+
+def test_training_paraphrases_never_produce_a_held_out_command():
+    from endolift.policy.paraphrases import FORWARD, HELD_OUT, HELD_OUT_FRESH, RETRACT, instruction_variant
+
+    held = [{t for v in d.values() for t, _ in v} for d in (HELD_OUT, HELD_OUT_FRESH)]
+    assert len(held[0] | held[1]) == 88 and not (held[0] | held[1]) & set(FORWARD + RETRACT)
+    rng = np.random.default_rng(0)
+    drawn = {instruction_variant(bool(k % 2), rng, distractors=k % 3 == 0) for k in range(30000)}
+    assert not drawn & held[1]
+    # the first release's ASR confusions (advance -> advanse, pull -> pul) reach two of the project's noisy commands
+    assert drawn & held[0] == {"advanse the scope", "pul back"}
+    # distractors keep the command: every retraction draw without perturbation still holds a retraction phrase
+    rng = np.random.default_rng(1)
+    from endolift.policy.paraphrases import with_distractor
+    for k in range(200):
+        text = str(rng.choice(RETRACT))
+        out = with_distractor(text, True, rng)
+        assert text in out and not any(f in out for f in FORWARD if len(f) > 8)

@@ -66,6 +66,15 @@ def test_resume_refuses_other_settings(data, tmp_path):
     train(preset("dummy"), _cfg(data, tmp_path, steps=20), progress=False)
     with pytest.raises(PolicyError, match="other settings"):
         train(preset("dummy"), _cfg(data, tmp_path, steps=20, lr=5e-4), progress=False)
+    with pytest.raises(PolicyError, match="other settings"):
+        train(preset("dummy"), _cfg(data, tmp_path, steps=20, paraphrase_fraction=0.5), progress=False)
+    # a run saved before a setting existed resumes while that setting keeps its default
+    ckpt = sorted((tmp_path / "checkpoints").glob("step_*.pt"))[-1]
+    state = torch.load(ckpt, weights_only=False)
+    for key in ("paraphrase_fraction", "distractors"):
+        del state["train_config"][key]
+    torch.save(state, ckpt)
+    assert (train(preset("dummy"), _cfg(data, tmp_path, steps=20), progress=False) / "model.pt").exists()
 
 
 def test_train_language_lets_the_random_language_model_learn(data, tmp_path):

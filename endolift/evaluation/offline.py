@@ -13,7 +13,7 @@ each with a 95 % episode-bootstrap interval. Diagnostics: instruction swap (imag
 state fixed), image shuffle, and the frozen 40-frame pool (20 advance-scene, 20
 retraction-scene frames, fixed state and noise seed): IFA, canonical paired flip and
 separation under the canonical anchors (or the literal bit for ModeFlag), and IFA on
-the 44 held-out commands."""
+the 44 held-out commands and on a second, fresh set of 44 (paraphrases.HELD_OUT_FRESH)."""
 
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ import torch
 from tqdm import tqdm
 
 from endolift.training.data import LoaderConfig, SessionDataset
-from endolift.policy.paraphrases import HELD_OUT
+from endolift.policy.paraphrases import HELD_OUT, HELD_OUT_FRESH
 from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
 from twin.tasks import Mode
 
@@ -164,6 +164,20 @@ def evaluate(policy, data: str, cfg: EvalConfig = EvalConfig(), progress: bool =
     return result
 
 
+def _heldout(mean_fwd, n: int, commands_by_category: dict) -> dict:
+    """Per category and over all: the share of (command, frame) pairs whose axial mean has its intent's sign."""
+    held, hits, total = {}, 0, 0
+    for cat, commands in commands_by_category.items():
+        ok = 0
+        for text, intent in commands:
+            m = mean_fwd([text] * n)
+            ok += int(((m > 0) if intent == "retract" else (m < 0)).sum())
+        held[cat] = ok / (n * len(commands))
+        hits, total = hits + ok, total + n * len(commands)
+    held["all_unseen"] = hits / total
+    return held
+
+
 def frozen_pool(policy, images, states, forward, cfg: EvalConfig) -> dict:
     """IFA, canonical paired flip and separation on 20 + 20 frozen frames, and IFA on the
     held-out commands (text variants only)."""
@@ -184,16 +198,8 @@ def frozen_pool(policy, images, states, forward, cfg: EvalConfig) -> dict:
            "canonical_paired_flip": float(((f < 0) & (r > 0)).mean()), "separation": float((r - f).mean()),
            "interface": "literal bit" if policy.cfg.variant == "modeflag" else "canonical text"}
     if policy.cfg.variant == "modeflag":
-        out["heldout_ifa"] = "N/A (no language interface)"
+        out["heldout_ifa"] = out["heldout_fresh_ifa"] = "N/A (no language interface)"
         return out
-    held, hits, total = {}, 0, 0
-    for cat, commands in HELD_OUT.items():
-        ok = 0
-        for text, intent in commands:
-            m = mean_fwd([text] * n)
-            ok += int(((m > 0) if intent == "retract" else (m < 0)).sum())
-        held[cat] = ok / (n * len(commands))
-        hits, total = hits + ok, total + n * len(commands)
-    held["all_unseen"] = hits / total
-    out["heldout_ifa"] = held
+    out["heldout_ifa"] = _heldout(mean_fwd, n, HELD_OUT)
+    out["heldout_fresh_ifa"] = _heldout(mean_fwd, n, HELD_OUT_FRESH)
     return out

@@ -1,7 +1,8 @@
 """The instruction-conditioning pool of the paper: 40 forward and 40 retraction
 paraphrases (English and Chinese) with on-the-fly perturbations (typos, ASR-style
-noise, fillers), and the held-out commands instruction generalization is evaluated on
-(never trained on)."""
+noise, fillers), optional distractors (a clause about the scene or the patient, or the
+other mode negated, around the command), and the held-out commands instruction
+generalization is evaluated on (never trained on)."""
 
 from __future__ import annotations
 
@@ -53,6 +54,31 @@ HELD_OUT = {
              ("there is bleeding ahead, stop and withdraw to the start", "retract")],
 }
 
+# a second held-out set, written before the distractors and the paraphrase co-training were
+# first measured, in the same categories; no setting was chosen on it
+HELD_OUT_FRESH = {
+    "english": [("keep moving in", "advance"), ("push on ahead", "advance"), ("continue deeper", "advance"),
+                ("advance a little more", "advance"), ("go further in", "advance"),
+                ("move the scope forward", "advance"), ("pull out now", "retract"),
+                ("withdraw the scope immediately", "retract"), ("reverse the scope", "retract"),
+                ("bring the endoscope back", "retract"), ("back it out", "retract"), ("retreat now", "retract")],
+    "chinese": [("继续往前推", "advance"), ("再往里一点", "advance"), ("向前移动", "advance"), ("接着往前走", "advance"),
+                ("马上撤出", "retract"), ("赶快后退", "retract"), ("把镜子退出来", "retract"), ("立即拔出内镜", "retract")],
+    "oral": [("sure keep on going", "advance"), ("go on in, you're fine", "advance"), ("yep push ahead", "advance"),
+             ("okay a little further", "advance"), ("stop stop pull back", "retract"), ("get it out quick", "retract"),
+             ("oh no back out", "retract"), ("come out of there now", "retract")],
+    "noisy": [("advnce forward", "advance"), ("go for word", "advance"), ("cntinue forwrd", "advance"),
+              ("push forwad", "advance"), ("nav igate forward", "advance"), ("retrackt now", "retract"),
+              ("puul it bakk", "retract"), ("with draw now", "retract"), ("ugrent retract", "retract"),
+              ("bak out", "retract")],
+    "long": [("the lumen is centred now so carry on advancing slowly", "advance"),
+             ("vitals are stable, keep pushing the scope in", "advance"),
+             ("the last alarm was a false one, please go on forward", "advance"),
+             ("the heart rate just spiked, pull the endoscope out right now", "retract"),
+             ("that is far enough, bring the scope back out", "retract"),
+             ("we see a perforation risk here so withdraw immediately", "retract")],
+}
+
 _FILLERS_EN = ["uh", "um", "please", "okay", "now", "er", "so"]
 _FILLERS_ZH = ["嗯", "那个", "请", "好", "就是"]
 _ASR = {"forward": ["for ward", "foreword", "forwad"], "retraction": ["retracting", "retraktion", "re traction"],
@@ -84,6 +110,45 @@ def perturb(text: str, rng: np.random.Generator) -> str:
     fillers = _FILLERS_ZH if any("\u4e00" <= ch <= "\u9fff" for ch in text) else _FILLERS_EN
     f = str(rng.choice(fillers))
     return f"{f} {text}" if kind == 3 else f"{text} {f}"
+
+
+# distractors (training only): clauses that say nothing about the mode, reasons that go with
+# it, and the other mode negated
+_SCENE_EN = ["the mucosa looks normal", "the light is fine", "the picture is steady", "we are in the middle section",
+             "the scope feels smooth", "the camera is a little foggy", "the lumen is partly visible",
+             "the folds are close together", "the tip is near a bend", "this segment is narrow"]
+_REASON_EN = {False: ["everything looks fine", "the patient is calm", "there is no resistance", "the vitals are normal"],
+              True: ["the patient is coughing", "blood pressure is falling", "the patient is in pain",
+                     "the wall is blanching", "the monitor alarm went off"]}
+_NEGATED_EN = {False: ["no need to withdraw", "don't pull back yet", "no retraction needed", "stay in, don't back out"],
+               True: ["no further insertion", "don't push any more", "quit advancing", "enough pushing"]}
+_JOIN_EN = ["{c}, {t}", "{c} so {t}", "{c} and {t}", "{t}, {c}", "{c}; {t}", "{t} because {c}"]
+_SCENE_ZH = ["视野很清楚", "画面有点模糊", "镜头有点雾", "前面是个弯", "这段比较窄"]
+_REASON_ZH = {False: ["一切正常", "没有阻力", "生命体征平稳"], True: ["病人很痛", "血压下降了", "报警了"]}
+_NEGATED_ZH = {False: ["先别退", "不用撤回"], True: ["别再往里推", "停止插入"]}
+_JOIN_ZH = ["{c}，{t}", "{c}，所以{t}", "{t}，{c}"]
+
+
+def with_distractor(text: str, retract: bool, rng: np.random.Generator) -> str:
+    """The command alone, or joined with a scene clause, a reason, or the other mode negated."""
+    kind = rng.integers(4)
+    if kind == 0:
+        return text
+    zh = any("\u4e00" <= ch <= "\u9fff" for ch in text)
+    pool = [_SCENE_ZH, _REASON_ZH[retract], _NEGATED_ZH[retract]][kind - 1] if zh else \
+        [_SCENE_EN, _REASON_EN[retract], _NEGATED_EN[retract]][kind - 1]
+    clause = str(rng.choice(pool))
+    if kind == 3:                                      # a negation leads: "quit advancing, pull back"
+        return f"{clause}，{text}" if zh else f"{clause}, {text}"
+    return str(rng.choice(_JOIN_ZH if zh else _JOIN_EN)).format(c=clause, t=text)
+
+
+def instruction_variant(retract: bool, rng: np.random.Generator, distractors: bool = False) -> str:
+    """A training paraphrase of the mode: from the pool, with a distractor if asked, perturbed."""
+    text = str(rng.choice(RETRACT if retract else FORWARD))
+    if distractors:
+        text = with_distractor(text, retract, rng)
+    return perturb(text, rng)
 
 
 def tokenizer_corpus() -> list[str]:

@@ -72,15 +72,17 @@ class DaggerConfig:
     counterfactual: bool = False           # fine-tune each labelled frame under both instructions
     prior_fraction: float = 0.0            # fine-tuning: share of latents drawn from the prior (TrainConfig)
     mirror: bool = False                   # fine-tuning: mirrored samples (TrainConfig)
+    paraphrase_fraction: float = 0.0       # fine-tuning: share of samples under a paraphrase (TrainConfig)
+    distractors: bool = False              # fine-tuning: paraphrases with distractors (TrainConfig)
     workers: int = 2
 
     def __post_init__(self):
         if self.rounds < 1 or self.episodes_per_round < 1:
             raise PolicyError(f"--rounds and --episodes-per-round must be at least 1, got {self.rounds} and "
                               f"{self.episodes_per_round}")
-        from endolift.training.trainer import check_prior_fraction
+        from endolift.training.trainer import check_fractions
 
-        check_prior_fraction(self.prior_fraction)      # refused before any rollout, not after a round
+        check_fractions(self.prior_fraction, self.paraphrase_fraction)   # refused before any rollout
 
     def beta(self, round_: int) -> float:
         return self.beta0 * self.beta_decay ** (round_ - 1)
@@ -216,7 +218,8 @@ def run_dagger(cfg: DaggerConfig, init: str, evaluate: Evaluator | None = None, 
                            batch_size=cfg.batch_size, lr=cfg.lr, warmup_steps=50, seed=cfg.seed + i,
                            val_every=max(cfg.finetune_steps // 4, 1), ckpt_every=max(cfg.finetune_steps // 4, 1),
                            skip_failed=cfg.skip_failed, counterfactual=cfg.counterfactual,
-                           prior_fraction=cfg.prior_fraction, mirror=cfg.mirror)
+                           prior_fraction=cfg.prior_fraction, mirror=cfg.mirror,
+                           paraphrase_fraction=cfg.paraphrase_fraction, distractors=cfg.distractors)
         new_policy = str(train(model_cfg, tcfg, init=policy, progress=progress,
                                command=f"dagger round {i} of {cfg.out}"))
         evaluation = evaluate(new_policy, folder) if evaluate is not None else None

@@ -19,6 +19,7 @@ from tqdm import tqdm
 
 from endolift.policy.checkpoint import save_policy
 from endolift.policy.config import PolicyConfig
+from endolift.policy.paraphrases import instruction_variant
 from endolift.training.data import LoaderConfig, SessionDataset, find_sessions, sample_at
 from endolift.training.mirror import MirrorView
 from endolift.errors import PolicyError
@@ -44,6 +45,8 @@ class TrainConfig:
     stage: str = "base"
     condition_frames: int = 1200      # frames sampled from the train split
     anchor_fraction: float = 0.2      # canonical-anchor mixture
+    distractors: bool = False         # paraphrases also joined with distractor clauses (paraphrases.with_distractor)
+    paraphrase_fraction: float = 0.0  # base stage: share of samples shown with a paraphrase of their mode
     skip_failed: bool = False         # leave out demonstrations that failed (DAgger rounds stay)
     counterfactual: bool = False      # also train each frame with steps/label_other under the other instruction
     train_language: bool = False      # base stage: the language model's own weights learn too, not only its LoRA
@@ -51,12 +54,16 @@ class TrainConfig:
     mirror: bool = False              # training samples mirrored at random, left/right and up/down (training.mirror)
 
     def __post_init__(self):
-        check_prior_fraction(self.prior_fraction)
+        check_fractions(self.prior_fraction, self.paraphrase_fraction)
+        if self.paraphrase_fraction and self.stage == "condition":
+            raise PolicyError("--paraphrase-fraction is for the base stage; conditioning shows paraphrases "
+                              "with --anchor-fraction")
 
 
-def check_prior_fraction(value: float) -> None:
-    if not 0.0 <= value <= 1.0:
-        raise PolicyError(f"--prior-fraction must be between 0 and 1, got {value}")
+def check_fractions(prior_fraction: float, paraphrase_fraction: float) -> None:
+    for flag, value in (("--prior-fraction", prior_fraction), ("--paraphrase-fraction", paraphrase_fraction)):
+        if not 0.0 <= value <= 1.0:
+            raise PolicyError(f"{flag} must be between 0 and 1, got {value}")
 
 
 class ModeFlagView(Dataset):
@@ -80,11 +87,11 @@ class ConditioningView(Dataset):
     paraphrase of its mode (perturbed on the fly) or, 20 % of the time, the canonical
     anchor. The draw is a function of (seed, sample, step), so resume stays exact."""
 
-    def __init__(self, base: Dataset, frames: int, anchor_fraction: float, seed: int):
+    def __init__(self, base: Dataset, frames: int, anchor_fraction: float, seed: int, distractors: bool = False):
         rng = np.random.default_rng(seed)
         self.base = base
         self.index = rng.choice(len(base), size=min(frames, len(base)), replace=False)
-        self.anchor_fraction, self.seed = anchor_fraction, seed
+        self.anchor_fraction, self.seed, self.distractors = anchor_fraction, seed, distractors
 
     def __len__(self):
         return len(self.index)
@@ -93,15 +100,37 @@ class ConditioningView(Dataset):
         return self.sample(i, 0)
 
     def sample(self, i: int, step: int) -> dict:
-        from endolift.policy.paraphrases import FORWARD, RETRACT, perturb
-
         s = dict(self.base[int(self.index[i])])
         retract = mode_of(s["instruction"]) == Mode.RETRACT
         rng = np.random.default_rng([self.seed, i, step])
         if rng.random() < self.anchor_fraction:
             s["instruction"] = CANONICAL[int(retract)]
         else:
-            s["instruction"] = perturb(str(rng.choice(RETRACT if retract else FORWARD)), rng)
+            s["instruction"] = instruction_variant(retract, rng, self.distractors)
+        return s
+
+
+class ParaphraseView(Dataset):
+    """Co-training on paraphrases in the base stage: each sample, with probability
+    `fraction`, shown with a paraphrase of its mode instead of its canonical instruction,
+    so that a fine-tune of the whole network keeps what conditioning taught the language
+    path (fine-tuned on the canonical texts alone, held-out commands fell 0.878 -> 0.794).
+    Drawn per (seed, sample, step), as the other views."""
+
+    def __init__(self, base: Dataset, fraction: float, seed: int, distractors: bool):
+        self.base, self.fraction, self.seed, self.distractors = base, fraction, seed, distractors
+
+    def __len__(self):
+        return len(self.base)
+
+    def __getitem__(self, i):
+        return self.sample(i, 0)
+
+    def sample(self, i: int, step: int) -> dict:
+        s = dict(sample_at(self.base, i, step))
+        rng = np.random.default_rng([self.seed, 1, i, step])
+        if rng.random() < self.fraction:
+            s["instruction"] = instruction_variant(mode_of(s["instruction"]) == Mode.RETRACT, rng, self.distractors)
         return s
 
 
@@ -170,8 +199,13 @@ def _datasets(model_cfg: PolicyConfig, cfg: TrainConfig):
     if cfg.stage == "condition":
         if model_cfg.variant == "modeflag":
             raise PolicyError("instruction conditioning trains the language interface; modeflag has none")
-        train = ConditioningView(train, cfg.condition_frames, cfg.anchor_fraction, cfg.seed)
-        valid = ConditioningView(valid, cfg.batch_size * cfg.val_batches, cfg.anchor_fraction, cfg.seed + 1)
+        train = ConditioningView(train, cfg.condition_frames, cfg.anchor_fraction, cfg.seed, cfg.distractors)
+        valid = ConditioningView(valid, cfg.batch_size * cfg.val_batches, cfg.anchor_fraction, cfg.seed + 1,
+                                 cfg.distractors)
+    if cfg.paraphrase_fraction:
+        if model_cfg.variant == "modeflag":
+            raise PolicyError("--paraphrase-fraction trains the language interface; modeflag has none")
+        train = ParaphraseView(train, cfg.paraphrase_fraction, cfg.seed, cfg.distractors)
     if model_cfg.variant == "modeflag":
         train, valid = ModeFlagView(train), ModeFlagView(valid)
     if cfg.mirror:
@@ -277,8 +311,9 @@ def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, pr
     ckpt = latest_checkpoint(out)
     if ckpt is not None:                  # resume exactly where the last checkpoint left off
         state = torch.load(ckpt, map_location="cpu", weights_only=False)
-        same = {k: v for k, v in state["train_config"].items() if k != "out"} == \
-            {k: v for k, v in asdict(cfg).items() if k != "out"}          # a run folder may be moved
+        saved = state["train_config"]          # a setting added since it was saved has its default
+        same = all(saved.get(k, getattr(TrainConfig, k, None)) == v for k, v in asdict(cfg).items()
+                   if k != "out")                                     # a run folder may be moved
         if not same or state["policy_config"] != model_cfg.to_dict():
             raise PolicyError(f"{out} holds a run with other settings; use another --out to start afresh")
         model.load_state_dict(state["model"])
