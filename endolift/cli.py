@@ -179,8 +179,8 @@ def relabel_main(args) -> int:
 
 def _paraphrase_args(p) -> None:
     p.add_argument("--paraphrase-fraction", type=float, default=0.0,
-                   help="base stage: share of samples shown with a paraphrase of their mode (co-training that keeps "
-                        "the held-out commands through a fine-tune)")
+                   help="base stage: share of samples shown with a paraphrase of their mode (co-training; what it did "
+                        "on the shipped checkpoint: README)")
     p.add_argument("--distractors", action="store_true",
                    help="paraphrases also joined with a distractor: a scene clause, a reason or the other mode negated")
 

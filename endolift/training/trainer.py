@@ -113,9 +113,10 @@ class ConditioningView(Dataset):
 class ParaphraseView(Dataset):
     """Co-training on paraphrases in the base stage: each sample, with probability
     `fraction`, shown with a paraphrase of its mode instead of its canonical instruction,
-    so that a fine-tune of the whole network keeps what conditioning taught the language
-    path (fine-tuned on the canonical texts alone, held-out commands fell 0.878 -> 0.794).
-    Drawn per (seed, sample, step), as the other views."""
+    meant to keep what conditioning taught the language path through a fine-tune of the
+    whole network (on the canonical texts alone, held-out commands fell 0.878 -> 0.794;
+    with this view at 0.5 they fell too, README). Drawn per (seed, sample, step), as the
+    other views."""
 
     def __init__(self, base: Dataset, fraction: float, seed: int, distractors: bool):
         self.base, self.fraction, self.seed, self.distractors = base, fraction, seed, distractors
