@@ -39,7 +39,8 @@ def run(colon_twin, tmp_path_factory):
     init = save_policy(EndoLIFT(preset("dummy")), root / "init", {"steps": 0})
     cfg = DaggerConfig(data=(str(root / "demos"),), out=str(root / "run"), rounds=1, episodes_per_round=2,
                        beta0=0.5, workers=1, finetune_steps=3, batch_size=4, mirror=True, prior_fraction=0.5,
-                       paraphrase_fraction=0.5, distractors=True, limits=EpisodeLimits(nav_max_s=1.5, trigger_max_s=0.5, retract_max_s=1.0))
+                       paraphrase_fraction=0.5, distractors=True,
+                       limits=EpisodeLimits(nav_max_s=1.5, trigger_max_s=0.5, retract_max_s=1.0))
     return cfg, init, run_dagger(cfg, str(init), progress=False)
 
 

@@ -197,15 +197,15 @@ def _datasets(model_cfg: PolicyConfig, cfg: TrainConfig):
     valid.warm_cache()
     if len(valid) == 0:
         valid = train                 # tiny folders (< 3 episodes) have no validation split
+    language = "instruction conditioning" if cfg.stage == "condition" else \
+        "--paraphrase-fraction" if cfg.paraphrase_fraction else None
+    if language and model_cfg.variant == "modeflag":
+        raise PolicyError(f"{language} trains the language interface; modeflag has none")
     if cfg.stage == "condition":
-        if model_cfg.variant == "modeflag":
-            raise PolicyError("instruction conditioning trains the language interface; modeflag has none")
         train = ConditioningView(train, cfg.condition_frames, cfg.anchor_fraction, cfg.seed, cfg.distractors)
         valid = ConditioningView(valid, cfg.batch_size * cfg.val_batches, cfg.anchor_fraction, cfg.seed + 1,
                                  cfg.distractors)
     if cfg.paraphrase_fraction:
-        if model_cfg.variant == "modeflag":
-            raise PolicyError("--paraphrase-fraction trains the language interface; modeflag has none")
         train = ParaphraseView(train, cfg.paraphrase_fraction, cfg.seed, cfg.distractors)
     if model_cfg.variant == "modeflag":
         train, valid = ModeFlagView(train), ModeFlagView(valid)
