@@ -159,3 +159,12 @@ def test_bench_policy_times_a_policy_with_proprioception(tmp_path):
     folder = save_policy(EndoLIFT(replace(preset("dummy"), proprio=True)), tmp_path / "p", {"steps": 0})
     d = bench_policy(str(folder), runs=2)
     assert d["runs"] == 2 and d["chunk_ms_p50"] > 0
+
+
+def test_modeflag_refuses_either_way_of_training_the_language_interface(data, tmp_path):
+    from endolift.errors import PolicyError
+
+    with pytest.raises(PolicyError, match="^--paraphrase-fraction trains the language interface; modeflag has none$"):
+        train(preset("dummy", "modeflag"), _cfg(data, tmp_path / "p", paraphrase_fraction=0.5), progress=False)
+    with pytest.raises(PolicyError, match="^instruction conditioning trains the language interface; modeflag has none$"):
+        train(preset("dummy", "modeflag"), _cfg(data, tmp_path / "c", stage="condition"), progress=False)
