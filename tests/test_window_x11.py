@@ -71,9 +71,17 @@ def test_keyboard_drives_the_scope_in_a_real_window_and_the_session_replays(x_di
     _looks_like_the_window(img)
     with SessionReader(rec) as s:
         a, depth, bend = s.column("action"), s.column("depth"), s.column("bend")
+        wall = s.column("wall_time")
         assert set(s.column("source")) == {"teleop"}
     advancing, bending_right = a[:, 0] < 0, a[:, 2] > 0
-    assert advancing.sum() >= 25 and bending_right.sum() >= 12 and not np.any(a[:, 0] > 0)
+    assert not np.any(a[:, 0] > 0)
+    # Each held key acts on every step while it is down, for as long as it is down. The
+    # step count follows the loop's rate, which the machine sets (bench measures speed),
+    # so the hold is checked on the recorded wall clock: 2.0 s of W, then 1.0 s of Right.
+    for held, hold_s, min_steps in ((advancing, 2.0, 8), (bending_right, 1.0, 4)):
+        idx = np.flatnonzero(held)
+        assert len(idx) >= min_steps and np.all(np.diff(idx) == 1)
+        assert hold_s - 0.5 < wall[idx[-1]] - wall[idx[0]] < hold_s + 0.5
     first_bend = np.flatnonzero(bending_right)[0]
     assert np.flatnonzero(advancing)[-1] < first_bend             # W released before the arrow went down
     assert depth[first_bend] - depth[0] > 15.0                     # mm: the scope went in
