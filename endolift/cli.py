@@ -151,6 +151,7 @@ def dagger_main(args) -> int:
                        skip_failed=args.skip_failed, workers=args.workers, counterfactual=args.counterfactual,
                        prior_fraction=args.prior_fraction, mirror=args.mirror,
                        paraphrase_fraction=args.paraphrase_fraction, distractors=args.distractors,
+                       label_memory=args.label_memory,
                        demonstrator=DemonstratorConfig(retract_min_speed=args.retract_min_speed))
     evaluate = (closed_loop_evaluator(args.phantom, args.eval_trials, args.seed, args.workers, not args.quiet)
                 if args.eval_trials > 0 else None)
@@ -295,6 +296,9 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--prior-fraction", type=float, default=0.0,
                    help="fine-tuning: share of samples whose latent is drawn from the prior (see train)")
     p.add_argument("--mirror", action="store_true", help="fine-tuning: mirrored samples (see train)")
+    p.add_argument("--label-memory", action="store_true",
+                   help="the labelling demonstrator follows each rollout from its start (contact felt, recent "
+                        "progress remembered), so states where the policy is stuck get its back-off")
     _paraphrase_args(p)
     retract_speed_arg(p)
     p.add_argument("--seed", type=int, default=0)

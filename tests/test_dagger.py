@@ -223,3 +223,30 @@ def test_a_bad_setting_is_refused_before_any_rollout(tmp_path):
     with pytest.raises(PolicyError, match="--rounds and --episodes-per-round must be at least 1"):
         DaggerConfig(data=(str(tmp_path),), out=str(tmp_path / "run"), rounds=0)
     assert not (tmp_path / "run").exists()
+
+
+def test_with_label_memory_a_stuck_policy_is_labelled_with_the_demonstrators_back_off(run, colon_twin):
+    """A policy that stays where it is: the fresh demonstrator labels every step "advance";
+    the one following the rollout sees no progress for `stuck_steps` and labels its back-off."""
+    from endolift.policy import Policy
+    from endolift.runtime.policy_runtime import LOCKSTEP, PolicyRuntime, RuntimeConfig
+    from endolift.training.dagger import MixedControl
+    from teleop.devices.base import ControlContext
+    from teleop.instructions import FORWARD_NAVIGATION
+
+    _, init, _ = run
+    dcfg = DemonstratorConfig()
+    runtime = PolicyRuntime(Policy.load(init), RuntimeConfig(inference=LOCKSTEP, torch_threads=None))
+    obs = colon_twin.reset(seed=0)
+    memory, fresh = [], []
+    with MixedControl(runtime, 0.0, 0, dcfg, label_memory=True) as device:
+        device.start_episode(colon_twin)
+        for _ in range(dcfg.stuck_steps + 3):
+            out = device.get_action(ControlContext(obs, Mode.ADVANCE, FORWARD_NAVIGATION, colon_twin))
+            memory.append(out.label[0])
+            fresh.append(demonstrator_label(colon_twin, obs, Mode.ADVANCE, dcfg)[0])
+            obs = colon_twin.step([0.0, 0.0, 0.0])            # the scope does not move
+    memory, fresh = np.array(memory), np.array(fresh)
+    assert np.all(fresh < 0)                                  # no history: advance, every step
+    assert np.all(memory[:dcfg.stuck_steps] < 0)              # following: advance while progress may come ...
+    assert np.all(memory[dcfg.stuck_steps + 1:] == dcfg.backoff_units)   # ... then the no-progress back-off

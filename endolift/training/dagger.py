@@ -7,7 +7,12 @@ with the DAgger paper's mixing: each step runs the demonstrator's action with
 probability beta_i = beta0 * decay^(i-1), else the policy's. Every visited step is
 labelled with the demonstrator's action from that exact state
 (`twin.demonstrator.demonstrator_label`: a function of the state alone, so a replay
-that restores the state gives the same label). The round's sessions keep frames,
+that restores the state gives the same label). With `label_memory` the labelling
+demonstrator instead follows the rollout from its start, as it would when driving: it
+feels the contact and remembers the path progress of the last steps, so where the
+policy makes no progress the label is the demonstrator's back-off (a fresh one, with no
+history, would label every stuck state "advance"). The other mode's label stays the
+fresh demonstrator's (a switch starts its history anew). The round's sessions keep frames,
 the executed source of each step and its label; the policy is then fine-tuned on the
 demonstrations and all rounds so far (the trainer takes the labels as targets), and
 the round's closed-loop result is measured (an evaluator the caller passes in).
@@ -43,7 +48,7 @@ from teleop.devices.base import ControlContext, Device, DeviceOutput
 from teleop.sessions.events import Source
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.supervision import MONITOR, SPEECH
-from twin.demonstrator import DemonstratorConfig, demonstrator_label
+from twin.demonstrator import Demonstrator, DemonstratorConfig, demonstrator_label
 
 Evaluator = Callable[[str, Path], dict]      # (policy folder, round folder) -> {"navigation": rate, ...}
 
@@ -74,6 +79,7 @@ class DaggerConfig:
     mirror: bool = False                   # fine-tuning: mirrored samples (TrainConfig)
     paraphrase_fraction: float = 0.0       # fine-tuning: share of samples under a paraphrase (TrainConfig)
     distractors: bool = False              # fine-tuning: paraphrases with distractors (TrainConfig)
+    label_memory: bool = False             # the labelling demonstrator follows each rollout (see above)
     workers: int = 2
 
     def __post_init__(self):
@@ -115,10 +121,13 @@ class MixedControl(Device):
 
     source = Source.POLICY
 
-    def __init__(self, runtime: PolicyRuntime, beta: float, seed: int, demonstrator: DemonstratorConfig):
+    def __init__(self, runtime: PolicyRuntime, beta: float, seed: int, demonstrator: DemonstratorConfig,
+                 label_memory: bool = False):
         super().__init__(None)
-        self.runtime, self.beta, self.demonstrator = runtime, beta, demonstrator
+        self.runtime, self.beta, self.demonstrator, self.label_memory = runtime, beta, demonstrator, label_memory
         self.rng = np.random.default_rng(seed)
+        self._follower: Demonstrator | None = None     # label_memory: the demonstrator following this rollout
+        self._follower_mode = None
 
     def connect(self) -> None:
         self.runtime.connect()
@@ -130,10 +139,20 @@ class MixedControl(Device):
 
     def start_episode(self, twin) -> None:
         self.runtime.start_episode(twin)
+        if self.label_memory:
+            self._follower, self._follower_mode = Demonstrator.for_twin(twin, self.demonstrator), None
+
+    def _label(self, ctx: ControlContext) -> np.ndarray:
+        if self._follower is None:
+            return demonstrator_label(ctx.twin, ctx.obs, ctx.mode, self.demonstrator)
+        if ctx.mode != self._follower_mode:       # as in a demonstration: a switch starts its history anew
+            self._follower.reset()
+            self._follower_mode = ctx.mode
+        return self._follower.act(ctx.obs, ctx.mode)
 
     def get_action(self, ctx: ControlContext) -> DeviceOutput:
         out = self.runtime.get_action(ctx)        # the runtime plans on, whoever acts
-        label = demonstrator_label(ctx.twin, ctx.obs, ctx.mode, self.demonstrator)
+        label = self._label(ctx)
         other = demonstrator_label(ctx.twin, ctx.obs, ctx.mode.other, self.demonstrator)
         if self.rng.random() < self.beta:
             return DeviceOutput(label, log=out.log, label=label, label_other=other, source=Source.DEMONSTRATOR)
@@ -152,7 +171,7 @@ def _roll_out(args) -> dict:
     runtime = PolicyRuntime(WORKER.policy(policy_path), replace(cfg.runtime, seed=r.seed % 100000))
     with SessionWriter.create(path, SessionMeta.from_twin(twin, r.phantom_seed),
                               RecorderConfig(frames=True, labels=True)) as writer, \
-            MixedControl(runtime, beta, r.seed, cfg.demonstrator) as device:
+            MixedControl(runtime, beta, r.seed, cfg.demonstrator, cfg.label_memory) as device:
         loop = ControlLoop(twin, device, writer=writer, supervisor=TriggerSupervisor(cfg.supervisor, seed=r.seed))
         res = run_protocol_episode(loop, r.seed, r.mode, r.trigger, r.trigger_fraction, cfg.limits,
                                    kind=f"dagger_{r.mode}")
