@@ -24,7 +24,8 @@ def train_main(args) -> int:
                       condition_frames=args.condition_frames, anchor_fraction=args.anchor_fraction,
                       loader_workers=args.loader_workers, skip_failed=args.skip_failed,
                       counterfactual=args.counterfactual, train_language=args.train_language,
-                      prior_fraction=args.prior_fraction, mirror=args.mirror, distractors=args.distractors,
+                      prior_fraction=args.prior_fraction, mirror=args.mirror, color_jitter=args.color_jitter,
+                      distractors=args.distractors,
                       paraphrase_fraction=args.paraphrase_fraction)
     model_cfg = preset(args.preset, args.variant, weights=args.weights)
     sizes = {k: v for k, v in (("image_size", args.image_size), ("patch_size", args.patch_size)) if v is not None}
@@ -149,7 +150,7 @@ def dagger_main(args) -> int:
                        rounds=args.rounds, episodes_per_round=args.episodes_per_round, beta0=args.beta0,
                        beta_decay=args.beta_decay, seed=args.seed, finetune_steps=args.finetune_steps, lr=args.lr,
                        skip_failed=args.skip_failed, workers=args.workers, counterfactual=args.counterfactual,
-                       prior_fraction=args.prior_fraction, mirror=args.mirror,
+                       prior_fraction=args.prior_fraction, mirror=args.mirror, color_jitter=args.color_jitter,
                        paraphrase_fraction=args.paraphrase_fraction, distractors=args.distractors,
                        label_memory=args.label_memory,
                        demonstrator=DemonstratorConfig(retract_min_speed=args.retract_min_speed))
@@ -244,6 +245,8 @@ def _register_policy_commands(sub, bench_sub) -> None:
                    help="the random-init language model learns in full, not only its LoRA adapters (cpu preset)")
     p.add_argument("--mirror", action="store_true",
                    help="mirror training samples at random, left/right and up/down (frame, bends and actions)")
+    p.add_argument("--color-jitter", action="store_true",
+                   help="training frames under random gamma, white balance, contrast and brightness")
     _paraphrase_args(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=train_main)
@@ -296,6 +299,7 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--prior-fraction", type=float, default=0.0,
                    help="fine-tuning: share of samples whose latent is drawn from the prior (see train)")
     p.add_argument("--mirror", action="store_true", help="fine-tuning: mirrored samples (see train)")
+    p.add_argument("--color-jitter", action="store_true", help="fine-tuning: colour-jittered frames (see train)")
     p.add_argument("--label-memory", action="store_true",
                    help="the labelling demonstrator follows each rollout from its start (contact felt, recent "
                         "progress remembered), so states where the policy is stuck get its back-off")

@@ -180,6 +180,28 @@ def test_mirror_negates_exactly_the_left_right_and_up_down_quantities(folder):
     assert np.all((rate > 0.35) & (rate < 0.65)), rate
 
 
+def test_color_jitter_changes_only_the_frame_and_keeps_where_it_is_darkest(folder):
+    from endolift.training.color_jitter import ColorJitterConfig, ColorJitterView, jitter_image
+
+    ds = SessionDataset(folder, "train", LoaderConfig(image_size=64, proprio=True))
+    view = ColorJitterView(ds, seed=0)
+    s, j = ds[7], view.sample(7, 3)
+    assert torch.equal(j["image"], view.sample(7, 3)["image"])                 # resume stays exact
+    assert not torch.equal(j["image"], view.sample(7, 4)["image"])             # a new draw each step
+    assert j["image"].dtype == torch.uint8 and j["image"].shape == s["image"].shape
+    assert all(torch.equal(j[k], s[k]) for k in ("state", "actions", "action_mask")) and j["instruction"] == s["instruction"]
+
+    # each factor is monotone, so a lumen stays the darkest place in the frame
+    ramp = torch.linspace(20, 235, 64).repeat(3, 64, 1).round().to(torch.uint8)       # dark left, bright right
+    means = []
+    for k in range(50):
+        out = jitter_image(ramp, np.random.default_rng([0, k]), ColorJitterConfig()).float()
+        assert torch.all(out[:, :, 1:] >= out[:, :, :-1])
+        means.append(out.mean().item())
+    assert np.std(means) > 10.0                                                 # exposures really vary
+    assert torch.equal(jitter_image(ramp, np.random.default_rng(0), ColorJitterConfig(0, 0, 0, 0)), ramp)
+
+
 def test_paraphrase_cotraining_changes_only_the_instruction_and_keeps_its_mode(folder):
     from endolift.training.trainer import ParaphraseView
     from teleop.instructions import mode_of

@@ -77,6 +77,7 @@ class DaggerConfig:
     counterfactual: bool = False           # fine-tune each labelled frame under both instructions
     prior_fraction: float = 0.0            # fine-tuning: share of latents drawn from the prior (TrainConfig)
     mirror: bool = False                   # fine-tuning: mirrored samples (TrainConfig)
+    color_jitter: bool = False             # fine-tuning: colour-jittered frames (TrainConfig)
     paraphrase_fraction: float = 0.0       # fine-tuning: share of samples under a paraphrase (TrainConfig)
     distractors: bool = False              # fine-tuning: paraphrases with distractors (TrainConfig)
     label_memory: bool = False             # the labelling demonstrator follows each rollout (see above)
@@ -237,7 +238,7 @@ def run_dagger(cfg: DaggerConfig, init: str, evaluate: Evaluator | None = None, 
                            batch_size=cfg.batch_size, lr=cfg.lr, warmup_steps=50, seed=cfg.seed + i,
                            val_every=max(cfg.finetune_steps // 4, 1), ckpt_every=max(cfg.finetune_steps // 4, 1),
                            skip_failed=cfg.skip_failed, counterfactual=cfg.counterfactual,
-                           prior_fraction=cfg.prior_fraction, mirror=cfg.mirror,
+                           prior_fraction=cfg.prior_fraction, mirror=cfg.mirror, color_jitter=cfg.color_jitter,
                            paraphrase_fraction=cfg.paraphrase_fraction, distractors=cfg.distractors)
         new_policy = str(train(model_cfg, tcfg, init=policy, progress=progress,
                                command=f"dagger round {i} of {cfg.out}"))

@@ -232,6 +232,24 @@ def sample_at(dataset: Dataset, i: int, step: int) -> dict:
     return dataset.sample(i, step) if hasattr(dataset, "sample") else dataset[i]
 
 
+class StepView(Dataset):
+    """A view of `base` that draws per visit: `sample(i, step)` is sample `i` as shown at
+    optimizer step `step` (a function of both, so a resumed run sees the same draws);
+    indexing shows the step-0 draw."""
+
+    def __init__(self, base: Dataset):
+        self.base = base
+
+    def __len__(self):
+        return len(self.base)
+
+    def __getitem__(self, i):
+        return self.sample(i, 0)
+
+    def sample(self, i: int, step: int) -> dict:
+        raise NotImplementedError
+
+
 def other_instructions(steps: dict) -> np.ndarray:
     """Per step the instruction of the other axial mode: urgent retraction for an advancing
     step, for a retracting one the episode's own forward form (canonical where it has none)."""

@@ -23,7 +23,7 @@ import torch
 from torch.utils.data import Dataset
 
 from endolift.policy.proprio import LR_INDICES, UD_INDICES
-from endolift.training.data import sample_at
+from endolift.training.data import StepView, sample_at
 
 UD, LR = 1, 2                   # action axes (a_fwd, a_ud, a_lr)
 
@@ -49,17 +49,12 @@ def mirror_sample(sample: dict, left_right: bool, up_down: bool) -> dict:
     return s
 
 
-class MirrorView(Dataset):
+class MirrorView(StepView):
     """A training set whose samples are mirrored at random, per (sample, step)."""
 
     def __init__(self, base: Dataset, seed: int):
-        self.base, self.seed = base, seed
-
-    def __len__(self):
-        return len(self.base)
-
-    def __getitem__(self, i):
-        return self.sample(i, 0)
+        super().__init__(base)
+        self.seed = seed
 
     def sample(self, i: int, step: int) -> dict:
         s = sample_at(self.base, i, step)

@@ -20,7 +20,8 @@ from tqdm import tqdm
 from endolift.policy.checkpoint import save_policy
 from endolift.policy.config import PolicyConfig
 from endolift.policy.paraphrases import instruction_variant
-from endolift.training.data import LoaderConfig, SessionDataset, find_sessions, sample_at
+from endolift.training.color_jitter import ColorJitterView
+from endolift.training.data import LoaderConfig, SessionDataset, StepView, find_sessions, sample_at
 from endolift.training.mirror import MirrorView
 from endolift.errors import PolicyError
 from teleop.instructions import CANONICAL, mode_of
@@ -52,6 +53,7 @@ class TrainConfig:
     train_language: bool = False      # base stage: the language model's own weights learn too, not only its LoRA
     prior_fraction: float = 0.0       # share of samples whose latent comes from the prior (EndoLIFT.compute_loss)
     mirror: bool = False              # training samples mirrored at random, left/right and up/down (training.mirror)
+    color_jitter: bool = False        # training frames under random light and tissue colour (training.color_jitter)
 
     def __post_init__(self):
         check_fractions(self.prior_fraction, self.paraphrase_fraction)
@@ -82,22 +84,19 @@ class ModeFlagView(Dataset):
         return s
 
 
-class ConditioningView(Dataset):
+class ConditioningView(StepView):
     """The conditioning stage's samples: a fixed set of frames, each shown with a
     paraphrase of its mode (perturbed on the fly) or, 20 % of the time, the canonical
     anchor. The draw is a function of (seed, sample, step), so resume stays exact."""
 
     def __init__(self, base: Dataset, frames: int, anchor_fraction: float, seed: int, distractors: bool = False):
         rng = np.random.default_rng(seed)
-        self.base = base
+        super().__init__(base)
         self.index = rng.choice(len(base), size=min(frames, len(base)), replace=False)
         self.anchor_fraction, self.seed, self.distractors = anchor_fraction, seed, distractors
 
     def __len__(self):
         return len(self.index)
-
-    def __getitem__(self, i):
-        return self.sample(i, 0)
 
     def sample(self, i: int, step: int) -> dict:
         s = dict(self.base[int(self.index[i])])
@@ -110,7 +109,7 @@ class ConditioningView(Dataset):
         return s
 
 
-class ParaphraseView(Dataset):
+class ParaphraseView(StepView):
     """Co-training on paraphrases in the base stage: each sample, with probability
     `fraction`, shown with a paraphrase of its mode instead of its canonical instruction,
     meant to keep what conditioning taught the language path through a fine-tune of the
@@ -119,13 +118,8 @@ class ParaphraseView(Dataset):
     other views."""
 
     def __init__(self, base: Dataset, fraction: float, seed: int, distractors: bool):
-        self.base, self.fraction, self.seed, self.distractors = base, fraction, seed, distractors
-
-    def __len__(self):
-        return len(self.base)
-
-    def __getitem__(self, i):
-        return self.sample(i, 0)
+        super().__init__(base)
+        self.fraction, self.seed, self.distractors = fraction, seed, distractors
 
     def sample(self, i: int, step: int) -> dict:
         s = dict(sample_at(self.base, i, step))
@@ -211,6 +205,8 @@ def _datasets(model_cfg: PolicyConfig, cfg: TrainConfig):
         train, valid = ModeFlagView(train), ModeFlagView(valid)
     if cfg.mirror:
         train = MirrorView(train, cfg.seed)
+    if cfg.color_jitter:
+        train = ColorJitterView(train, cfg.seed)
     return train, valid
 
 

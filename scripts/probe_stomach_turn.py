@@ -1,0 +1,123 @@
+"""What the tip camera shows, and what the policy reads, where the stomach's path turns
+into the antrum.
+
+The demonstrator drives one stomach navigation (its steering knows the path). Written:
+- a row of its 480 px frames where the tip passes given points along the path, each
+  labelled with the path length and the achieved left/right bend (PNG);
+- with `--checkpoint` (default: the shipped one), that policy's left/right output on
+  every forward step of the drive, from the same frame, previous action and
+  proprioception, per stretch of the path, against the demonstrator's action; and
+  again with the bend entries of the state (previous action, achieved and commanded
+  bend) zeroed and mirrored, the frame unchanged: where the output follows the state
+  rather than the frame, mirroring the state flips it (JSON).
+
+    python3 scripts/probe_stomach_turn.py --out docs/img/stomach_j_turn.png --json out/stomach_turn.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from endolift.policy.proprio import LR_INDICES, UD_INDICES, proprio_vector
+
+STRETCHES_MM = (0, 150, 225, 260, 285, 1000)
+
+
+def drive(seed: int):
+    """The demonstrator's forward steps: path length, the frame it acted on, the previous
+    action, proprioception, its action, achieved left/right bend."""
+    from twin.episode import run_demonstrator_episode
+    from twin.sim import make_twin
+
+    rows, last = [], {}
+
+    def hook(obs, mode, status):
+        if mode.name == "ADVANCE" and last:
+            rows.append((status.path_s_mm, last["rgb"], last["prev"], last["proprio"], obs.action.copy(),
+                         float(obs.bend_deg[1])))
+        last.update(rgb=obs.rgb, prev=obs.action.copy(), proprio=proprio_vector(obs.depth_mm, obs.bend_deg, obs.motors))
+
+    with make_twin("stomach") as twin:
+        result = run_demonstrator_episode(twin, seed, render=True, on_step=hook, retract=False)
+    return result, rows
+
+
+def figure(rows, marks: list[float], path: str) -> list[dict]:
+    tiles, shots = [], []
+    for mark in marks:
+        hit = next((r for r in rows if r[0] >= mark), None)
+        if hit is None:
+            break
+        s, rgb, lr = hit[0], hit[1], hit[5]
+        tile = cv2.cvtColor(cv2.resize(rgb, (240, 240), interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2BGR)
+        for colour, width in (((0, 0, 0), 3), ((255, 255, 255), 1)):
+            for text, y in ((f"{s:.0f} mm", 20), (f"L/R bend {lr:+.0f} deg", 232)):
+                cv2.putText(tile, text, (6, y), cv2.FONT_HERSHEY_SIMPLEX, 0.55, colour, width, cv2.LINE_AA)
+        tiles.append(tile)
+        shots.append({"path_s_mm": round(s, 1), "lr_bend_deg": round(lr, 1)})
+    cv2.imwrite(path, np.hstack(tiles))
+    return shots
+
+
+def policy_probe(rows, checkpoint: str | None) -> dict:
+    from endolift.policy.policy import Policy
+
+    policy = Policy.load(checkpoint) if checkpoint else Policy.shipped()
+    s = np.array([r[0] for r in rows])
+    images, prev, proprio, demo = (np.stack([r[k] for r in rows]) for k in (1, 2, 3, 4))
+    bend = list(UD_INDICES) + list(LR_INDICES)
+    states = {"as_is": (prev, proprio), "bend_state_zeroed": (prev * [1, 0, 0], _set(proprio, bend, 0.0)),
+              "bend_state_mirrored": (prev * [1, -1, -1], _set(proprio, bend, -1.0))}
+    outputs = {}
+    for name, (p, q) in states.items():
+        lr = []
+        for i in tqdm(range(0, len(rows), 32), desc=f"policy, state {name}"):
+            chunk = policy.predict(images[i:i + 32], "advance the scope", p[i:i + 32], seed=i, proprio=q[i:i + 32])
+            lr.append(chunk.motor[:, :5, 2].mean(axis=1))      # the first quarter-second of each plan
+        outputs[name] = np.concatenate(lr)
+    report = {}
+    for a, b in zip(STRETCHES_MM[:-1], STRETCHES_MM[1:]):
+        m = (s >= a) & (s < b)
+        if not m.any():
+            continue
+        big = m & (np.abs(demo[:, 2]) > 15)
+        cell = {"steps": int(m.sum()), "demonstrator_lr_units": round(float(demo[m, 2].mean()), 1)}
+        for name, lr in outputs.items():
+            cell[f"{name}_lr_units"] = round(float(lr[m].mean()), 1)
+            cell[f"{name}_sign_agreement"] = round(float((np.sign(lr[big]) == np.sign(demo[big, 2])).mean()), 2)
+        report[f"{a}-{b} mm"] = cell
+    return report
+
+
+def _set(proprio: np.ndarray, idx: list[int], factor: float) -> np.ndarray:
+    out = proprio.copy()
+    out[:, idx] *= factor
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--seed", type=int, default=1826701615, help="start pose seed (closed-loop stomach trial 0)")
+    p.add_argument("--at-mm", default="200,225,250,270,285,300", help="path lengths the figure shows, mm")
+    p.add_argument("--out", required=True, help="the figure, PNG")
+    p.add_argument("--json", help="the policy probe's report (omit: figure only)")
+    p.add_argument("--checkpoint", help="policy folder (default: the shipped checkpoint)")
+    args = p.parse_args()
+    result, rows = drive(args.seed)
+    report = {"reached_target": result.reached_target,
+              "figure": figure(rows, [float(v) for v in args.at_mm.split(",")], args.out)}
+    if args.json:
+        report["policy"] = policy_probe(rows, args.checkpoint)
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(report, indent=2))
+    print(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()
