@@ -54,6 +54,51 @@ def test_same_seed_same_phantom_other_seed_other_phantom(tmp_path, monkeypatch):
     assert d.mesh_path.read_bytes() == a.mesh_path.read_bytes()
 
 
+def test_the_wall_field_does_not_depend_on_which_tied_sample_a_kd_tree_returns(monkeypatch):
+    # The lung's trachea lies straight on the voxel grid, so many grid points are (within
+    # rounding) as far from two centerline samples; which one a k-d tree returns among
+    # the k nearest depends on its arithmetic, i.e. on the CPU. A tree that breaks such
+    # ties at random must give the same field, so the mesh (and the mesh digest a
+    # session records for exact replay) is the same on every machine.
+    from scipy.spatial import cKDTree
+
+    from twin.phantoms import meshing, shapes
+
+    class TieShufflingTree(cKDTree):
+        def query(self, x, k=1, **kw):
+            d, i = super().query(x, k=k + 2, **kw)
+            key = np.round(d, 15) + np.random.default_rng(7).random(d.shape) * 1e-17   # ties in random order
+            order = np.argsort(key, axis=1)[:, :k]
+            return np.take_along_axis(d, order, 1), np.take_along_axis(i, order, 1)
+
+    spec = shapes.GENERATORS["lung"](np.random.default_rng(0))
+    samples = meshing._samples(spec)
+    x = np.arange(0.09, 0.115, 0.7e-3)
+    yz = np.arange(-0.014, 0.014, 0.7e-3)
+    grid = np.stack(np.meshgrid(x, yz, yz, indexing="ij"), -1).reshape(-1, 3)      # the trachea's end, the carina
+    phi = meshing._field(spec, grid, samples)
+    monkeypatch.setattr(meshing, "cKDTree", TieShufflingTree)
+    assert (phi < 0).mean() > 0.05                                            # the lumen is in the box
+    assert np.array_equal(meshing._field(spec, grid, samples), phi)
+
+
+def test_the_texture_does_not_depend_on_the_cpu_kernels_opencv_picks():
+    # OpenCV dispatches SIMD kernels by CPU; with them off (as on a CPU without them)
+    # the mucosa must come out texel for texel the same, or frames replay inexactly.
+    import cv2
+
+    from twin.phantoms.texture import mucosa_texture
+
+    fast = mucosa_texture("colon", 3, size=256)
+    cv2.setUseOptimized(False)
+    try:
+        plain = mucosa_texture("colon", 3, size=256)
+    finally:
+        cv2.setUseOptimized(True)
+    assert fast.shape == (256, 256, 3) and fast.std() > 5.0
+    assert np.array_equal(fast, plain)
+
+
 def test_phantom_params_change_geometry_and_unknown_params_are_refused():
     wide = build_phantom("colon", params={"radius_mm": 16.0})
     assert wide.branches[0].centerline.radius.max() > build_phantom("colon").branches[0].centerline.radius.max()

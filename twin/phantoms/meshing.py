@@ -43,19 +43,42 @@ def _angle_around(rel: np.ndarray, nrm: np.ndarray, bin_: np.ndarray) -> np.ndar
     return np.arctan2(np.einsum("ij,ij->i", rel, bin_), np.einsum("ij,ij->i", rel, nrm))
 
 
-def _field(spec: LumenSpec, grid_pts: np.ndarray, samples, k: int = 6) -> np.ndarray:
-    pts, br, s_loc, _, rad, nrm, bin_ = samples
+def _field(spec: LumenSpec, grid_pts: np.ndarray, samples, k: int = 6, chunk: int = 1 << 20) -> np.ndarray:
+    """Signed distance to the wall at each grid point, from its `k` nearest centerline
+    samples, all of those tied with the k-th included.
+
+    Why the ties: a straight centerline on the voxel grid (the lung's trachea) puts many
+    grid points at exactly equal distance from two samples, and which of them a k-d tree
+    returns as the k-th depends on the machine (rounding in its distance arithmetic):
+    the same seed gave another lung mesh on another CPU, and its sessions could not be
+    replayed there. The distances are recomputed here in plain IEEE arithmetic, so the
+    set, and the field, are the same everywhere."""
+    pts, rad = samples[0], samples[4]
     tree = cKDTree(pts)
     reach = float(rad.max()) * 1.25 + 0.004
-    d, idx = tree.query(grid_pts, k=k, distance_upper_bound=reach, workers=-1)
     phi = np.full(len(grid_pts), reach, dtype=np.float64)
-    for j in range(k):
-        ok = np.isfinite(d[:, j])
+    for lo in range(0, len(grid_pts), chunk):
+        g = grid_pts[lo:lo + chunk]
+        _, idx = tree.query(g, k=k + 4, distance_upper_bound=reach, workers=-1)
+        found = idx < len(pts)
+        rel = g[:, None, :] - pts[np.where(found, idx, 0)]
+        d = np.sqrt(rel[..., 0] * rel[..., 0] + rel[..., 1] * rel[..., 1] + rel[..., 2] * rel[..., 2])
+        d[~found] = np.inf
+        kth = np.sort(d, axis=1)[:, k - 1:k]
+        phi[lo:lo + chunk] = _wall_distance(spec, samples, rel, d, idx, found & (d <= kth) & (d < reach), reach)
+    return phi
+
+
+def _wall_distance(spec: LumenSpec, samples, rel, d, idx, use, reach: float) -> np.ndarray:
+    """min over the used samples of (distance - wall radius there), `reach` where none."""
+    _, br, s_loc, _, rad, nrm, bin_ = samples
+    phi = np.full(len(d), reach, dtype=np.float64)
+    for j in range(d.shape[1]):
+        ok = use[:, j]
         if not ok.any():
             continue
         ii = idx[ok, j]
-        rel = grid_pts[ok] - pts[ii]
-        theta = _angle_around(rel, nrm[ii], bin_[ii])
+        theta = _angle_around(rel[ok, j], nrm[ii], bin_[ii])
         wall = np.empty(len(ii))
         for b in np.unique(br[ii]):
             m = br[ii] == b

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from scipy import ndimage
 
 STYLES = {
     # base RGB, vessel RGB, vessel density, mottling strength
@@ -58,7 +59,10 @@ def mucosa_texture(style: str, seed: int, size: int = 1024) -> np.ndarray:
     for _ in range(int(26 * density)):
         _vessel(rng, vessels, rng.uniform(0, size, 2), rng.uniform(0, 2 * np.pi), rng.uniform(1.5, 3.5),
                 rng.uniform(60, 160))
-    vessels = cv2.GaussianBlur(np.clip(vessels, 0, 1), (0, 0), 1.2)
+    # scipy, not cv2.GaussianBlur: OpenCV picks its SIMD kernels by CPU and their float
+    # rounding differs, so texels near a grey level flipped and a session's frames did
+    # not replay exactly on another machine; wrapped, because the texture tiles
+    vessels = ndimage.gaussian_filter(np.clip(vessels, 0, 1).astype(np.float64), 1.2, mode="wrap", truncate=4.0)
     # deeper vessels look bluish and blurred, superficial ones sharp and red
     img = img * (1 - 0.55 * vessels[..., None]) + np.array(vessel)[None, None] * 0.55 * vessels[..., None]
     return np.clip(img, 0, 255).astype(np.uint8)
