@@ -4,7 +4,7 @@ into the antrum.
 The demonstrator drives one stomach navigation (its steering knows the path). Written:
 - a row of its 480 px frames where the tip passes given points along the path, each
   labelled with the path length and the achieved left/right bend (PNG);
-- with `--checkpoint` (default: the shipped one), that policy's left/right output on
+- with `--json`, the policy's (`--checkpoint`, default the shipped one) left/right output on
   every forward step of the drive, from the same frame, previous action and
   proprioception, per stretch of the path, against the demonstrator's action; and
   again with the bend entries of the state (previous action, achieved and commanded
