@@ -65,7 +65,7 @@ def _field(spec: LumenSpec, grid_pts: np.ndarray, samples, k: int = 6, chunk: in
         d = np.sqrt(rel[..., 0] * rel[..., 0] + rel[..., 1] * rel[..., 1] + rel[..., 2] * rel[..., 2])
         d[~found] = np.inf
         kth = np.sort(d, axis=1)[:, k - 1:k]
-        phi[lo:lo + chunk] = _wall_distance(spec, samples, rel, d, idx, found & (d <= kth) & (d < reach), reach)
+        phi[lo:lo + chunk] = _wall_distance(spec, samples, rel, d, idx, found & (d <= kth), reach)
     return phi
 
 
