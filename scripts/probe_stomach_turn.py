@@ -4,10 +4,10 @@ into the antrum.
 The demonstrator drives one stomach navigation (its steering knows the path). Written:
 - a row of its 480 px frames where the tip passes given points along the path, each
   labelled with the path length and the achieved left/right bend (PNG);
-- with `--json`, the policy's (`--checkpoint`, default the shipped one) left/right output on
-  every forward step of the drive, from the same frame, previous action and
-  proprioception, per stretch of the path, against the demonstrator's action; and
-  again with the bend entries of the state (previous action, achieved and commanded
+- with `--json`, the policy's (`--checkpoint`, default the shipped one) left/right
+  output on every forward step of the drive, from the same frame, previous action and
+  proprioception, under the instruction the control loop sends (forward navigation),
+  per stretch of the path, against the demonstrator's action; and again with the bend entries of the state (previous action, achieved and commanded
   bend) zeroed and mirrored, the frame unchanged: where the output follows the state
   rather than the frame, mirroring the state flips it (JSON).
 
@@ -25,6 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from endolift.policy.proprio import LR_INDICES, UD_INDICES, proprio_vector
+from teleop.instructions import FORWARD_NAVIGATION
 
 STRETCHES_MM = (0, 150, 225, 260, 285, 1000)
 
@@ -78,7 +79,7 @@ def policy_probe(rows, checkpoint: str | None) -> dict:
     for name, (p, q) in states.items():
         lr = []
         for i in tqdm(range(0, len(rows), 32), desc=f"policy, state {name}"):
-            chunk = policy.predict(images[i:i + 32], "advance the scope", p[i:i + 32], seed=i, proprio=q[i:i + 32])
+            chunk = policy.predict(images[i:i + 32], FORWARD_NAVIGATION, p[i:i + 32], seed=i, proprio=q[i:i + 32])
             lr.append(chunk.motor[:, :5, 2].mean(axis=1))      # the first quarter-second of each plan
         outputs[name] = np.concatenate(lr)
     report = {}
