@@ -264,7 +264,7 @@ def _register_policy_commands(sub, bench_sub) -> None:
 
     p = sub.add_parser("handoff", help="main demo: operator -> EndoLIFT hand-off, triggered retraction, "
                                        "the ex-vivo table (session, video, timeline)")
-    p.add_argument("--phantom", default="colon", help="colon, lung or stomach (default colon)")
+    p.add_argument("--phantom", default="colon", help="colon, colon-wide, lung or stomach (default colon)")
     p.add_argument("--phantom-seed", type=int, default=0, help="seed of the procedural phantom")
     p.add_argument("--seed", type=int, default=0, help="reset seed (target, start pose) and supervisor noise")
     p.add_argument("--out", required=True, help="folder for handoff.h5, handoff.mp4, handoff_timeline.png, ...")

@@ -149,7 +149,7 @@ def bench_record_main(args) -> int:
 
 
 def add_phantom_args(p) -> None:
-    p.add_argument("--phantom", default="colon", help="colon, lung or stomach (default colon)")
+    p.add_argument("--phantom", default="colon", help="colon, colon-wide, lung or stomach (default colon)")
     p.add_argument("--phantom-seed", type=int, default=0, help="seed of the procedural phantom")
 
 

@@ -42,7 +42,7 @@ def test_expert_command_runs_the_demonstrator_and_writes_summary(tmp_path):
 def test_unknown_phantom_is_one_line_without_traceback(tmp_path):
     r = _cli("snapshot", "--phantom", "pancreas", "--out", str(tmp_path / "x.png"))
     assert r.returncode == 2
-    assert r.stderr.strip() == "error: unknown phantom 'pancreas' (choose one of: colon, lung, stomach)"
+    assert r.stderr.strip() == "error: unknown phantom 'pancreas' (choose one of: colon, colon-wide, lung, stomach)"
     assert "Traceback" not in r.stderr
 
 

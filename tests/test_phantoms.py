@@ -13,7 +13,7 @@ from twin.phantoms import build_phantom, load_custom
 from twin.sim import Twin
 
 
-@pytest.mark.parametrize("name", ["colon", "lung", "stomach"])
+@pytest.mark.parametrize("name", ["colon", "colon-wide", "lung", "stomach"])
 def test_phantom_is_watertight_with_regions_inside_the_lumen(name):
     ph = build_phantom(name)
     # OBJ readers split vertices along texture seams; weld them before checking
@@ -104,6 +104,21 @@ def test_phantom_params_change_geometry_and_unknown_params_are_refused():
     assert wide.branches[0].centerline.radius.max() > build_phantom("colon").branches[0].centerline.radius.max()
     with pytest.raises(TwinError, match="unknown parameter"):
         build_phantom("colon", params={"radius": 3})
+
+
+def test_the_wide_colon_is_the_colon_with_one_dilated_stretch():
+    from twin.phantoms import shapes
+
+    colon = shapes.colon(np.random.default_rng(0)).branches[0][1]
+    assert colon.radius.max() < 16.5e-3             # the colon alone never widens past its +-12 %
+    for seed in range(4):
+        cl = shapes.wide_colon(np.random.default_rng(seed)).branches[0][1]
+        assert cl.length == pytest.approx(colon.length, abs=1e-3)
+        assert 1.7 * 0.88 * 14e-3 <= cl.radius.max() <= 2.4 * 1.12 * 14e-3
+        wide = cl.s[cl.radius > 20e-3]               # one stretch, inside the sigmoid and descending colon
+        assert 0.02 < wide.max() - wide.min() < 0.14 and 0.08 < wide.min() and wide.max() < 0.39
+        assert np.all(np.diff(wide) < 1e-3)
+        assert np.all(cl.radius[cl.s < 0.06] < 16.5e-3)   # the rectum and its entry as in the colon
 
 
 def test_unknown_phantom_name():

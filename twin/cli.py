@@ -22,7 +22,7 @@ from twin.tasks import Mode
 
 
 def add_phantom_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--phantom", default="colon", help="colon, lung or stomach (default colon)")
+    p.add_argument("--phantom", default="colon", help="colon, colon-wide, lung or stomach (default colon)")
     p.add_argument("--phantom-seed", type=int, default=0, help="seed of the procedural phantom")
     p.add_argument("--mesh", help="your own lumen mesh (OBJ/STL/PLY) instead of a procedural phantom")
     p.add_argument("--centerline", help="centerline file for --mesh (CSV x,y,z[,r] or JSON)")

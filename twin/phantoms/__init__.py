@@ -1,4 +1,5 @@
-"""Lumen phantoms: colon (seen domain), lung and stomach (unseen), or a user's mesh."""
+"""Lumen phantoms: colon and its dilated variant colon-wide (seen domain), lung and stomach
+(unseen), or a user's mesh."""
 
 from twin.phantoms.model import Branch, Phantom, Region
 from twin.phantoms.registry import NAMES, build_phantom, load_custom

@@ -31,7 +31,7 @@ _GEOMETRY_SOURCES = (centerline_mod, shapes, meshing, texture, sys.modules[__nam
 GEOMETRY_VERSION = hashlib.sha1(b"".join(Path(m.__file__).read_bytes() for m in _GEOMETRY_SOURCES)).hexdigest()[:8]
 NAMES = tuple(shapes.GENERATORS)
 # marching-cubes voxel (m) and decimation target per phantom
-MESH_SETTINGS = {"colon": (1.0e-3, 26000), "lung": (0.7e-3, 30000), "stomach": (1.5e-3, 24000)}
+MESH_SETTINGS = {"colon": (1.0e-3, 26000), "colon-wide": (1.0e-3, 30000), "lung": (0.7e-3, 30000), "stomach": (1.5e-3, 24000)}
 
 
 def cache_root() -> Path:

@@ -60,9 +60,12 @@ def _check_clearance(curves: list[np.ndarray], radii: list[np.ndarray], related:
 
 
 def colon(rng: np.random.Generator, length_mm: float = 420.0, radius_mm: float = 14.0,
-          fold_depth: float = 0.32, fold_period_mm: float = 24.0) -> LumenSpec:
+          fold_depth: float = 0.32, fold_period_mm: float = 24.0,
+          widening: tuple[float, float, float] | None = None) -> LumenSpec:
     """Rectum, sigmoid loops, descending colon, splenic flexure and transverse colon,
-    laid on a bench (mostly planar), with haustral folds in three rows (taeniae)."""
+    laid on a bench (mostly planar), with haustral folds in three rows (taeniae).
+    `widening` (centre mm, half-length mm, factor): one stretch of the lumen dilated by
+    up to `factor` (a raised cosine along the path), as in a redundant or dilated colon."""
     template = np.array([[0, 0, 0], [45, 0, 0], [85, 18, 6], [100, 58, 0], [80, 95, -6],
                          [92, 135, 0], [135, 160, 6], [185, 150, 0], [225, 120, -6],
                          [265, 130, 0], [290, 170, 6], [300, 215, 0]], dtype=np.float64)
@@ -78,6 +81,10 @@ def colon(rng: np.random.Generator, length_mm: float = 420.0, radius_mm: float =
         # anal canal narrower, then a slow variation of the lumen along the colon
         base = radius_mm * MM * (1.0 + 0.12 * np.sin(2 * np.pi * s / 0.15 + rng.uniform(0, 6.28)))
         base *= np.clip(0.62 + 0.38 * s / 0.04, 0.62, 1.0)
+        if widening is not None:
+            centre, half, factor = (widening[0] * MM, widening[1] * MM, widening[2])
+            window = 0.5 + 0.5 * np.cos(np.pi * np.clip((s - centre) / half, -1.0, 1.0))
+            base *= 1.0 + (factor - 1.0) * window
         cl = Centerline(cl.points, base)
         if _check_clearance([cl.points], [cl.radius], lambda i, j: True, 8 * MM):
             break
@@ -94,6 +101,15 @@ def colon(rng: np.random.Generator, length_mm: float = 420.0, radius_mm: float =
 
     return LumenSpec([("colon", cl, None)], [folds], start_s_m=0.03, start_radius_m=12 * MM,
                      targets=[(0, -0.02)], target_radius_m=16 * MM, texture_style="colon")
+
+
+def wide_colon(rng: np.random.Generator, min_factor: float = 1.7, max_factor: float = 2.4) -> LumenSpec:
+    """The colon with one dilated stretch somewhere along the sigmoid and descending
+    colon, up to 1.7-2.4 times as wide (24-34 mm radius): a colon variation for training,
+    with a lumen far wider than the 14 mm colon ever shows. Its place, length and width
+    are drawn from the seed, then the colon as `colon` draws it."""
+    widening = (rng.uniform(120.0, 320.0), rng.uniform(40.0, 70.0), rng.uniform(min_factor, max_factor))
+    return colon(rng, widening=widening)
 
 
 def lung(rng: np.random.Generator, generations: int = 3, trachea_mm: float = 105.0,
@@ -192,4 +208,4 @@ def _straight(ends: np.ndarray, radius: float) -> Centerline:
     return Centerline(pts, np.full(n, radius))
 
 
-GENERATORS = {"colon": colon, "lung": lung, "stomach": stomach}
+GENERATORS = {"colon": colon, "colon-wide": wide_colon, "lung": lung, "stomach": stomach}
