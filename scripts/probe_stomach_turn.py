@@ -9,7 +9,11 @@ The demonstrator drives one stomach navigation (its steering knows the path). Wr
   proprioception, under the instruction the control loop sends (forward navigation),
   per stretch of the path, against the demonstrator's action; and again with the bend entries of the state (previous action, achieved and commanded
   bend) zeroed and mirrored, the frame unchanged: where the output follows the state
-  rather than the frame, mirroring the state flips it (JSON).
+  rather than the frame, mirroring the state flips it (JSON);
+- per stretch, how often the demonstrator's left/right action has the sign of what the
+  view shows: the deepest opening of its ray sighting without the route's preference,
+  and the darkest part of the rendered frame (JSON, always). `--phantom colon` gives
+  the same for the colon, where the path is always in view (a reference).
 
     python3 scripts/probe_stomach_turn.py --out docs/img/stomach_j_turn.png --json out/stomach_turn.json
 """
@@ -30,9 +34,11 @@ from teleop.instructions import FORWARD_NAVIGATION
 STRETCHES_MM = (0, 150, 225, 260, 285, 1000)
 
 
-def drive(seed: int):
+def drive(seed: int, phantom: str = "stomach"):
     """The demonstrator's forward steps: path length, the frame it acted on, the previous
-    action, proprioception, its action, achieved left/right bend."""
+    action, proprioception, its action, achieved left/right bend, and the left/right
+    angle (deg, right positive) of the view's deepest opening (route ignored) and of the
+    frame's darkest part."""
     from twin.episode import run_demonstrator_episode
     from twin.sim import make_twin
 
@@ -41,12 +47,39 @@ def drive(seed: int):
     def hook(obs, mode, status):
         if mode.name == "ADVANCE" and last:
             rows.append((status.path_s_mm, last["rgb"], last["prev"], last["proprio"], obs.action.copy(),
-                         float(obs.bend_deg[1])))
-        last.update(rgb=obs.rgb, prev=obs.action.copy(), proprio=proprio_vector(obs.depth_mm, obs.bend_deg, obs.motors))
+                         float(obs.bend_deg[1]), last["deepest_lr"], last["darkest_lr"]))
+        last.update(rgb=obs.rgb, prev=obs.action.copy(), proprio=proprio_vector(obs.depth_mm, obs.bend_deg, obs.motors),
+                    deepest_lr=float(twin.sight_lumen(None).error_deg[1]), darkest_lr=_darkest_lr(obs.rgb))
 
-    with make_twin("stomach") as twin:
+    with make_twin(phantom) as twin:
         result = run_demonstrator_episode(twin, seed, render=True, on_step=hook, retract=False)
     return result, rows
+
+
+def _darkest_lr(rgb: np.ndarray, fraction: float = 0.05) -> float:
+    """Horizontal offset of the frame's darkest `fraction` of pixels (after a blur, so
+    that vessels do not count), as a share of the half-width: right positive."""
+    grey = cv2.GaussianBlur(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32), (0, 0), rgb.shape[1] / 40)
+    dark = grey <= np.quantile(grey, fraction)
+    xs = np.nonzero(dark)[1]
+    return float(xs.mean() / (rgb.shape[1] / 2) - 1.0)
+
+
+def view_agreement(rows) -> dict:
+    """Per stretch: the share of the demonstrator's clear turns (|a_lr| > 15 units) that go
+    the way the view shows, by the ray sighting's deepest opening and by the darkest part
+    of the frame."""
+    s = np.array([r[0] for r in rows])
+    demo = np.array([r[4][2] for r in rows])
+    deepest, darkest = np.array([r[6] for r in rows]), np.array([r[7] for r in rows])
+    report = {}
+    for a, b in zip(STRETCHES_MM[:-1], STRETCHES_MM[1:]):
+        m = (s >= a) & (s < b) & (np.abs(demo) > 15)
+        if m.any():
+            report[f"{a}-{b} mm"] = {"turns": int(m.sum()),
+                                     "deepest_opening": round(float((np.sign(deepest[m]) == np.sign(demo[m])).mean()), 2),
+                                     "darkest_part": round(float((np.sign(darkest[m]) == np.sign(demo[m])).mean()), 2)}
+    return report
 
 
 def figure(rows, marks: list[float], path: str) -> list[dict]:
@@ -109,10 +142,12 @@ def main() -> None:
     p.add_argument("--out", required=True, help="the figure, PNG")
     p.add_argument("--json", help="the policy probe's report (omit: figure only)")
     p.add_argument("--checkpoint", help="policy folder (default: the shipped checkpoint)")
+    p.add_argument("--phantom", default="stomach", help="stomach (default) or colon for a reference")
     args = p.parse_args()
-    result, rows = drive(args.seed)
+    result, rows = drive(args.seed, args.phantom)
     report = {"reached_target": result.reached_target,
-              "figure": figure(rows, [float(v) for v in args.at_mm.split(",")], args.out)}
+              "figure": figure(rows, [float(v) for v in args.at_mm.split(",")], args.out),
+              "view_agreement": view_agreement(rows)}
     if args.json:
         report["policy"] = policy_probe(rows, args.checkpoint)
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
