@@ -34,27 +34,27 @@ def main() -> None:
         phantom = json.loads(f.attrs["phantom"])
         states, executed = f["steps/state"][:], f["steps/executed_action"][:]
         modes, tip, bend = f["steps/mode"][:], f["steps/tip_pos"][:], f["steps/bend"][:]
+        target = f["episodes/target"][:][f["steps/episode_index"][:]]     # each step's episode's target
     steps = [int(k) for k in args.steps.split(",")]
     if max(steps) >= len(states):
         raise SystemExit(f"{args.session} has {len(states)} steps; step {max(steps)} does not exist")
     tiles = []
     with make_twin(phantom["name"], phantom_seed=phantom["seed"], phantom_params=phantom["params"] or None) as twin:
-        path = twin.phantom.path_to(0)
         for k in steps:
             obs = twin.set_state(states[k], step=k)
-            mode = Mode(modes[k].decode())
-            label = demonstrator_label(twin, obs, mode)
+            label = demonstrator_label(twin, obs, Mode(modes[k].decode()))
+            row = {"step": k, "path_mm": round(float(twin.phantom.path_to(int(target[k])).project(tip[k])[0] * 1e3), 1),
+                   "lr_bend_deg": round(float(bend[k][1]), 1), "executed_lr": round(float(executed[k][2]), 1),
+                   "demonstrator_lr": round(float(label[2]), 1)}
             tile = cv2.cvtColor(cv2.resize(twin.render_frame(), (240, 240), interpolation=cv2.INTER_AREA),
                                 cv2.COLOR_RGB2BGR)
-            lines = (f"step {k}, {path.project(tip[k])[0] * 1e3:.0f} mm along", f"L/R bend {bend[k][1]:+.0f} deg",
-                     f"executed a_lr {executed[k][2]:+.0f}", f"demonstrator a_lr {label[2]:+.0f}")
-            for colour, width in (((0, 0, 0), 3), ((255, 255, 255), 1)):
-                for i, text in enumerate(lines):
-                    cv2.putText(tile, text, (6, 18 + 18 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.48, colour, width, cv2.LINE_AA)
+            lines = (f"step {k}, {row['path_mm']:.0f} mm along", f"L/R bend {row['lr_bend_deg']:+.0f} deg",
+                     f"executed a_lr {row['executed_lr']:+.0f}", f"demonstrator a_lr {row['demonstrator_lr']:+.0f}")
+            tile[:4 + 18 * len(lines)] //= 3      # a dark band under the text, readable on any mucosa
+            for i, text in enumerate(lines):
+                cv2.putText(tile, text, (6, 16 + 18 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.48, (255, 255, 255), 1, cv2.LINE_AA)
             tiles.append(tile)
-            print(json.dumps({"step": k, "path_mm": round(float(path.project(tip[k])[0] * 1e3), 1),
-                              "lr_bend_deg": round(float(bend[k][1]), 1), "executed_lr": round(float(executed[k][2]), 1),
-                              "demonstrator_lr": round(float(label[2]), 1)}))
+            print(json.dumps(row))
     cv2.imwrite(args.out, np.hstack(tiles))
 
 
