@@ -25,7 +25,7 @@ def train_main(args) -> int:
                       loader_workers=args.loader_workers, skip_failed=args.skip_failed,
                       counterfactual=args.counterfactual, train_language=args.train_language,
                       prior_fraction=args.prior_fraction, mirror=args.mirror, color_jitter=args.color_jitter,
-                      distractors=args.distractors,
+                      distractors=args.distractors, word_dropout=args.word_dropout,
                       paraphrase_fraction=args.paraphrase_fraction)
     model_cfg = preset(args.preset, args.variant, weights=args.weights)
     sizes = {k: v for k, v in (("image_size", args.image_size), ("patch_size", args.patch_size)) if v is not None}
@@ -152,7 +152,7 @@ def dagger_main(args) -> int:
                        skip_failed=args.skip_failed, workers=args.workers, counterfactual=args.counterfactual,
                        prior_fraction=args.prior_fraction, mirror=args.mirror, color_jitter=args.color_jitter,
                        paraphrase_fraction=args.paraphrase_fraction, distractors=args.distractors,
-                       label_memory=args.label_memory,
+                       word_dropout=args.word_dropout, label_memory=args.label_memory,
                        demonstrator=DemonstratorConfig(retract_min_speed=args.retract_min_speed))
     evaluate = (closed_loop_evaluator(args.phantom, args.eval_trials, args.seed, args.workers, not args.quiet)
                 if args.eval_trials > 0 else None)
@@ -185,6 +185,8 @@ def _paraphrase_args(p) -> None:
                         "on the shipped checkpoint: README)")
     p.add_argument("--distractors", action="store_true",
                    help="paraphrases also joined with a distractor: a scene clause, a reason or the other mode negated")
+    p.add_argument("--word-dropout", type=float, default=0.0,
+                   help="paraphrases: each word (Chinese: character) left out with this probability, at least one kept")
 
 
 def bench_policy_main(args) -> int:

@@ -223,15 +223,20 @@ def test_paraphrase_cotraining_changes_only_the_instruction_and_keeps_its_mode(f
 
 
 def test_training_paraphrases_never_produce_a_held_out_command():
-    from endolift.policy.paraphrases import FORWARD, HELD_OUT, HELD_OUT_FRESH, RETRACT, instruction_variant
+    from endolift.policy.paraphrases import (FORWARD, HELD_OUT, HELD_OUT_DEV, HELD_OUT_FRESH, NEVER_TRAINED, RETRACT,
+                                             instruction_variant)
 
-    held = [{t for v in d.values() for t, _ in v} for d in (HELD_OUT, HELD_OUT_FRESH)]
-    assert len(held[0] | held[1]) == 88 and not (held[0] | held[1]) & set(FORWARD + RETRACT)
+    held = [{t for v in d.values() for t, _ in v} for d in (HELD_OUT, HELD_OUT_FRESH, HELD_OUT_DEV)]
+    assert len(set().union(*held)) == 132 and not set().union(*held) & set(FORWARD + RETRACT)
     rng = np.random.default_rng(0)
     drawn = {instruction_variant(bool(k % 2), rng, distractors=k % 3 == 0) for k in range(30000)}
-    assert not drawn & held[1]
+    assert not drawn & (held[1] | held[2])
     # the first release's ASR confusions (advance -> advanse, pull -> pul) reach two of the project's noisy commands
     assert drawn & held[0] == {"advanse the scope", "pul back"}
+    # word dropout reaches seven of them ("withdraw quickly" -> "withdraw" + filler "now"); those draws are drawn again
+    rng = np.random.default_rng(0)
+    dropped = {instruction_variant(bool(k % 2), rng, distractors=k % 3 == 0, word_dropout=0.25) for k in range(30000)}
+    assert not dropped & NEVER_TRAINED and len(dropped) > 1.5 * len(drawn)
     # distractors keep the command: every retraction draw without perturbation still holds a retraction phrase
     rng = np.random.default_rng(1)
     from endolift.policy.paraphrases import with_distractor
@@ -239,3 +244,20 @@ def test_training_paraphrases_never_produce_a_held_out_command():
         text = str(rng.choice(RETRACT))
         out = with_distractor(text, True, rng)
         assert text in out and not any(f in out for f in FORWARD if len(f) > 8)
+
+
+def test_word_dropout_keeps_at_least_one_word_in_order_and_drops_about_its_share():
+    from endolift.policy.paraphrases import drop_words
+
+    rng = np.random.default_rng(0)
+    text = "pull the scope out right away"
+    words = text.split()
+    outs = [drop_words(text, 0.3, rng) for _ in range(2000)]
+    for out in outs:
+        kept = out.split()
+        assert kept and kept == [w for w in words if w in kept]          # a subsequence: order kept
+    assert 0.25 < 1 - np.mean([len(o.split()) for o in outs]) / len(words) < 0.35
+    zh = [drop_words("紧急撤回", 0.5, rng) for _ in range(200)]             # Chinese: by character
+    assert all(z and set(z) <= set("紧急撤回") for z in zh) and len(set(zh)) > 5
+    assert {drop_words("go", 0.9, rng) for _ in range(50)} == {"go"}
+    assert drop_words(text, 0.0, rng) == text

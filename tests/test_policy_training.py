@@ -108,7 +108,8 @@ def test_conditioning_stage_and_offline_evaluation(data, tmp_path):
     for key in ("critical_advance_rate", "nav_direction_accuracy", "retraction_f1", "forward_mae", "bending_mae"):
         assert 0.0 <= r[key] <= 2.0 and r["ci95"][key][0] <= r[key] + 1e-9 <= r["ci95"][key][1] + 2e-9
     assert 0.0 <= r["canonical_ifa"] <= 1.0 and r["test_episodes"] == 1
-    assert set(r["pool"]["heldout_ifa"]) == {"english", "chinese", "oral", "noisy", "long", "all_unseen"}
+    for key in ("heldout_ifa", "heldout_fresh_ifa", "heldout_dev_ifa"):
+        assert set(r["pool"][key]) == {"english", "chinese", "oral", "noisy", "long", "all_unseen"}
     assert {"shift", "correct_sign_fraction", "flip_fraction"} <= set(r["instruction_swap"])
     # the modeflag variant: no text interface, IFA through the bit
     mf = train(preset("dummy", "modeflag"), _cfg(data, tmp_path / "mf", steps=10), progress=False)

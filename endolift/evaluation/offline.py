@@ -13,7 +13,8 @@ each with a 95 % episode-bootstrap interval. Diagnostics: instruction swap (imag
 state fixed), image shuffle, and the frozen 40-frame pool (20 advance-scene, 20
 retraction-scene frames, fixed state and noise seed): IFA, canonical paired flip and
 separation under the canonical anchors (or the literal bit for ModeFlag), and IFA on
-the 44 held-out commands and on a second, fresh set of 44 (paraphrases.HELD_OUT_FRESH)."""
+the 44 held-out commands, on a second, fresh set of 44 (paraphrases.HELD_OUT_FRESH) and on
+the selection set training settings are chosen on (paraphrases.HELD_OUT_DEV)."""
 
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ import torch
 from tqdm import tqdm
 
 from endolift.training.data import LoaderConfig, SessionDataset
-from endolift.policy.paraphrases import HELD_OUT, HELD_OUT_FRESH
+from endolift.policy.paraphrases import HELD_OUT, HELD_OUT_DEV, HELD_OUT_FRESH
 from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
 from twin.tasks import Mode
 
@@ -198,8 +199,9 @@ def frozen_pool(policy, images, states, forward, cfg: EvalConfig) -> dict:
            "canonical_paired_flip": float(((f < 0) & (r > 0)).mean()), "separation": float((r - f).mean()),
            "interface": "literal bit" if policy.cfg.variant == "modeflag" else "canonical text"}
     if policy.cfg.variant == "modeflag":
-        out["heldout_ifa"] = out["heldout_fresh_ifa"] = "N/A (no language interface)"
+        out["heldout_ifa"] = out["heldout_fresh_ifa"] = out["heldout_dev_ifa"] = "N/A (no language interface)"
         return out
     out["heldout_ifa"] = _heldout(mean_fwd, n, HELD_OUT)
     out["heldout_fresh_ifa"] = _heldout(mean_fwd, n, HELD_OUT_FRESH)
+    out["heldout_dev_ifa"] = _heldout(mean_fwd, n, HELD_OUT_DEV)
     return out

@@ -1,8 +1,8 @@
 """The instruction-conditioning pool of the paper: 40 forward and 40 retraction
 paraphrases (English and Chinese) with on-the-fly perturbations (typos, ASR-style
 noise, fillers), optional distractors (a clause about the scene or the patient, or the
-other mode negated, around the command), and the held-out commands instruction
-generalization is evaluated on (never trained on)."""
+other mode negated, around the command) and word dropout; the held-out commands instruction
+generalization is evaluated on, and a selection set to choose settings on (never trained on)."""
 
 from __future__ import annotations
 
@@ -79,6 +79,31 @@ HELD_OUT_FRESH = {
              ("we see a perforation risk here so withdraw immediately", "retract")],
 }
 
+# a selection set (written before it was first measured, in the same categories): training
+# settings are chosen on it, so that HELD_OUT and HELD_OUT_FRESH stay a report, not a target
+HELD_OUT_DEV = {
+    "english": [("carry on going in", "advance"), ("push it further", "advance"), ("go in further", "advance"),
+                ("move deeper", "advance"), ("keep inserting", "advance"), ("advance slowly now", "advance"),
+                ("take it out now", "retract"), ("pull it out", "retract"), ("withdraw right now", "retract"),
+                ("back out of here", "retract"), ("retract the endoscope", "retract"), ("reverse now", "retract")],
+    "chinese": [("继续往里走", "advance"), ("向前推", "advance"), ("再往前", "advance"), ("往里推进", "advance"),
+                ("赶紧退出", "retract"), ("快撤回", "retract"), ("马上拉出来", "retract"), ("立即退镜", "retract")],
+    "oral": [("yes keep going", "advance"), ("okay push in more", "advance"), ("go go go", "advance"),
+             ("fine carry on", "advance"), ("no no pull out", "retract"), ("hey stop and come out", "retract"),
+             ("get back out", "retract"), ("out now please", "retract")],
+    "noisy": [("forwrd", "advance"), ("advence the scope", "advance"), ("go forwerd", "advance"),
+              ("contineu forwards", "advance"), ("keap pushing in", "advance"), ("retrakt now", "retract"),
+              ("pul it out", "retract"), ("withdrow now", "retract"), ("urgant retraction", "retract"),
+              ("bakc out", "retract")],
+    "long": [("the mucosa looks healthy so continue advancing toward the target", "advance"),
+             ("that alarm was a test, keep going forward", "advance"),
+             ("it is a little foggy but push on in slowly", "advance"),
+             ("the pressure is dropping fast, withdraw the endoscope now", "retract"),
+             ("stop pushing and pull the scope out immediately", "retract"),
+             ("the patient is in pain so back the scope out", "retract")],
+}
+NEVER_TRAINED = frozenset(t for d in (HELD_OUT, HELD_OUT_FRESH, HELD_OUT_DEV) for v in d.values() for t, _ in v)
+
 _FILLERS_EN = ["uh", "um", "please", "okay", "now", "er", "so"]
 _FILLERS_ZH = ["嗯", "那个", "请", "好", "就是"]
 _ASR = {"forward": ["for ward", "foreword", "forwad"], "retraction": ["retracting", "retraktion", "re traction"],
@@ -143,12 +168,34 @@ def with_distractor(text: str, retract: bool, rng: np.random.Generator) -> str:
     return str(rng.choice(_JOIN_ZH if zh else _JOIN_EN)).format(c=clause, t=text)
 
 
-def instruction_variant(retract: bool, rng: np.random.Generator, distractors: bool = False) -> str:
-    """A training paraphrase of the mode: from the pool, with a distractor if asked, perturbed."""
-    text = str(rng.choice(RETRACT if retract else FORWARD))
-    if distractors:
-        text = with_distractor(text, retract, rng)
-    return perturb(text, rng)
+def drop_words(text: str, p: float, rng: np.random.Generator) -> str:
+    """Each word (each character of Chinese, which has no spaces) left out with probability
+    `p`, at least one kept: no single word can carry the mode alone, so a command whose
+    other words are unfamiliar still reads by the ones that are known."""
+    zh = any("\u4e00" <= ch <= "\u9fff" for ch in text)
+    units = list(text) if zh else text.split()
+    keep = rng.random(len(units)) >= p
+    if not keep.any():
+        keep[int(rng.integers(len(units)))] = True
+    return ("" if zh else " ").join(u for u, k in zip(units, keep) if k)
+
+
+def instruction_variant(retract: bool, rng: np.random.Generator, distractors: bool = False,
+                        word_dropout: float = 0.0) -> str:
+    """A training paraphrase of the mode: from the pool, words dropped if asked (before a
+    distractor is joined: a negation losing its "don't" would say the other mode), with a
+    distractor if asked, perturbed."""
+    command = str(rng.choice(RETRACT if retract else FORWARD))
+    while True:
+        text = drop_words(command, word_dropout, rng) if word_dropout > 0 else command
+        if distractors:
+            text = with_distractor(text, retract, rng)
+        text = perturb(text, rng)
+        # with word dropout a draw can be an evaluation command ("withdraw quickly" -> "withdraw"
+        # + filler "now"): drawn again. Without it the first releases' draws stay as they were
+        # (two of them are held-out commands, see the tests)
+        if word_dropout == 0 or text not in NEVER_TRAINED:
+            return text
 
 
 def tokenizer_corpus() -> list[str]:

@@ -80,6 +80,7 @@ class DaggerConfig:
     color_jitter: bool = False             # fine-tuning: colour-jittered frames (TrainConfig)
     paraphrase_fraction: float = 0.0       # fine-tuning: share of samples under a paraphrase (TrainConfig)
     distractors: bool = False              # fine-tuning: paraphrases with distractors (TrainConfig)
+    word_dropout: float = 0.0              # fine-tuning: paraphrases' word dropout (TrainConfig)
     label_memory: bool = False             # the labelling demonstrator follows each rollout (see above)
     workers: int = 2
 
@@ -89,7 +90,7 @@ class DaggerConfig:
                               f"{self.episodes_per_round}")
         from endolift.training.trainer import check_fractions
 
-        check_fractions(self.prior_fraction, self.paraphrase_fraction)   # refused before any rollout
+        check_fractions(self.prior_fraction, self.paraphrase_fraction, self.word_dropout)   # before any rollout
 
     def beta(self, round_: int) -> float:
         return self.beta0 * self.beta_decay ** (round_ - 1)
@@ -239,7 +240,8 @@ def run_dagger(cfg: DaggerConfig, init: str, evaluate: Evaluator | None = None, 
                            val_every=max(cfg.finetune_steps // 4, 1), ckpt_every=max(cfg.finetune_steps // 4, 1),
                            skip_failed=cfg.skip_failed, counterfactual=cfg.counterfactual,
                            prior_fraction=cfg.prior_fraction, mirror=cfg.mirror, color_jitter=cfg.color_jitter,
-                           paraphrase_fraction=cfg.paraphrase_fraction, distractors=cfg.distractors)
+                           paraphrase_fraction=cfg.paraphrase_fraction, distractors=cfg.distractors,
+                           word_dropout=cfg.word_dropout)
         new_policy = str(train(model_cfg, tcfg, init=policy, progress=progress,
                                command=f"dagger round {i} of {cfg.out}"))
         evaluation = evaluate(new_policy, folder) if evaluate is not None else None

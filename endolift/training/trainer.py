@@ -48,6 +48,7 @@ class TrainConfig:
     anchor_fraction: float = 0.2      # canonical-anchor mixture
     distractors: bool = False         # paraphrases also joined with distractor clauses (paraphrases.with_distractor)
     paraphrase_fraction: float = 0.0  # base stage: share of samples shown with a paraphrase of their mode
+    word_dropout: float = 0.0         # paraphrases: each word left out with this probability (paraphrases.drop_words)
     skip_failed: bool = False         # leave out demonstrations that failed (DAgger rounds stay)
     counterfactual: bool = False      # also train each frame with steps/label_other under the other instruction
     train_language: bool = False      # base stage: the language model's own weights learn too, not only its LoRA
@@ -56,14 +57,15 @@ class TrainConfig:
     color_jitter: bool = False        # training frames under random light and tissue colour (training.color_jitter)
 
     def __post_init__(self):
-        check_fractions(self.prior_fraction, self.paraphrase_fraction)
+        check_fractions(self.prior_fraction, self.paraphrase_fraction, self.word_dropout)
         if self.paraphrase_fraction and self.stage == "condition":
             raise PolicyError("--paraphrase-fraction is for the base stage; conditioning shows paraphrases "
                               "with --anchor-fraction")
 
 
-def check_fractions(prior_fraction: float, paraphrase_fraction: float) -> None:
-    for flag, value in (("--prior-fraction", prior_fraction), ("--paraphrase-fraction", paraphrase_fraction)):
+def check_fractions(prior_fraction: float, paraphrase_fraction: float, word_dropout: float = 0.0) -> None:
+    for flag, value in (("--prior-fraction", prior_fraction), ("--paraphrase-fraction", paraphrase_fraction),
+                        ("--word-dropout", word_dropout)):
         if not 0.0 <= value <= 1.0:
             raise PolicyError(f"{flag} must be between 0 and 1, got {value}")
 
@@ -89,11 +91,13 @@ class ConditioningView(StepView):
     paraphrase of its mode (perturbed on the fly) or, 20 % of the time, the canonical
     anchor. The draw is a function of (seed, sample, step), so resume stays exact."""
 
-    def __init__(self, base: Dataset, frames: int, anchor_fraction: float, seed: int, distractors: bool = False):
+    def __init__(self, base: Dataset, frames: int, anchor_fraction: float, seed: int, distractors: bool = False,
+                 word_dropout: float = 0.0):
         rng = np.random.default_rng(seed)
         super().__init__(base)
         self.index = rng.choice(len(base), size=min(frames, len(base)), replace=False)
         self.anchor_fraction, self.seed, self.distractors = anchor_fraction, seed, distractors
+        self.word_dropout = word_dropout
 
     def __len__(self):
         return len(self.index)
@@ -105,7 +109,7 @@ class ConditioningView(StepView):
         if rng.random() < self.anchor_fraction:
             s["instruction"] = CANONICAL[int(retract)]
         else:
-            s["instruction"] = instruction_variant(retract, rng, self.distractors)
+            s["instruction"] = instruction_variant(retract, rng, self.distractors, self.word_dropout)
         return s
 
 
@@ -117,15 +121,16 @@ class ParaphraseView(StepView):
     with this view at 0.5 they fell too, README). Drawn per (seed, sample, step), as the
     other views."""
 
-    def __init__(self, base: Dataset, fraction: float, seed: int, distractors: bool):
+    def __init__(self, base: Dataset, fraction: float, seed: int, distractors: bool, word_dropout: float = 0.0):
         super().__init__(base)
-        self.fraction, self.seed, self.distractors = fraction, seed, distractors
+        self.fraction, self.seed, self.distractors, self.word_dropout = fraction, seed, distractors, word_dropout
 
     def sample(self, i: int, step: int) -> dict:
         s = dict(sample_at(self.base, i, step))
         rng = np.random.default_rng([self.seed, 1, i, step])
         if rng.random() < self.fraction:
-            s["instruction"] = instruction_variant(mode_of(s["instruction"]) == Mode.RETRACT, rng, self.distractors)
+            s["instruction"] = instruction_variant(mode_of(s["instruction"]) == Mode.RETRACT, rng, self.distractors,
+                                                   self.word_dropout)
         return s
 
 
@@ -196,11 +201,12 @@ def _datasets(model_cfg: PolicyConfig, cfg: TrainConfig):
     if language and model_cfg.variant == "modeflag":
         raise PolicyError(f"{language} trains the language interface; modeflag has none")
     if cfg.stage == "condition":
-        train = ConditioningView(train, cfg.condition_frames, cfg.anchor_fraction, cfg.seed, cfg.distractors)
+        train = ConditioningView(train, cfg.condition_frames, cfg.anchor_fraction, cfg.seed, cfg.distractors,
+                                 cfg.word_dropout)
         valid = ConditioningView(valid, cfg.batch_size * cfg.val_batches, cfg.anchor_fraction, cfg.seed + 1,
-                                 cfg.distractors)
+                                 cfg.distractors, cfg.word_dropout)
     if cfg.paraphrase_fraction:
-        train = ParaphraseView(train, cfg.paraphrase_fraction, cfg.seed, cfg.distractors)
+        train = ParaphraseView(train, cfg.paraphrase_fraction, cfg.seed, cfg.distractors, cfg.word_dropout)
     if model_cfg.variant == "modeflag":
         train, valid = ModeFlagView(train), ModeFlagView(valid)
     if cfg.mirror:
