@@ -88,7 +88,7 @@ def eval_offline_main(args) -> int:
     from endolift.evaluation.offline import EvalConfig, evaluate
 
     policy = _policy(args.checkpoint)
-    result = evaluate(policy, args.data, EvalConfig(bootstrap=args.bootstrap, split=args.split),
+    result = evaluate(policy, args.data, EvalConfig(bootstrap=args.bootstrap, split=args.split, pools=args.pools),
                       progress=not args.quiet)
     result["checkpoint"] = args.checkpoint or "shipped"
     print(json.dumps(result) if args.json else json.dumps(result, indent=2, ensure_ascii=False))
@@ -321,6 +321,8 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--split", default="test", choices=["test", "all"],
                    help="the held-out test split, or every episode (a folder recorded with another seed)")
     p.add_argument("--bootstrap", type=int, default=1000)
+    p.add_argument("--pools", type=int, default=1,
+                   help="frozen 40-frame pools the instruction-following figures are averaged over")
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=eval_offline_main)

@@ -111,6 +111,19 @@ def test_conditioning_stage_and_offline_evaluation(data, tmp_path):
     for key in ("heldout_ifa", "heldout_fresh_ifa", "heldout_dev_ifa"):
         assert set(r["pool"][key]) == {"english", "chinese", "oral", "noisy", "long", "all_unseen"}
     assert {"shift", "correct_sign_fraction", "flip_fraction"} <= set(r["instruction_swap"])
+    from endolift.errors import PolicyError
+
+    # --pools 2: the mean over pool 0 and pool 1, and pool 1 is the pool of the next seed
+    small = dict(bootstrap=5, swap_frames=4, pool_per_mode=4)
+    one, two = (evaluate(Policy.load(cond), str(data), EvalConfig(pools=k, **small))["pool"] for k in (1, 2))
+    nxt = evaluate(Policy.load(cond), str(data), EvalConfig(seed=1, **small))["pool"]
+    assert (one["pools"], two["pools"], two["frames"]) == (1, 2, 2 * one["frames"])
+    for key in ("canonical_ifa", "separation"):
+        assert two[key] == pytest.approx((one[key] + nxt[key]) / 2)
+    assert two["heldout_dev_ifa"]["all_unseen"] == pytest.approx(
+        (one["heldout_dev_ifa"]["all_unseen"] + nxt["heldout_dev_ifa"]["all_unseen"]) / 2)
+    with pytest.raises(PolicyError, match="--pools must be at least 1"):
+        EvalConfig(pools=0)
     # the modeflag variant: no text interface, IFA through the bit
     mf = train(preset("dummy", "modeflag"), _cfg(data, tmp_path / "mf", steps=10), progress=False)
     r = evaluate(Policy.load(mf), str(data), EvalConfig(bootstrap=20, swap_frames=8, pool_per_mode=4))

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from endolift.errors import PolicyError
 from endolift.training.data import LoaderConfig, SessionDataset
 from endolift.policy.paraphrases import HELD_OUT, HELD_OUT_DEV, HELD_OUT_FRESH
 from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
@@ -39,7 +40,12 @@ class EvalConfig:
     seed: int = 0
     swap_frames: int = 256          # frames of the instruction-swap / shuffle diagnostics
     pool_per_mode: int = 20
+    pools: int = 1                  # frozen pools the IFA figures are averaged over
     split: str = "test"             # the held-out split; "all": every episode (a folder nobody trained on)
+
+    def __post_init__(self):
+        if self.pools < 1:
+            raise PolicyError(f"--pools must be at least 1, got {self.pools}")
 
 
 def classes(a_fwd: np.ndarray) -> np.ndarray:
@@ -110,7 +116,6 @@ def evaluate(policy, data: str, cfg: EvalConfig = EvalConfig(), progress: bool =
                               action_scale=mc.action_scale, proprio=mc.proprio)
     test = SessionDataset(data, cfg.split, loader_cfg)
     if len(test) == 0:
-        from endolift.errors import PolicyError
         raise PolicyError(f"{data} has no {cfg.split} episodes (the 90/5/5 split needs at least 3 episodes)")
     samples = [test[i] for i in tqdm(range(len(test)), desc=f"loading the {cfg.split} split", disable=not progress)]
     images = [s["image"] for s in samples]
@@ -181,8 +186,23 @@ def _heldout(mean_fwd, n: int, commands_by_category: dict) -> dict:
 
 def frozen_pool(policy, images, states, forward, cfg: EvalConfig) -> dict:
     """IFA, canonical paired flip and separation on 20 + 20 frozen frames, and IFA on the
-    held-out commands (text variants only)."""
-    rng = np.random.default_rng(cfg.seed + 3)
+    held-out commands (text variants only); with `cfg.pools` > 1, the mean over that many
+    pools (pool k drawn with seed + 3 + k: pool 0 is the single pool's), since one pool
+    of 40 frames moves the held-out figures by about 0.04 (README)."""
+    pools = [_one_pool(policy, images, states, forward, cfg, k) for k in range(cfg.pools)]
+    out = dict(pools[0])
+    out["frames"] = sum(q["frames"] for q in pools)
+    out["pools"] = cfg.pools
+    for key, value in pools[0].items():
+        if isinstance(value, float):
+            out[key] = float(np.mean([q[key] for q in pools]))
+        elif isinstance(value, dict):
+            out[key] = {c: float(np.mean([q[key][c] for q in pools])) for c in value}
+    return out
+
+
+def _one_pool(policy, images, states, forward, cfg: EvalConfig, k: int) -> dict:
+    rng = np.random.default_rng(cfg.seed + 3 + k)
     adv = rng.choice(np.flatnonzero(forward), size=min(cfg.pool_per_mode, int(forward.sum())), replace=False)
     ret = rng.choice(np.flatnonzero(~forward), size=min(cfg.pool_per_mode, int((~forward).sum())), replace=False)
     idx = np.concatenate([adv, ret])
