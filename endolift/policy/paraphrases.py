@@ -111,6 +111,10 @@ _ASR = {"forward": ["for ward", "foreword", "forwad"], "retraction": ["retractin
         "advance": ["advanse", "a vance"], "withdraw": ["with draw", "withdrew"]}
 
 
+def _is_chinese(text: str) -> bool:
+    return any("\u4e00" <= ch <= "\u9fff" for ch in text)
+
+
 def perturb(text: str, rng: np.random.Generator) -> str:
     """One random perturbation, or none: a typo, an ASR-style confusion or a filler."""
     kind = rng.integers(5)
@@ -132,7 +136,7 @@ def perturb(text: str, rng: np.random.Generator) -> str:
             words[k] = str(rng.choice(_ASR[words[k]]))
             return " ".join(words)
         return text
-    fillers = _FILLERS_ZH if any("\u4e00" <= ch <= "\u9fff" for ch in text) else _FILLERS_EN
+    fillers = _FILLERS_ZH if _is_chinese(text) else _FILLERS_EN
     f = str(rng.choice(fillers))
     return f"{f} {text}" if kind == 3 else f"{text} {f}"
 
@@ -159,7 +163,7 @@ def with_distractor(text: str, retract: bool, rng: np.random.Generator) -> str:
     kind = rng.integers(4)
     if kind == 0:
         return text
-    zh = any("\u4e00" <= ch <= "\u9fff" for ch in text)
+    zh = _is_chinese(text)
     pool = [_SCENE_ZH, _REASON_ZH[retract], _NEGATED_ZH[retract]][kind - 1] if zh else \
         [_SCENE_EN, _REASON_EN[retract], _NEGATED_EN[retract]][kind - 1]
     clause = str(rng.choice(pool))
@@ -172,7 +176,7 @@ def drop_words(text: str, p: float, rng: np.random.Generator) -> str:
     """Each word (each character of Chinese, which has no spaces) left out with probability
     `p`, at least one kept: no single word can carry the mode alone, so a command whose
     other words are unfamiliar still reads by the ones that are known."""
-    zh = any("\u4e00" <= ch <= "\u9fff" for ch in text)
+    zh = _is_chinese(text)
     units = list(text) if zh else text.split()
     keep = rng.random(len(units)) >= p
     if not keep.any():
