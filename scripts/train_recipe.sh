@@ -1,0 +1,59 @@
+#!/usr/bin/env bash
+# The shipped policy's recipe in one pass, with today's demonstrator from the first step
+# (scripts/train_dagger.sh is the staged history it was first made by: seven stages, each
+# undoing a shortcut the one before had learnt, 2 h 46 min of compute). Colon data only:
+#   1. demonstrations by the demonstrator in four colon phantoms (procedural seeds 0-3),
+#      12 episodes each, half of them triggered retractions;
+#   2. counterfactual labels (relabel): every recorded state also labelled under the other
+#      instruction, so from the first step only the instruction tells advance from retract;
+#   3. base imitation: 64 px frames in 8 px patches, proprioception, each frame under both
+#      instructions, half the latents from the prior as at inference, mirrored samples,
+#      the random-init language model learning in full;
+#   4. DAgger in colon phantoms 0-2, two rounds (beta 0.5, 0.25), same fine-tuning settings;
+#   5. the instruction-conditioning stage (LoRA only) for unseen commands;
+#   6. a last fine-tune on the demonstrations and both rounds.
+# Every stage resumes where it stopped when the script is run again. DATA, RUNS and OUT may be moved.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DATA=${DATA:-data/colon-recipe}
+RUNS=${RUNS:-runs/recipe}
+OUT=${OUT:-endolift/checkpoints/endolift-cpu-dagger}
+POLICY_ARGS=(--preset cpu --variant endolift --image-size 64 --patch-size 8 --proprio)
+FT=(--counterfactual --prior-fraction 0.5 --mirror --skip-failed --quiet)
+t0=$(date +%s)
+stage() { echo "recipe: $1 done at $(( ($(date +%s) - t0) / 60 )) min"; }
+
+for ps in 0 1 2 3; do
+  [ -f "$DATA/colon_seed${ps}_summary.json" ] || \
+    endolift-twin record --phantom colon --phantom-seed "$ps" --seed "$ps" --episodes 12 --out "$DATA" --quiet \
+      || true     # a failed demonstration is kept and reported in the summary; the run goes on
+done
+stage demonstrations
+[ -f "$DATA/.relabelled" ] || { endolift-twin relabel "$DATA" --quiet && touch "$DATA/.relabelled"; }
+stage "counterfactual labels"
+[ -d "$RUNS/base/policy" ] || endolift-twin train --data "$DATA" --out "$RUNS/base" "${POLICY_ARGS[@]}" \
+    --steps 3000 --train-language --val-every 1000 --ckpt-every 500 "${FT[@]}"
+stage "base imitation"
+endolift-twin dagger --phantom colon --phantom-seeds 0,1,2 --rounds 2 --episodes-per-round 16 \
+    --init "$RUNS/base/policy" --data "$DATA" --out "$RUNS/dagger" --finetune-steps 800 --lr 2e-4 \
+    --eval-trials 0 "${FT[@]}"
+stage DAgger
+ALL=(--data "$DATA" --data "$RUNS/dagger/round_01/sessions" --data "$RUNS/dagger/round_02/sessions")
+[ -d "$RUNS/condition/policy" ] || endolift-twin train "${ALL[@]}" --out "$RUNS/condition" "${POLICY_ARGS[@]}" \
+    --stage condition --init "$RUNS/dagger/round_02/train/policy" --steps 2000 --condition-frames 2400 \
+    --anchor-fraction 0.2 "${FT[@]}"
+stage conditioning
+[ -d "$RUNS/final/policy" ] || endolift-twin train "${ALL[@]}" --out "$RUNS/final" "${POLICY_ARGS[@]}" \
+    --init "$RUNS/condition/policy" --steps 1500 --lr 2e-4 --val-every 500 --ckpt-every 500 "${FT[@]}"
+stage "last fine-tune"
+mkdir -p "$(dirname "$OUT")" && rm -rf "$OUT" && cp -r "$RUNS/final/policy" "$OUT"
+python3 - "$OUT" "$DATA" "$(( $(date +%s) - t0 ))" <<'PY'      # the recipe joins the training commands in the metadata
+import json, pathlib, sys
+p = pathlib.Path(sys.argv[1]) / "metadata.json"
+meta = json.loads(p.read_text())
+meta["data_command"] = f"endolift-twin record --phantom colon --phantom-seed K --seed K --episodes 12 --out {sys.argv[2]} (K = 0..3)"
+meta["recipe"] = "scripts/train_recipe.sh"
+meta["recipe_wall_s"] = int(sys.argv[3])
+p.write_text(json.dumps(meta, indent=2, ensure_ascii=False))
+PY
+echo "policy written to $OUT in $(( ($(date +%s) - t0) / 60 )) min"
