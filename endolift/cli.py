@@ -29,7 +29,8 @@ def train_main(args) -> int:
                       paraphrase_fraction=args.paraphrase_fraction)
     model_cfg = preset(args.preset, args.variant, weights=args.weights)
     sizes = {k: v for k, v in (("image_size", args.image_size), ("patch_size", args.patch_size)) if v is not None}
-    model_cfg = replace(model_cfg, backbone=replace(model_cfg.backbone, **sizes), proprio=args.proprio)
+    model_cfg = replace(model_cfg, backbone=replace(model_cfg.backbone, **sizes), proprio=args.proprio,
+                        route=args.route)
     if args.stage == "condition" and not args.init:
         from endolift.errors import PolicyError
         raise PolicyError("--stage condition needs --init POLICY_DIR (the base-trained policy)")
@@ -225,6 +226,9 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--patch-size", type=int, help="vision patch side in px (default: the preset's)")
     p.add_argument("--proprio", action="store_true",
                    help="add the robot's proprioception (depth and bend, achieved and commanded) to the state")
+    p.add_argument("--route", action="store_true",
+                   help="add the route cue (the planned route's direction from the tip, twin.route) to the state; "
+                        "with --init from a policy without it, its input starts at zero weight")
     p.add_argument("--stage", default="base", choices=["base", "condition"],
                    help="base imitation, or the instruction-conditioning stage (needs --init)")
     p.add_argument("--init", help="policy folder to start from (conditioning stage)")

@@ -6,9 +6,11 @@
 #      12 episodes each, half of them triggered retractions;
 #   2. counterfactual labels (relabel): every recorded state also labelled under the other
 #      instruction, so from the first step only the instruction tells advance from retract;
-#   3. base imitation: 64 px frames in 8 px patches, proprioception, each frame under both
-#      instructions, half the latents from the prior as at inference, mirrored samples,
-#      the random-init language model learning in full;
+#   3. base imitation: 64 px frames in 8 px patches, proprioception and the route cue
+#      (twin/route.py: where the planned route goes on, seen from the tip; leave --route out
+#      for the paper's inputs), each frame under both instructions, half the latents from
+#      the prior as at inference, mirrored samples, the random-init language model learning
+#      in full;
 #   4. DAgger in colon phantoms 0-2, two rounds (beta 0.5, 0.25), same fine-tuning settings;
 #   5. the instruction-conditioning stage (LoRA only) for unseen commands;
 #   6. a last fine-tune on the demonstrations and both rounds.
@@ -18,7 +20,7 @@ cd "$(dirname "$0")/.."
 DATA=${DATA:-data/colon-recipe}
 RUNS=${RUNS:-runs/recipe}
 OUT=${OUT:-endolift/checkpoints/endolift-cpu-dagger}
-POLICY_ARGS=(--preset cpu --variant endolift --image-size 64 --patch-size 8 --proprio)
+POLICY_ARGS=(--preset cpu --variant endolift --image-size 64 --patch-size 8 --proprio --route)
 FT=(--counterfactual --prior-fraction 0.5 --mirror --skip-failed --quiet)
 t0=$(date +%s)
 stage() { echo "recipe: $1 done at $(( ($(date +%s) - t0) / 60 )) min"; }

@@ -113,7 +113,7 @@ def _sum(counts: list[dict]) -> dict:
 def evaluate(policy, data: str, cfg: EvalConfig = EvalConfig(), progress: bool = False) -> dict:
     mc = policy.cfg
     loader_cfg = LoaderConfig(horizon=mc.expert.horizon, image_size=mc.backbone.image_size,
-                              action_scale=mc.action_scale, proprio=mc.proprio)
+                              action_scale=mc.action_scale, proprio=mc.proprio, route=mc.route)
     test = SessionDataset(data, cfg.split, loader_cfg)
     if len(test) == 0:
         raise PolicyError(f"{data} has no {cfg.split} episodes (the 90/5/5 split needs at least 3 episodes)")

@@ -56,10 +56,11 @@ def bench_policy(checkpoint: str | None = None, runs: int = 50) -> dict:
         policy, name = Policy(EndoLIFT(preset("cpu"))), "fresh cpu preset"
     rgb = np.random.default_rng(0).integers(0, 255, (480, 480, 3), dtype=np.uint8)
     proprio = np.zeros(PROPRIO_DIM, np.float32) if policy.cfg.proprio else None     # the scope at rest
+    route = np.array([0.0, 0.0, 1.0], np.float32) if policy.cfg.route else None     # the route straight ahead
     times = []
     for k in range(runs + 5):
         t0 = time.perf_counter()
-        policy.predict(rgb, "urgent retraction", [0.0, 0.0, 0.0], seed=k, proprio=proprio)
+        policy.predict(rgb, "urgent retraction", [0.0, 0.0, 0.0], seed=k, proprio=proprio, route=route)
         if k >= 5:                              # warm-up calls excluded
             times.append((time.perf_counter() - t0) * 1e3)
     return {"policy": name, "preset": policy.cfg.preset, "variant": policy.cfg.variant, "runs": runs,

@@ -74,14 +74,17 @@ class PolicyConfig:
     flow: FlowConfig = FlowConfig()
     action_scale: tuple[float, float, float] = (60.0, 150.0, 150.0)
     # the state token: the previous executed action (the paper), plus the robot's own
-    # proprioception when set (`endolift.policy.proprio`: depth and bend, achieved and commanded)
+    # proprioception when set (`endolift.policy.proprio`: depth and bend, achieved and commanded),
+    # then the route cue when set (`twin.route`: the planned route's direction from the tip)
     proprio: bool = False
+    route: bool = False
 
     @property
     def state_dim(self) -> int:
         from endolift.policy.proprio import PROPRIO_DIM
+        from twin.route import ROUTE_DIM
 
-        return self.expert.action_dim + (PROPRIO_DIM if self.proprio else 0)
+        return self.expert.action_dim + (PROPRIO_DIM if self.proprio else 0) + (ROUTE_DIM if self.route else 0)
 
     def __post_init__(self):
         if self.variant not in VARIANTS:

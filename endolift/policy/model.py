@@ -5,7 +5,7 @@
     sample_actions z ~ N(0, I), x_1 = eps, 20 Euler steps tau: 1 -> 0 (prefix reused)
 
 Actions are normalized ([60, 150, 150]); shapes: images [B, 3, S, S] uint8, state
-[B, 3] (the previous action; [B, 9] with proprioception), chunks [B, H=32, 3]. The network needs neither the twin nor pygame."""
+[B, 3] (the previous action; + 6 with proprioception, + 3 with the route cue), chunks [B, H=32, 3]. The network needs neither the twin nor pygame."""
 
 from __future__ import annotations
 
@@ -28,6 +28,26 @@ class EndoLIFT(nn.Module):
         self.expert = ActionExpert(ec, self.backbone.width, modeflag=cfg.variant == "modeflag",
                                    state_dim=cfg.state_dim)
         self.posterior = Posterior(ec, cfg.state_dim) if ec.latent_dim > 0 else None
+
+    def add_route_input(self) -> None:
+        """Widen the state inputs by the route cue's entries at zero weight, so a policy
+        trained without it starts out computing exactly what it did."""
+        from dataclasses import replace
+
+        from twin.route import ROUTE_DIM
+
+        def widened(layer: nn.Linear) -> nn.Linear:
+            wider = nn.Linear(layer.in_features + ROUTE_DIM, layer.out_features)
+            with torch.no_grad():
+                wider.weight.zero_()
+                wider.weight[:, :layer.in_features] = layer.weight
+                wider.bias.copy_(layer.bias)
+            return wider
+
+        self.expert.state_in = widened(self.expert.state_in)
+        if self.posterior is not None:
+            self.posterior.state = widened(self.posterior.state)
+        self.cfg = replace(self.cfg, route=True)
 
     # -- prefix ------------------------------------------------------------------------------------------
     def embed_prefix(self, images: torch.Tensor, instructions: list[str], mode_bits: torch.Tensor | None = None):

@@ -67,11 +67,12 @@ class Policy:
             arr = np.stack([cv2.resize(a, (s, s), interpolation=cv2.INTER_AREA) for a in arr])
         return torch.from_numpy(np.ascontiguousarray(arr.transpose(0, 3, 1, 2)))
 
-    def predict(self, rgb, instruction, prev_action, seed: int = 0, mode_bit=None, proprio=None) -> Chunk:
+    def predict(self, rgb, instruction, prev_action, seed: int = 0, mode_bit=None, proprio=None,
+                route=None) -> Chunk:
         """rgb [H, W, 3] (any size; resized like the training frames) or a batch of them;
         instruction a string or list; prev_action [3] (or [B, 3]) executed motor units;
-        proprio [6] (or [B, 6]) from `endolift.policy.proprio.proprio_vector`, for a policy
-        trained with it."""
+        proprio [6] (or [B, 6]) from `endolift.policy.proprio.proprio_vector` and route [3]
+        (or [B, 3]) from `twin.route.route_cue`, for a policy trained with them."""
         images = self._images(rgb)
         b = images.shape[0]
         texts = [instruction] * b if isinstance(instruction, str) else list(instruction)
@@ -84,6 +85,11 @@ class Policy:
                 raise PolicyError("this policy was trained with proprioception: pass proprio=proprio_vector(...)")
             state = np.concatenate([state, np.broadcast_to(np.asarray(proprio, np.float32).reshape(-1, 6),
                                                            (b, 6))], axis=1)
+        if self.cfg.route:
+            if route is None:
+                raise PolicyError("this policy was trained with the route cue: pass route=route_cue(...)")
+            state = np.concatenate([state, np.broadcast_to(np.asarray(route, np.float32).reshape(-1, 3),
+                                                           (b, 3))], axis=1)
         state = torch.from_numpy(np.ascontiguousarray(state))
         if mode_bit is None and self.cfg.variant == "modeflag":     # ModeFlag sees the mode as its bit, no text
             mode_bit = [int(mode_of(t) == Mode.RETRACT) for t in texts]

@@ -31,6 +31,7 @@ class PlanRequest:
     prev_action: np.ndarray         # [3] last executed action, motor units
     seed: int
     proprio: np.ndarray | None = None   # [6] the robot's proprioception (`endolift.policy.proprio`), if it uses it
+    route: np.ndarray | None = None     # [3] the route cue (`twin.route`), if it uses it
 
 
 @dataclass
@@ -49,7 +50,7 @@ def chunk_planner(policy) -> Planner:
     def plan(req: PlanRequest) -> np.ndarray:
         n = len(req.instructions)
         return policy.predict(np.stack([req.rgb] * n), list(req.instructions), req.prev_action, seed=req.seed,
-                              proprio=req.proprio).motor
+                              proprio=req.proprio, route=req.route).motor
     return plan
 
 

@@ -34,6 +34,7 @@ from teleop.devices.base import ControlContext, Device, DeviceOutput
 from teleop.sessions.events import ControlEvent, LogKind, Source
 from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
 from twin.errors import TwinError
+from twin.route import route_cue
 from twin.tasks import Mode
 
 PROCESS, THREAD, LOCKSTEP = "process", "thread", "lockstep"
@@ -168,13 +169,23 @@ class PolicyRuntime(Device):
             names.append(other_anchor(self.instruction))
         obs = ctx.obs
         proprio = proprio_vector(obs.depth_mm, obs.bend_deg, obs.motors) if self.policy.cfg.proprio else None
+        route = self._route(ctx) if self.policy.cfg.route else None
         try:
             rgb = ctx.frame()
         except TwinError as e:
             raise PolicyError(f"the policy needs the tip camera: {e}") from None
         self.executor.submit(PlanRequest(step, rgb, tuple(names), np.asarray(obs.action, float),
-                                         self.config.seed + step, proprio))
+                                         self.config.seed + step, proprio, route))
         self.replan_now = False
+
+    @staticmethod
+    def _route(ctx: ControlContext) -> np.ndarray:
+        """The route cue of the frame's pose: the planned route is the twin's path to the
+        active target (a platform with a tracked tip and a planned route has the same)."""
+        if ctx.twin is None:
+            raise PolicyError("this policy needs the route cue, and the control loop has no planned route (no twin)")
+        obs = ctx.obs
+        return route_cue(ctx.twin.paths[obs.target], obs.tip_pos_m, obs.tip_quat_xyzw)
 
     def _accept(self, res: PlanResult, step: int) -> str | None:
         """Store a finished plan; returns a fault message instead if it failed."""

@@ -15,11 +15,13 @@ second sample: the other mode's instruction and that label, for the chunk's firs
 frame and state then ask for opposite actions, so the instruction is the only way to
 tell them apart: a policy cannot read the mode off its previous action or proprioception.
 With `proprio` the state also holds the robot's
-proprioception at the frame (`endolift.policy.proprio`). Frames come from a cache at
+proprioception at the frame (`endolift.policy.proprio`), with `route` then the route cue
+at the frame (`twin.route`, from the recorded tip pose and the session's phantom). Frames come from a cache at
 the policy's resolution (`frame_cache`), decoded once per session."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,6 +46,7 @@ class LoaderConfig:
     split_seed: int = 42
     split_fractions: tuple[float, float, float] = (0.9, 0.05, 0.05)
     proprio: bool = False                       # append the proprioception to the state
+    route: bool = False                         # ... then the route cue (twin sessions only)
     keep_failed: bool = True                    # also failed demonstrations (see index_episodes)
     frame_cache: bool = True                    # frames from the per-resolution cache (else decoded per sample)
     counterfactual: bool = False                # also each labelled frame under the other mode (see above)
@@ -127,9 +130,10 @@ class SessionDataset(Dataset):
         refs = index_episodes(files, config.keep_failed)
         self.episodes = refs if split == "all" else split_episodes(refs, config)[split]
         scale = np.asarray(config.action_scale, dtype=np.float64)
-        self._actions, self._prev, self._instr, self._proprio, self._counter = [], [], [], [], []
+        self._actions, self._prev, self._instr, self._proprio, self._route, self._counter = [], [], [], [], [], []
         others = []                         # (entry, label under the other mode, the other instruction)
         readers: dict[Path, SessionReader] = {}     # each file opened once, closed before any fork
+        paths: dict = {}                            # (phantom, target) -> planned route, for `route`
         try:
             for ref in self.episodes:
                 if ref.file not in readers:
@@ -142,6 +146,8 @@ class SessionDataset(Dataset):
                 self._instr.append(ep.steps["instruction"])
                 if config.proprio:
                     self._proprio.append(_episode_proprio(reader, ep))
+                if config.route:
+                    self._route.append(_episode_route(reader, ep, paths))
                 self._counter.append(False)
                 if config.counterfactual and "label_other" in ep.steps:
                     others.append((len(self._counter) - 1, ep.steps["label_other"], other_instructions(ep.steps)))
@@ -155,6 +161,8 @@ class SessionDataset(Dataset):
             self._instr.append(instr)
             if config.proprio:
                 self._proprio.append(self._proprio[e])
+            if config.route:
+                self._route.append(self._route[e])
             self._counter.append(True)
         lengths = np.array([r.length for r in self.episodes], dtype=np.int64)
         self._offsets = np.concatenate([[0], np.cumsum(lengths)])
@@ -178,10 +186,11 @@ class SessionDataset(Dataset):
         if self._counter[e]:
             mask[self.cfg.counterfactual_steps:] = False
             target[~mask] = 0.0
-        state = self._prev[e][t] if not self.cfg.proprio else np.concatenate([self._prev[e][t], self._proprio[e][t]])
+        state = np.concatenate([self._prev[e][t]] + ([self._proprio[e][t]] if self.cfg.proprio else [])
+                               + ([self._route[e][t]] if self.cfg.route else []))
         return {"image": torch.from_numpy(np.ascontiguousarray(frame.transpose(2, 0, 1))),   # [3, S, S] uint8
                 "instruction": str(self._instr[e][t]),
-                "state": torch.from_numpy(state),                          # [3] normalized (+ [6] proprioception)
+                "state": torch.from_numpy(state),          # [3] normalized (+ [6] proprioception, + [3] route)
                 "actions": torch.from_numpy(target),                                     # [H, 3] normalized
                 "action_mask": torch.from_numpy(mask),                                   # [H] bool
                 "episode": ref.key, "frame_index": t}
@@ -267,3 +276,26 @@ def _episode_proprio(reader: SessionReader, ep) -> np.ndarray:
     bend = np.concatenate([[[m0[3] * calib["deg_per_unit"], m0[2] * calib["deg_per_unit"]]], st["bend"][:-1]])
     motors = np.concatenate([m0[None], st["motors"][:-1]])
     return proprio_vector(depth, bend, motors)
+
+
+def _episode_route(reader: SessionReader, ep, paths: dict) -> np.ndarray:
+    """[L, 3] route cue at each step's frame: from the tip pose after the step before it
+    (the first from the start position, with the first step's orientation: the start
+    pose's is not recorded, and one step turns the tip by at most 2 degrees)."""
+    from twin.errors import TwinError
+    from twin.phantoms.registry import build_phantom
+    from twin.route import route_cue
+
+    ph = reader.attrs.get("phantom")
+    if reader.attrs.get("origin") != "twin" or not isinstance(ph, dict):
+        raise SessionError(f"{reader.path}: the route cue needs a twin session (a real session has no planned route)")
+    key = (json.dumps(ph, sort_keys=True), ep.target)
+    if key not in paths:
+        try:
+            paths[key] = build_phantom(ph["name"], int(ph.get("seed", 0)), ph.get("params") or None).path_to(ep.target)
+        except (TwinError, KeyError, IndexError) as e:
+            raise SessionError(f"{reader.path}: cannot rebuild its phantom for the route cue ({e})") from None
+    st = ep.steps
+    pos = np.concatenate([ep.initial_tip_pos[None], st["tip_pos"][:-1]])
+    quat = np.concatenate([st["tip_quat"][:1], st["tip_quat"][:-1]])
+    return route_cue(paths[key], pos, quat)

@@ -22,31 +22,41 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from endolift.policy.proprio import LR_INDICES, UD_INDICES
+from endolift.policy.proprio import LR_INDICES, PROPRIO_DIM, UD_INDICES
 from endolift.training.data import StepView, sample_at
+from twin.route import ROUTE_DIM, ROUTE_LR_INDEX, ROUTE_UD_INDEX
 
 UD, LR = 1, 2                   # action axes (a_fwd, a_ud, a_lr)
 
 
 def mirror_sample(sample: dict, left_right: bool, up_down: bool) -> dict:
-    """The sample seen in a mirror: image [3, S, S] flipped, signs of the state [3 (+6)]
+    """The sample seen in a mirror: image [3, S, S] flipped, signs of the state [3 (+6) (+3)]
     and the target chunk [H, 3] negated along the mirrored axes."""
     if not (left_right or up_down):
         return sample
     s = dict(sample)
-    proprio = s["state"].shape[-1] > 3
     state, actions, dims = s["state"].clone(), s["actions"].clone(), []
-    for flip, axis, image_dim, proprio_idx in ((up_down, UD, -2, UD_INDICES), (left_right, LR, -1, LR_INDICES)):
+    for flip, axis, image_dim, idx in ((up_down, UD, -2, state_indices(state.shape[-1], "ud")),
+                                       (left_right, LR, -1, state_indices(state.shape[-1], "lr"))):
         if flip:
             dims.append(image_dim)
             actions[..., axis] *= -1
-            state[..., axis] *= -1               # the previous action
-            if proprio:
-                for k in proprio_idx:
-                    state[..., 3 + k] *= -1
+            state[..., idx] *= -1
     s["image"] = torch.flip(s["image"], dims)
     s["state"], s["actions"] = state, actions
     return s
+
+
+def state_indices(state_dim: int, axis: str) -> list[int]:
+    """The state entries that change sign with an up/down ("ud") or left/right ("lr")
+    mirror: the previous action's, the proprioception's (if the state has it) and the
+    route cue's (the camera frame's y or x; if the state has it, always last)."""
+    idx = [UD if axis == "ud" else LR]
+    if state_dim in (3 + PROPRIO_DIM, 3 + PROPRIO_DIM + ROUTE_DIM):
+        idx += [3 + k for k in (UD_INDICES if axis == "ud" else LR_INDICES)]
+    if state_dim in (3 + ROUTE_DIM, 3 + PROPRIO_DIM + ROUTE_DIM):
+        idx.append(state_dim - ROUTE_DIM + (ROUTE_UD_INDEX if axis == "ud" else ROUTE_LR_INDEX))
+    return idx
 
 
 class MirrorView(StepView):

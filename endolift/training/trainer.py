@@ -188,7 +188,7 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
 
 def _datasets(model_cfg: PolicyConfig, cfg: TrainConfig):
     loader_cfg = LoaderConfig(horizon=model_cfg.expert.horizon, image_size=model_cfg.backbone.image_size,
-                              action_scale=model_cfg.action_scale, proprio=model_cfg.proprio,
+                              action_scale=model_cfg.action_scale, proprio=model_cfg.proprio, route=model_cfg.route,
                               keep_failed=not cfg.skip_failed, counterfactual=cfg.counterfactual)
     files = [f for folder in ((cfg.data,) if isinstance(cfg.data, str) else cfg.data) for f in find_sessions(folder)]
     train, valid = SessionDataset(files, "train", loader_cfg), SessionDataset(files, "valid", loader_cfg)
@@ -291,6 +291,8 @@ def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, pr
         history = init_meta.get("history", []) + [init_meta.get("command", "")]
         if model.cfg.variant != model_cfg.variant:
             raise PolicyError(f"--init {init} is a {model.cfg.variant} policy, not {model_cfg.variant}")
+        if model_cfg.route and not model.cfg.route:
+            model.add_route_input()
         model_cfg = model.cfg
         model.train()
     else:
