@@ -117,8 +117,12 @@ def eval_closed_loop_main(args) -> int:
     if bad or not phantoms:
         from endolift.errors import PolicyError
         raise PolicyError(f"unknown phantom(s) {bad or args.phantoms!r}; choose from {', '.join(NAMES)}")
+    if args.route_error_mm < 0:
+        from endolift.errors import PolicyError
+        raise PolicyError(f"--route-error-mm must be >= 0, got {args.route_error_mm}")
     cfg = ClosedLoopConfig(phantoms=phantoms, trials=args.trials, seed=args.seed, workers=args.workers,
                            render_px=args.render_px)
+    cfg = replace(cfg, runtime=replace(cfg.runtime, route_error_mm=args.route_error_mm))
     report = run_closed_loop(cfg, policies, args.out, progress=not args.quiet)
     (Path(args.out) / "closed_loop_report.json").write_text(json.dumps(report, indent=2))
     if args.json:
@@ -342,6 +346,8 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--workers", type=int, default=2, help="trial processes (default 2, one per core)")
     p.add_argument("--render-px", type=int, default=128,
                    help="tip-camera render size for the policy's frames (default 128; 480: the full frame)")
+    p.add_argument("--route-error-mm", type=float, default=0.0,
+                   help="a route-cue policy's planned route misregistered by this much, in a direction drawn per trial")
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=eval_closed_loop_main)

@@ -115,4 +115,25 @@ def test_a_policy_trained_without_the_cue_is_widened_to_the_same_output():
     assert np.array_equal(before, after)
     # the runtime takes the planned route from the twin, and says so when there is none
     with pytest.raises(PolicyError, match="no planned route"):
-        PolicyRuntime._route(ControlContext(obs=None, mode=None, instruction="forward navigation", twin=None))
+        PolicyRuntime(policy)._route(ControlContext(obs=None, mode=None, instruction="forward navigation", twin=None))
+
+
+def test_a_misregistered_route_turns_the_cue_by_at_most_its_offset(colon_twin):
+    from endolift.policy.config import preset
+    from endolift.policy.model import EndoLIFT
+    from endolift.policy.policy import Policy
+    from endolift.runtime.policy_runtime import PolicyRuntime, RuntimeConfig
+    from teleop.devices.base import ControlContext
+    from twin.tasks import Mode
+
+    model = EndoLIFT(preset("dummy")).eval()
+    model.add_route_input()
+    obs = colon_twin.reset(seed=3)
+    ctx = ControlContext(obs, Mode.ADVANCE, "forward navigation", colon_twin)
+    cue = lambda mm, seed: PolicyRuntime(Policy(model), RuntimeConfig(route_error_mm=mm, seed=seed))._route(ctx)  # noqa: E731
+    exact = cue(0.0, 1)
+    assert np.allclose(exact, route_cue(colon_twin.paths[obs.target], obs.tip_pos_m, obs.tip_quat_xyzw))
+    angles = [np.degrees(np.arccos(np.clip(cue(5.0, seed) @ exact, -1, 1))) for seed in range(1, 6)]
+    # 5 mm off a route 30 mm ahead: a few degrees, never more than atan(5 / 25)
+    assert all(0.5 < a < 11.4 for a in angles) and len(set(np.round(angles, 6))) == 5
+    assert np.array_equal(cue(5.0, 2), cue(5.0, 2))

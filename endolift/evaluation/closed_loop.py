@@ -199,7 +199,8 @@ def summarize(results: list[dict], cfg: ClosedLoopConfig, labels: list[str], out
     report = {"cells": cells, "overall": overall, "trials": results,
               "config": {"phantoms": list(cfg.phantoms), "trials": cfg.trials, "seed": cfg.seed,
                          "lockstep_delay_steps": cfg.runtime.lockstep_delay_steps,
-                         "execute_steps": cfg.runtime.execute_steps, "render_px": cfg.render_px}}
+                         "execute_steps": cfg.runtime.execute_steps, "render_px": cfg.render_px,
+                         "route_error_mm": cfg.runtime.route_error_mm}}
     if len(labels) == 2:
         a, b = labels
         cmp = []

@@ -53,6 +53,9 @@ class RuntimeConfig:
     torch_threads: int | None = 1        # intra-op threads for inference (the twin needs the other core)
     seed: int = 0                        # flow-noise seed of the plan from step s is seed + s
     control_hz: float = 20.0             # to turn measured inference time into control steps
+    # the route cue's planned route misregistered by this much (mm): shifted by a fixed
+    # offset in a direction drawn from `seed`, as a tracked tip registered to a scan is off
+    route_error_mm: float = 0.0
 
     def __post_init__(self):
         if self.inference not in (PROCESS, THREAD, LOCKSTEP):
@@ -178,14 +181,16 @@ class PolicyRuntime(Device):
                                          self.config.seed + step, proprio, route))
         self.replan_now = False
 
-    @staticmethod
-    def _route(ctx: ControlContext) -> np.ndarray:
+    def _route(self, ctx: ControlContext) -> np.ndarray:
         """The route cue of the frame's pose: the planned route is the twin's path to the
         active target (a platform with a tracked tip and a planned route has the same)."""
         if ctx.twin is None:
             raise PolicyError("this policy needs the route cue, and the control loop has no planned route (no twin)")
         obs = ctx.obs
-        return route_cue(ctx.twin.paths[obs.target], obs.tip_pos_m, obs.tip_quat_xyzw)
+        direction = np.random.default_rng([self.config.seed, 7]).normal(size=3)
+        offset = direction / np.linalg.norm(direction) * self.config.route_error_mm * 1e-3
+        # a route shifted by +offset is seen from the tip as the true route from tip - offset
+        return route_cue(ctx.twin.paths[obs.target], obs.tip_pos_m - offset, obs.tip_quat_xyzw)
 
     def _accept(self, res: PlanResult, step: int) -> str | None:
         """Store a finished plan; returns a fault message instead if it failed."""
