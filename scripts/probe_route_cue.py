@@ -132,7 +132,7 @@ def main() -> None:
     p.add_argument("--out", required=True)
     p.add_argument("--steps", type=int, default=1500)
     args = p.parse_args()
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)
     train, heldout = colon_steps(args.data), colon_steps(args.heldout)
     x, c, y, s = stomach_steps(range(4))
     report = {}

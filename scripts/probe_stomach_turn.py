@@ -30,6 +30,7 @@ from tqdm import tqdm
 
 from endolift.policy.proprio import LR_INDICES, UD_INDICES, proprio_vector
 from teleop.instructions import FORWARD_NAVIGATION
+from twin.route import route_cue
 
 STRETCHES_MM = (0, 150, 225, 260, 285, 1000)
 
@@ -47,9 +48,10 @@ def drive(seed: int, phantom: str = "stomach"):
     def hook(obs, mode, status):
         if mode.name == "ADVANCE" and last:
             rows.append((status.path_s_mm, last["rgb"], last["prev"], last["proprio"], obs.action.copy(),
-                         float(obs.bend_deg[1]), last["deepest_lr"], last["darkest_lr"]))
+                         float(obs.bend_deg[1]), last["deepest_lr"], last["darkest_lr"], last["route"]))
         last.update(rgb=obs.rgb, prev=obs.action.copy(), proprio=proprio_vector(obs.depth_mm, obs.bend_deg, obs.motors),
-                    deepest_lr=float(twin.sight_lumen(None).error_deg[1]), darkest_lr=_darkest_lr(obs.rgb))
+                    deepest_lr=float(twin.sight_lumen(None).error_deg[1]), darkest_lr=_darkest_lr(obs.rgb),
+                    route=route_cue(twin.paths[obs.target], obs.tip_pos_m, obs.tip_quat_xyzw))
 
     with make_twin(phantom) as twin:
         result = run_demonstrator_episode(twin, seed, render=True, on_step=hook, retract=False)
@@ -104,7 +106,7 @@ def policy_probe(rows, checkpoint: str | None) -> dict:
 
     policy = Policy.load(checkpoint) if checkpoint else Policy.shipped()
     s = np.array([r[0] for r in rows])
-    images, prev, proprio, demo = (np.stack([r[k] for r in rows]) for k in (1, 2, 3, 4))
+    images, prev, proprio, demo, route = (np.stack([r[k] for r in rows]) for k in (1, 2, 3, 4, 8))
     bend = list(UD_INDICES) + list(LR_INDICES)
     states = {"as_is": (prev, proprio), "bend_state_zeroed": (prev * [1, 0, 0], _set(proprio, bend, 0.0)),
               "bend_state_mirrored": (prev * [1, -1, -1], _set(proprio, bend, -1.0))}
@@ -112,7 +114,8 @@ def policy_probe(rows, checkpoint: str | None) -> dict:
     for name, (p, q) in states.items():
         lr = []
         for i in tqdm(range(0, len(rows), 32), desc=f"policy, state {name}"):
-            chunk = policy.predict(images[i:i + 32], FORWARD_NAVIGATION, p[i:i + 32], seed=i, proprio=q[i:i + 32])
+            chunk = policy.predict(images[i:i + 32], FORWARD_NAVIGATION, p[i:i + 32], seed=i, proprio=q[i:i + 32],
+                                   route=route[i:i + 32] if policy.cfg.route else None)
             lr.append(chunk.motor[:, :5, 2].mean(axis=1))      # the first quarter-second of each plan
         outputs[name] = np.concatenate(lr)
     report = {}
