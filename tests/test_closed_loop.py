@@ -59,6 +59,8 @@ def test_a_small_paired_run(tmp_path):
     assert [r["success"] for r in rep["trials"] if r["policy"] == "a"] == \
            [r["success"] for r in rep["trials"] if r["policy"] == "b"]
     assert all(t["p"] == pytest.approx(1.0) for t in rep["fisher"]["tests"])
+    # the target region the tip ended in, where a navigation succeeded, and only there
+    assert all((r["reached_region"] is not None) == r["success"] for r in rep["trials"] if r["mode"] == "navigation")
     ret = [r for r in rep["trials"] if r["mode"] == "retraction"][0]
     assert ret["triggered_at_step"] is not None and ret["switched_at_step"] > ret["triggered_at_step"]
     states, entries = session_states(ret["session"])

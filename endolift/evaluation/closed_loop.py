@@ -128,9 +128,13 @@ def _run_trial(args) -> dict:
     finally:
         writer.finalize()
     inf = runtime.stats["inference_s"]
+    tip = twin.tip_pose()[0]
+    # which target region the tip ended in: the lung's navigation succeeds in any of its
+    # eight, and `target` is the one the trial drew (a route-cue policy's planned one)
+    reached = next((k for k, region in enumerate(twin.phantom.targets) if region.contains(tip)), None)
     return {**asdict(trial), "success": res.success, "outcome": res.outcome, "steps": res.steps,
             **motion_stats(res.trace), "wall_s": round(time.perf_counter() - t0, 2),
-            "target": int(twin.target), "triggered_at_step": res.triggered_at_step,
+            "target": int(twin.target), "reached_region": reached, "triggered_at_step": res.triggered_at_step,
             "switched_at_step": res.switched_at_step, "wrong_direction_steps": res.wrong_direction_steps,
             "interventions": runtime.stats["interventions"],
             "faults": runtime.stats["faults"], "inference_ms_median": 1e3 * float(np.median(inf)) if inf else None,
