@@ -16,6 +16,7 @@ from endolift.policy import SHIPPED, Policy
 from endolift.policy.proprio import proprio_vector
 from endolift.training.trainer import TrainConfig, train
 from sessions import TRIGGERED, plan, record_short
+from twin.route import route_cue
 
 
 @pytest.fixture(scope="module")
@@ -147,9 +148,11 @@ def test_shipped_checkpoint_follows_the_instruction_in_a_straight_lumen(colon_tw
     assert policy.cfg.preset == "cpu" and policy.metadata["command"].startswith("endolift-twin train")
     obs = colon_twin.reset(seed=0, options={"bend_deg": (0.0, 0.0), "depth_mm": 0.0})   # the straight rectum
     proprio = proprio_vector(obs.depth_mm, obs.bend_deg, obs.motors) if policy.cfg.proprio else None
+    route = route_cue(colon_twin.paths[obs.target], obs.tip_pos_m, obs.tip_quat_xyzw) if policy.cfg.route else None
     means = {}
     for text in ("urgent retraction", "forward navigation"):
-        chunks = policy.predict(np.stack([obs.rgb] * 4), [text] * 4, [0.0, 0.0, 0.0], seed=0, proprio=proprio).motor
+        chunks = policy.predict(np.stack([obs.rgb] * 4), [text] * 4, [0.0, 0.0, 0.0], seed=0, proprio=proprio,
+                                route=route).motor
         means[text] = chunks[..., 0].mean()
     assert means["urgent retraction"] > 0 > means["forward navigation"]
 

@@ -27,13 +27,13 @@ class ScriptedPolicy:
     """Chunks that say where they came from: a_fwd -30 (forward) or +30 (retraction),
     a_ud = index in the chunk, a_lr = number of the plan."""
 
-    cfg = SimpleNamespace(variant="endolift", proprio=False)
+    cfg = SimpleNamespace(variant="endolift", proprio=False, route=False)
 
     def __init__(self, retract_fwd=30.0, fail_on=None, gate=None):
         self.plans, self.retract_fwd, self.fail_on, self.gate = 0, retract_fwd, fail_on, gate
         self.seen_instructions: list[str] = []
 
-    def predict(self, rgb, instructions, prev_action, seed=0, proprio=None):
+    def predict(self, rgb, instructions, prev_action, seed=0, proprio=None, route=None):
         if self.gate is not None and self.plans >= 1:
             self.gate.wait(timeout=30)
         self.plans += 1
