@@ -12,7 +12,8 @@ The demonstrator drives one stomach navigation (its steering knows the path). Wr
   rather than the frame, mirroring the state flips it (JSON);
 - per stretch, how often the demonstrator's left/right action has the sign of what the
   view shows: the deepest opening of its ray sighting without the route's preference,
-  and the darkest part of the rendered frame (JSON, always). `--phantom colon` gives
+  and the darkest part of the rendered frame, and how far the view reaches there (the
+  farthest wall in the frame, least and most over the stretch; JSON, always). `--phantom colon` gives
   the same for the colon, where the path is always in view (a reference).
 
     python3 scripts/probe_stomach_turn.py --out docs/img/stomach_j_turn.png --json out/stomach_turn.json
@@ -48,8 +49,10 @@ def drive(seed: int, phantom: str = "stomach"):
     def hook(obs, mode, status):
         if mode.name == "ADVANCE" and last:
             rows.append((status.path_s_mm, last["rgb"], last["prev"], last["proprio"], obs.action.copy(),
-                         float(obs.bend_deg[1]), last["deepest_lr"], last["darkest_lr"], last["route"]))
+                         float(obs.bend_deg[1]), last["deepest_lr"], last["darkest_lr"], last["route"], last["far_mm"]))
+        depth = twin.camera.render(*twin.tip_pose())[1]          # the same pose as obs.rgb
         last.update(rgb=obs.rgb, prev=obs.action.copy(), proprio=proprio_vector(obs.depth_mm, obs.bend_deg, obs.motors),
+                    far_mm=float(depth[np.isfinite(depth)].max() * 1e3),
                     deepest_lr=float(twin.sight_lumen(None).error_deg[1]), darkest_lr=_darkest_lr(obs.rgb),
                     route=route_cue(twin.paths[obs.target], obs.tip_pos_m, obs.tip_quat_xyzw))
 
@@ -74,13 +77,18 @@ def view_agreement(rows) -> dict:
     s = np.array([r[0] for r in rows])
     demo = np.array([r[4][2] for r in rows])
     deepest, darkest = np.array([r[6] for r in rows]), np.array([r[7] for r in rows])
+    far = np.array([r[9] for r in rows])
     report = {}
     for a, b in zip(STRETCHES_MM[:-1], STRETCHES_MM[1:]):
         m = (s >= a) & (s < b) & (np.abs(demo) > 15)
         if m.any():
+            inside = (s >= a) & (s < b)
             report[f"{a}-{b} mm"] = {"turns": int(m.sum()),
                                      "deepest_opening": round(float((np.sign(deepest[m]) == np.sign(demo[m])).mean()), 2),
-                                     "darkest_part": round(float((np.sign(darkest[m]) == np.sign(demo[m])).mean()), 2)}
+                                     "darkest_part": round(float((np.sign(darkest[m]) == np.sign(demo[m])).mean()), 2),
+                                     # how far the view reaches: the farthest wall in the frame, mm
+                                     "farthest_wall_mm": [round(float(np.min(far[inside]))),
+                                                          round(float(np.max(far[inside])))]}
     return report
 
 
