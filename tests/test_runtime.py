@@ -191,7 +191,7 @@ def test_process_inference_plans_with_the_shipped_policy():
     inf = ProcessInference(SHIPPED, "endolift")
     try:
         rgb = np.random.default_rng(0).integers(0, 255, (480, 480, 3), dtype=np.uint8)
-        inf.submit(PlanRequest(0, rgb, CANONICAL, np.zeros(3), 0, proprio=np.zeros(6)))
+        inf.submit(PlanRequest(0, rgb, CANONICAL, np.zeros(3), 0, proprio=np.zeros(6), route=np.array([0.0, 0.0, 1.0])))
         deadline = time.monotonic() + 60
         while (res := inf.poll()) is None and time.monotonic() < deadline:
             time.sleep(0.01)
