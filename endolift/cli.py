@@ -7,6 +7,7 @@ register their own subcommands (`twin.cli`, `teleop.cli`); the policy layer's ar
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import json
 import os
 import shlex
@@ -148,7 +149,7 @@ def closed_loop_evaluator(phantom: str, trials: int, seed: int, workers: int, pr
 
 def dagger_main(args) -> int:
     from endolift.training.dagger import DaggerConfig, run_dagger
-    from twin.demonstrator import DemonstratorConfig
+    from twin.cli import retraction_config
 
     seeds = tuple(int(s) for s in args.phantom_seeds.split(","))
     cfg = DaggerConfig(data=tuple(args.data), out=args.out, phantom=args.phantom, phantom_seeds=seeds,
@@ -158,7 +159,7 @@ def dagger_main(args) -> int:
                        prior_fraction=args.prior_fraction, mirror=args.mirror, color_jitter=args.color_jitter,
                        paraphrase_fraction=args.paraphrase_fraction, distractors=args.distractors,
                        word_dropout=args.word_dropout, label_memory=args.label_memory,
-                       demonstrator=DemonstratorConfig(retract_min_speed=args.retract_min_speed))
+                       demonstrator=retraction_config(args))
     evaluate = (closed_loop_evaluator(args.phantom, args.eval_trials, args.seed, args.workers, not args.quiet)
                 if args.eval_trials > 0 else None)
     summary = run_dagger(cfg, args.init, evaluate, progress=not args.quiet)
@@ -172,10 +173,10 @@ def dagger_main(args) -> int:
 def relabel_main(args) -> int:
     from endolift.training.data import find_sessions
     from endolift.training.relabel import relabel_sessions
-    from twin.demonstrator import DemonstratorConfig
+    from twin.cli import retraction_config
 
     files = [f for folder in args.data for f in find_sessions(folder)]
-    demonstrator = DemonstratorConfig(retract_min_speed=args.retract_min_speed)
+    demonstrator = retraction_config(args)
     results = relabel_sessions(files, demonstrator, workers=args.workers, progress=not args.quiet,
                                retraction=args.retraction)
     done = [r for r in results if r["labelled"]]
@@ -214,7 +215,7 @@ def _register_policy_commands(sub, bench_sub) -> None:
     """The policy layer's subcommands: train, handoff, eval offline / closed-loop, bench policy."""
     from endolift.policy.config import VARIANTS
     from teleop.app import AUTOPILOTS
-    from twin.cli import retract_speed_arg
+    from twin.cli import retraction_args
 
     AUTOPILOTS["policy"] = _policy_autopilot
     sub.choices["teleop"].add_argument("--checkpoint", help="--autopilot policy: policy folder (default: shipped)")
@@ -267,7 +268,7 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--retraction", action="store_true",
                    help="instead: re-label every state's retraction (actual or counterfactual) with the demonstrator "
                         "as now configured, for a changed urgent retraction; the advance labels stay")
-    retract_speed_arg(p)
+    retraction_args(p)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=relabel_main)
@@ -314,7 +315,7 @@ def _register_policy_commands(sub, bench_sub) -> None:
                    help="the labelling demonstrator follows each rollout from its start (contact felt, recent "
                         "progress remembered), so states where the policy is stuck get its back-off")
     _paraphrase_args(p)
-    retract_speed_arg(p)
+    retraction_args(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--json", action="store_true")
@@ -378,6 +379,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if not faulthandler.is_enabled():   # a crash in native code (PyBullet, Mesa, SDL) prints each thread's stack
+        faulthandler.enable(sys.__stderr__)
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         os.environ.setdefault("SDL_VIDEODRIVER", "dummy")    # no display: windows draw off-screen

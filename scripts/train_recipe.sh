@@ -15,12 +15,17 @@
 #   5. the instruction-conditioning stage (LoRA only) for unseen commands;
 #   6. a last fine-tune on the demonstrations and both rounds.
 # Every stage resumes where it stopped when the script is run again. DATA, RUNS and OUT may be moved.
+# VARIANT=no-vtl|modeflag trains an ablation by the same recipe (matched training; give it its
+# own RUNS and OUT, DATA may be shared). modeflag has no language interface: its language
+# model is not trained and it has no conditioning stage (the last fine-tune starts from DAgger).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${DATA:-data/colon-recipe}
 RUNS=${RUNS:-runs/recipe}
 OUT=${OUT:-endolift/checkpoints/endolift-cpu-dagger}
-POLICY_ARGS=(--preset cpu --variant endolift --image-size 64 --patch-size 8 --proprio --route)
+VARIANT=${VARIANT:-endolift}
+POLICY_ARGS=(--preset cpu --variant "$VARIANT" --image-size 64 --patch-size 8 --proprio --route)
+LANGUAGE=(--train-language); [ "$VARIANT" = modeflag ] && LANGUAGE=()
 FT=(--counterfactual --prior-fraction 0.5 --mirror --skip-failed --quiet)
 t0=$(date +%s)
 stage() { echo "recipe: $1 done at $(( ($(date +%s) - t0) / 60 )) min"; }
@@ -34,19 +39,22 @@ stage demonstrations
 [ -f "$DATA/.relabelled" ] || { endolift-twin relabel "$DATA" --quiet && touch "$DATA/.relabelled"; }
 stage "counterfactual labels"
 [ -d "$RUNS/base/policy" ] || endolift-twin train --data "$DATA" --out "$RUNS/base" "${POLICY_ARGS[@]}" \
-    --steps 3000 --train-language --val-every 1000 --ckpt-every 500 "${FT[@]}"
+    --steps 3000 "${LANGUAGE[@]}" --val-every 1000 --ckpt-every 500 "${FT[@]}"
 stage "base imitation"
 endolift-twin dagger --phantom colon --phantom-seeds 0,1,2 --rounds 2 --episodes-per-round 16 \
     --init "$RUNS/base/policy" --data "$DATA" --out "$RUNS/dagger" --finetune-steps 800 --lr 2e-4 \
     --eval-trials 0 "${FT[@]}"
 stage DAgger
 ALL=(--data "$DATA" --data "$RUNS/dagger/round_01/sessions" --data "$RUNS/dagger/round_02/sessions")
-[ -d "$RUNS/condition/policy" ] || endolift-twin train "${ALL[@]}" --out "$RUNS/condition" "${POLICY_ARGS[@]}" \
-    --stage condition --init "$RUNS/dagger/round_02/train/policy" --steps 2000 --condition-frames 2400 \
-    --anchor-fraction 0.2 "${FT[@]}"
-stage conditioning
+LAST="$RUNS/dagger/round_02/train/policy"
+if [ "$VARIANT" != modeflag ]; then
+  [ -d "$RUNS/condition/policy" ] || endolift-twin train "${ALL[@]}" --out "$RUNS/condition" "${POLICY_ARGS[@]}" \
+      --stage condition --init "$LAST" --steps 2000 --condition-frames 2400 --anchor-fraction 0.2 "${FT[@]}"
+  LAST="$RUNS/condition/policy"
+  stage conditioning
+fi
 [ -d "$RUNS/final/policy" ] || endolift-twin train "${ALL[@]}" --out "$RUNS/final" "${POLICY_ARGS[@]}" \
-    --init "$RUNS/condition/policy" --steps 1500 --lr 2e-4 --val-every 500 --ckpt-every 500 "${FT[@]}"
+    --init "$LAST" --steps 1500 --lr 2e-4 --val-every 500 --ckpt-every 500 "${FT[@]}"
 stage "last fine-tune"
 mkdir -p "$(dirname "$OUT")" && rm -rf "$OUT" && cp -r "$RUNS/final/policy" "$OUT"
 python3 - "$OUT" "$DATA" "$(( $(date +%s) - t0 ))" <<'PY'      # the recipe joins the training commands in the metadata

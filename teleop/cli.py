@@ -37,13 +37,12 @@ def teleop_main(args) -> int:
 
 def record_main(args) -> int:
     from teleop.recording import RecordConfig, record
-    from twin.demonstrator import DemonstratorConfig
+    from twin.cli import retraction_config
 
     cfg = RecordConfig(phantom=args.phantom, phantom_seed=args.phantom_seed, episodes=args.episodes, seed=args.seed,
                        retract_fraction=args.retract_fraction, max_steps=args.max_steps, workers=args.workers,
                        recorder=_recorder(args),
-                       demonstrator=DemonstratorConfig(steering=args.steering,
-                                                       retract_min_speed=args.retract_min_speed))
+                       demonstrator=retraction_config(args, steering=args.steering))
     summary = record(cfg, args.out, progress=not args.quiet)
     short = {k: summary[k] for k in ("phantom", "files", "steps", "success_rate", "bend_limit_fraction", "sheet")
              if k in summary}
@@ -156,7 +155,7 @@ def add_phantom_args(p) -> None:
 def register(sub, bench_sub) -> None:
     from teleop.recording import default_workers
     from teleop.sessions.writer import COMPRESSORS
-    from twin.cli import retract_speed_arg
+    from twin.cli import retraction_args
 
     def recorder_args(p):
         p.add_argument("--no-frames", action="store_true", help="leave the 480x480 frames out (physics only)")
@@ -188,7 +187,7 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--steering", default="lumen", choices=["lumen", "centerline"],
                    help="the demonstrator's steering: towards the opening the camera shows (default), or the "
                         "first demonstrator's centerline look-ahead point")
-    retract_speed_arg(p)
+    retraction_args(p)
     p.add_argument("--workers", type=int, default=default_workers(),
                    help="processes, one session file each (default: 2, or 1 on a one-core machine)")
     p.add_argument("--headless", action="store_true", help="accepted for symmetry; record never opens a window")

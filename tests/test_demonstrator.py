@@ -86,13 +86,19 @@ def test_urgent_retraction_straightens_the_tip_while_pulling_back_at_full_speed(
     assert bends[-1] < 0.5 * bend0 and bends.max() <= bend0 + 2.0
     assert np.all(actions[:, 0] == cfg.retract_units)        # never slower, however bent
     # bending never outweighs the pull (normalized by the full scales, 150 and 60 units: the
-    # hand-off report's bending-active test)
-    assert np.all(np.abs(actions[:, 1:]).max(axis=1) / 150.0 <= actions[:, 0] / 60.0 + 1e-9)
+    # hand-off report's bending-active test), with a margin a policy's samples do not cross:
+    # at most 0.8 of it, where the earlier 2.5-degree cap tied with it on most steps
+    share = np.abs(actions[:, 1:]).max(axis=1) / 150.0 / (actions[:, 0] / 60.0)
+    assert share.max() <= 0.8 + 1e-9
+    _, _, _, tied, _ = _retract_from_a_flexure(DemonstratorConfig(straighten_max_deg=2.5))
+    assert (np.abs(tied[:, 1:]).max(axis=1) / 150.0 / (tied[:, 0] / 60.0)).max() == pytest.approx(1.0)
     # the earlier demonstrator, still selectable: slower while bent over 30 degrees
     _, _, _, slow, slow_depth = _retract_from_a_flexure(DemonstratorConfig(retract_min_speed=0.3))
     assert slow[0, 0] < cfg.retract_units and slow_depth > depth
     with pytest.raises(TwinError, match="--retract-min-speed must be in"):
         DemonstratorConfig(retract_min_speed=0.0)
+    with pytest.raises(TwinError, match="--straighten-max-deg must be > 0"):
+        DemonstratorConfig(straighten_max_deg=0.0)
 
 
 def test_back_offs_are_reported_once_each_with_their_reason():

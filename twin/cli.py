@@ -29,10 +29,20 @@ def add_phantom_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--units", default="mm", choices=["mm", "m"], help="units of --mesh and --centerline")
 
 
-def retract_speed_arg(p: argparse.ArgumentParser) -> None:
+def retraction_args(p: argparse.ArgumentParser) -> None:
+    """The demonstrator's urgent retraction, selectable so each change to it is measured."""
     p.add_argument("--retract-min-speed", type=float, default=DemonstratorConfig.retract_min_speed,
                    help="the demonstrator's urgent retraction: share of full speed it keeps with the tip bent "
                         "far, straightening (default %(default)s; the earlier demonstrator slowed to 0.3)")
+    p.add_argument("--straighten-max-deg", type=float, default=DemonstratorConfig.straighten_max_deg,
+                   help="the demonstrator's urgent retraction: most bend it releases or re-centres per step and "
+                        "axis, degrees (default %(default)s; 2.5 before, a tie with the pull)")
+
+
+def retraction_config(args, **kw) -> DemonstratorConfig:
+    """The demonstrator with the urgent retraction `retraction_args` chose."""
+    return DemonstratorConfig(retract_min_speed=args.retract_min_speed,
+                              straighten_max_deg=args.straighten_max_deg, **kw)
 
 
 def _twin(args, render: bool = True) -> Twin:

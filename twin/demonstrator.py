@@ -68,7 +68,9 @@ class DemonstratorConfig:
     relax_rate: float = 0.1           # forward back-off of a hooked tip: fraction of the bend released per step
     hooked_mm: float = 0.3            # pulling back, the shaft moving less than this per step: the tip is hooked
     straighten_rate: float = 0.05     # retraction: fraction of the bend released per step ...
-    straighten_max_deg: float = 2.5   # ... at most this much per step and axis
+    straighten_max_deg: float = 2.0   # ... at most this much per step and axis (2.5 deg is 125 units, 0.83 of the
+                                      # bend scale: a tie with the pull's 50 of 60, which the policy's samples
+                                      # straddled, so its straightening counted as bending activity)
     retract_bent_deg: float = 30.0    # retraction: above this bend pull back slower, straightening first ...
     retract_min_speed: float = 1.0    # ... down to this share of retract_units (1: never slower; the first
                                       # lumen demonstrator slowed to 0.3, so straightening outweighed the pull)
@@ -79,6 +81,8 @@ class DemonstratorConfig:
     def __post_init__(self):
         if self.steering not in (LUMEN, CENTERLINE):
             raise TwinError(f"steering must be {LUMEN!r} or {CENTERLINE!r}, got {self.steering!r}")
+        if self.straighten_max_deg <= 0.0:
+            raise TwinError(f"--straighten-max-deg must be > 0, got {self.straighten_max_deg}")
         if not 0.0 < self.retract_min_speed <= 1.0:
             raise TwinError(f"--retract-min-speed must be in (0, 1], got {self.retract_min_speed}")
 

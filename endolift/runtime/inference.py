@@ -96,7 +96,11 @@ class ThreadedInference:
 
 
 def _serve(conn, path: str, variant: str, threads: int | None) -> None:
+    import faulthandler
+
     import torch
+
+    faulthandler.enable()
 
     from endolift.policy import Policy
 
