@@ -31,9 +31,14 @@ t0=$(date +%s)
 stage() { echo "recipe: $1 done at $(( ($(date +%s) - t0) / 60 )) min"; }
 
 for ps in 0 1 2 3; do
-  [ -f "$DATA/colon_seed${ps}_summary.json" ] || \
-    endolift-twin record --phantom colon --phantom-seed "$ps" --seed "$ps" --episodes 12 --out "$DATA" --quiet \
-      || true     # a failed demonstration is kept and reported in the summary; the run goes on
+  [ -f "$DATA/colon_seed${ps}_summary.json" ] && continue
+  if compgen -G "$DATA/colon_seed${ps}_part*.h5" >/dev/null; then     # parts without a summary: cut off mid-way
+    echo "recipe: $DATA holds an interrupted recording of colon phantom $ps (part files, no summary);" \
+         "move its colon_seed${ps}_part*.h5 elsewhere and run again" >&2
+    exit 1
+  fi
+  endolift-twin record --phantom colon --phantom-seed "$ps" --seed "$ps" --episodes 12 --out "$DATA" --quiet \
+    || true     # a failed demonstration is kept and reported in the summary; the run goes on
 done
 stage demonstrations
 [ -f "$DATA/.relabelled" ] || { endolift-twin relabel "$DATA" --quiet && touch "$DATA/.relabelled"; }
