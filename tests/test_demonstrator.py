@@ -76,6 +76,13 @@ def _retract_from_a_flexure(cfg):
     return bend0, depth0, np.array(bends), np.array(actions), obs.depth_mm
 
 
+def _bend_over_pull(actions):
+    """Per step: the bend command's share of its full scale over the axial command's share of its own."""
+    from teleop.sessions.schema import ACTION_SCALE
+
+    return np.abs(actions[:, 1:]).max(axis=1) / ACTION_SCALE[1] / (actions[:, 0] / ACTION_SCALE[0])
+
+
 def test_urgent_retraction_straightens_the_tip_while_pulling_back_at_full_speed():
     from twin.demonstrator import DemonstratorConfig
 
@@ -85,13 +92,12 @@ def test_urgent_retraction_straightens_the_tip_while_pulling_back_at_full_speed(
     assert depth < depth0 - 60.0                             # pulled back more than 6 cm
     assert bends[-1] < 0.5 * bend0 and bends.max() <= bend0 + 2.0
     assert np.all(actions[:, 0] == cfg.retract_units)        # never slower, however bent
-    # bending never outweighs the pull (normalized by the full scales, 150 and 60 units: the
-    # hand-off report's bending-active test), with a margin a policy's samples do not cross:
-    # at most 0.8 of it, where the earlier 2.5-degree cap tied with it on most steps
-    share = np.abs(actions[:, 1:]).max(axis=1) / 150.0 / (actions[:, 0] / 60.0)
-    assert share.max() <= 0.8 + 1e-9
+    # bending never outweighs the pull (the hand-off report's bending-active test), with a
+    # margin a policy's samples do not cross: at most 0.8 of it, where the earlier 2.5-degree
+    # cap tied with it on most steps
+    assert _bend_over_pull(actions).max() <= 0.8 + 1e-9
     _, _, _, tied, _ = _retract_from_a_flexure(DemonstratorConfig(straighten_max_deg=2.5))
-    assert (np.abs(tied[:, 1:]).max(axis=1) / 150.0 / (tied[:, 0] / 60.0)).max() == pytest.approx(1.0)
+    assert _bend_over_pull(tied).max() == pytest.approx(1.0)
     # the earlier demonstrator, still selectable: slower while bent over 30 degrees
     _, _, _, slow, slow_depth = _retract_from_a_flexure(DemonstratorConfig(retract_min_speed=0.3))
     assert slow[0, 0] < cfg.retract_units and slow_depth > depth
