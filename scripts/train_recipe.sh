@@ -12,12 +12,15 @@
 #      the prior as at inference, mirrored samples, the random-init language model learning
 #      in full;
 #   4. DAgger in colon phantoms 0-2, two rounds (beta 0.5, 0.25), same fine-tuning settings;
-#   5. the instruction-conditioning stage (LoRA only) for unseen commands;
-#   6. a last fine-tune on the demonstrations and both rounds.
+#   5. a last fine-tune on the demonstrations and both rounds, co-trained on paraphrases: half
+#      the samples under a perturbed paraphrase of their mode (distractors, word dropout), the
+#      language model learning in full. The random-init stand-in knows no words the paper's
+#      pretrained PaliGemma knows; the paper's LoRA-only conditioning stage left the token
+#      embeddings of every word outside the two canonical instructions at their random init.
 # Every stage resumes where it stopped when the script is run again. DATA, RUNS and OUT may be moved.
 # VARIANT=no-vtl|modeflag trains an ablation by the same recipe (matched training; give it its
 # own RUNS and OUT, DATA may be shared). modeflag has no language interface: its language
-# model is not trained and it has no conditioning stage (the last fine-tune starts from DAgger).
+# model is not trained and its last fine-tune has no paraphrases.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${DATA:-data/colon-recipe}
@@ -26,6 +29,7 @@ OUT=${OUT:-endolift/checkpoints/endolift-cpu-dagger}
 VARIANT=${VARIANT:-endolift}
 POLICY_ARGS=(--preset cpu --variant "$VARIANT" --image-size 64 --patch-size 8 --proprio --route)
 LANGUAGE=(--train-language); [ "$VARIANT" = modeflag ] && LANGUAGE=()
+PARAPHRASES=(--paraphrase-fraction 0.5 --distractors --word-dropout 0.2); [ "$VARIANT" = modeflag ] && PARAPHRASES=()
 FT=(--counterfactual --prior-fraction 0.5 --mirror --skip-failed --quiet)
 t0=$(date +%s)
 stage() { echo "recipe: $1 done at $(( ($(date +%s) - t0) / 60 )) min"; }
@@ -51,15 +55,9 @@ endolift-twin dagger --phantom colon --phantom-seeds 0,1,2 --rounds 2 --episodes
     --eval-trials 0 "${FT[@]}"
 stage DAgger
 ALL=(--data "$DATA" --data "$RUNS/dagger/round_01/sessions" --data "$RUNS/dagger/round_02/sessions")
-LAST="$RUNS/dagger/round_02/train/policy"
-if [ "$VARIANT" != modeflag ]; then
-  [ -d "$RUNS/condition/policy" ] || endolift-twin train "${ALL[@]}" --out "$RUNS/condition" "${POLICY_ARGS[@]}" \
-      --stage condition --init "$LAST" --steps 2000 --condition-frames 2400 --anchor-fraction 0.2 "${FT[@]}"
-  LAST="$RUNS/condition/policy"
-  stage conditioning
-fi
 [ -d "$RUNS/final/policy" ] || endolift-twin train "${ALL[@]}" --out "$RUNS/final" "${POLICY_ARGS[@]}" \
-    --init "$LAST" --steps 1500 --lr 2e-4 --val-every 500 --ckpt-every 500 "${FT[@]}"
+    --init "$RUNS/dagger/round_02/train/policy" --steps 1500 --lr 2e-4 --val-every 500 --ckpt-every 500 \
+    "${LANGUAGE[@]}" "${PARAPHRASES[@]}" "${FT[@]}"
 stage "last fine-tune"
 mkdir -p "$(dirname "$OUT")" && rm -rf "$OUT" && cp -r "$RUNS/final/policy" "$OUT"
 python3 - "$OUT" "$DATA" "$(( $(date +%s) - t0 ))" <<'PY'      # the recipe joins the training commands in the metadata

@@ -51,7 +51,7 @@ class TrainConfig:
     word_dropout: float = 0.0         # paraphrases: each word left out with this probability (paraphrases.drop_words)
     skip_failed: bool = False         # leave out demonstrations that failed (DAgger rounds stay)
     counterfactual: bool = False      # also train each frame with steps/label_other under the other instruction
-    train_language: bool = False      # base stage: the language model's own weights learn too, not only its LoRA
+    train_language: bool = False      # not in conditioning: the language model's own weights learn too, not only its LoRA
     prior_fraction: float = 0.0       # share of samples whose latent comes from the prior (EndoLIFT.compute_loss)
     mirror: bool = False              # training samples mirrored at random, left/right and up/down (training.mirror)
     color_jitter: bool = False        # training frames under random light and tissue colour (training.color_jitter)
