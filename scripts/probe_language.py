@@ -7,7 +7,7 @@ mean-pooled into a linear mode head, trained to tell retraction from advance on
 `paraphrases.instruction_variant` draws (distractors, word dropout 0.2) and tested on the
 three held-out sets (`HELD_OUT`, `HELD_OUT_FRESH`, `HELD_OUT_DEV`). `--learn full` lets
 every weight learn, token embeddings included, as `--train-language` does; `--learn lora`
-only LoRA adapters on the attention and MLP (the policy's `LORA_TARGETS`, rank 8), the
+only LoRA adapters on the attention and MLP (the policy's `LORA_MODULES`, rank 8), the
 embeddings frozen at their random init, as in the conditioning stage. No image: the
 question is the text path's alone.
 
@@ -26,9 +26,8 @@ from tqdm import tqdm
 from transformers import Gemma2Config, Gemma2Model
 
 from endolift.policy.config import BackboneConfig
-from endolift.policy.paraphrases import HELD_OUT, HELD_OUT_DEV, HELD_OUT_FRESH, instruction_variant, tokenizer_corpus
-from endolift.policy.prefix import CHANNELS, NEUTRAL, REQUEST, prompt_text
-from endolift.policy.tokenizer import build_tokenizer
+from endolift.policy.paraphrases import HELD_OUT, HELD_OUT_DEV, HELD_OUT_FRESH, instruction_variant
+from endolift.policy.prefix import LORA_MODULES, offline_tokenizer, prompt_text
 
 SETS = {"heldout": HELD_OUT, "fresh": HELD_OUT_FRESH, "dev": HELD_OUT_DEV}
 
@@ -36,7 +35,7 @@ SETS = {"heldout": HELD_OUT, "fresh": HELD_OUT_FRESH, "dev": HELD_OUT_DEV}
 class ModeProbe(torch.nn.Module):
     def __init__(self, bb: BackboneConfig, learn: str):
         super().__init__()
-        self.tok = build_tokenizer(bb.vocab_size, tokenizer_corpus() + [CHANNELS, REQUEST, NEUTRAL])
+        self.tok = offline_tokenizer(bb)
         cfg = Gemma2Config(vocab_size=len(self.tok), hidden_size=bb.text_width, intermediate_size=4 * bb.text_width,
                            num_hidden_layers=bb.text_layers, num_attention_heads=bb.text_heads,
                            num_key_value_heads=bb.text_kv_heads, head_dim=bb.text_head_dim,
@@ -46,8 +45,7 @@ class ModeProbe(torch.nn.Module):
             from peft import LoraConfig, get_peft_model
 
             lm = get_peft_model(lm, LoraConfig(r=bb.lora_rank, lora_alpha=bb.lora_alpha, lora_dropout=0.0,
-                                               target_modules=r".*\.(q_proj|k_proj|v_proj|o_proj|gate_proj|up_proj|"
-                                                              r"down_proj)"))
+                                               target_modules=rf".*\.({LORA_MODULES})"))
         self.lm, self.head, self.max_tokens = lm, torch.nn.Linear(bb.text_width, 1), bb.max_text_tokens
 
     def forward(self, texts: list[str]) -> torch.Tensor:

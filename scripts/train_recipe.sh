@@ -16,7 +16,7 @@
 #      the samples under a perturbed paraphrase of their mode (distractors, word dropout), the
 #      language model learning in full. The random-init stand-in knows no words the paper's
 #      pretrained PaliGemma knows; the paper's LoRA-only conditioning stage left the token
-#      embeddings of every word outside the two canonical instructions at their random init.
+#      embeddings of the words only paraphrases use at their random init.
 # Every stage resumes where it stopped when the script is run again. DATA, RUNS and OUT may be moved.
 # VARIANT=no-vtl|modeflag trains an ablation by the same recipe (matched training; give it its
 # own RUNS and OUT, DATA may be shared). modeflag has no language interface: its language

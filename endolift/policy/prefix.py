@@ -23,12 +23,21 @@ CHANNELS = ("channels: a_fwd axial, negative advances, positive retracts; a_ud b
             "a_lr bends left and right")
 REQUEST = "next 32 normalized actions:"
 NEUTRAL = "follow the mode flag"          # ModeFlag's constant prompt (no instruction text)
-LORA_TARGETS = r".*language_model.*\.(q_proj|k_proj|v_proj|o_proj|gate_proj|up_proj|down_proj)"
+LORA_MODULES = "q_proj|k_proj|v_proj|o_proj|gate_proj|up_proj|down_proj"      # attention and MLP
+LORA_TARGETS = rf".*language_model.*\.({LORA_MODULES})"
 
 
 def prompt_text(instruction: str) -> str:
     head = instruction.strip() if instruction.strip() else NEUTRAL
     return f"{head}. {CHANNELS}. {REQUEST}"
+
+
+def offline_tokenizer(cfg: BackboneConfig):
+    """The CPU preset's tokenizer, fitted on the instruction pools and the prompt template."""
+    from endolift.policy.paraphrases import tokenizer_corpus
+    from endolift.policy.tokenizer import build_tokenizer
+
+    return build_tokenizer(cfg.vocab_size, tokenizer_corpus() + [CHANNELS, REQUEST, NEUTRAL])
 
 
 def _small_paligemma(cfg: BackboneConfig, tokenizer):
@@ -97,10 +106,7 @@ class Backbone(nn.Module):
             vlm, tok = load_pretrained(cfg.weights)
             return cls(cfg, vlm, tok)
         if tokenizer is None:
-            from endolift.policy.paraphrases import tokenizer_corpus
-            from endolift.policy.tokenizer import build_tokenizer
-
-            tokenizer = build_tokenizer(cfg.vocab_size, tokenizer_corpus() + [CHANNELS, REQUEST, NEUTRAL])
+            tokenizer = offline_tokenizer(cfg)
         return cls(cfg, _small_paligemma(cfg, tokenizer), tokenizer)
 
     def tokenize(self, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
