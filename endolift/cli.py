@@ -159,6 +159,7 @@ def dagger_main(args) -> int:
                        prior_fraction=args.prior_fraction, mirror=args.mirror, color_jitter=args.color_jitter,
                        paraphrase_fraction=args.paraphrase_fraction, distractors=args.distractors,
                        word_dropout=args.word_dropout, label_memory=args.label_memory,
+                       train_language=args.train_language,
                        demonstrator=retraction_config(args))
     evaluate = (closed_loop_evaluator(args.phantom, args.eval_trials, args.seed, args.workers, not args.quiet)
                 if args.eval_trials > 0 else None)
@@ -311,6 +312,8 @@ def _register_policy_commands(sub, bench_sub) -> None:
                    help="fine-tuning: share of samples whose latent is drawn from the prior (see train)")
     p.add_argument("--mirror", action="store_true", help="fine-tuning: mirrored samples (see train)")
     p.add_argument("--color-jitter", action="store_true", help="fine-tuning: colour-jittered frames (see train)")
+    p.add_argument("--train-language", action="store_true",
+                   help="fine-tuning: the random-init language model learns in full (see train)")
     p.add_argument("--label-memory", action="store_true",
                    help="the labelling demonstrator follows each rollout from its start (contact felt, recent "
                         "progress remembered), so states where the policy is stuck get its back-off")

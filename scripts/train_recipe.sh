@@ -12,15 +12,17 @@
 #      the prior as at inference, mirrored samples, the random-init language model learning
 #      in full;
 #   4. DAgger in colon phantoms 0-2, two rounds (beta 0.5, 0.25), same fine-tuning settings;
-#   5. a last fine-tune on the demonstrations and both rounds, co-trained on paraphrases: half
-#      the samples under a perturbed paraphrase of their mode (distractors, word dropout), the
-#      language model learning in full. The random-init stand-in knows no words the paper's
-#      pretrained PaliGemma knows; the paper's LoRA-only conditioning stage left the token
-#      embeddings of the words only paraphrases use at their random init.
+#   5. the instruction-conditioning stage (LoRA only);
+#   6. a last fine-tune on the demonstrations and both rounds;
+#   7. a finishing DAgger round from it (beta 0.25), its fine-tune co-trained on paraphrases:
+#      half the samples under a perturbed paraphrase of their mode (distractors, word dropout),
+#      the language model learning in full. The random-init stand-in knows no words the
+#      paper's pretrained PaliGemma knows, and stage 5 trains only LoRA adapters, so the token
+#      embeddings of the words only paraphrases use stayed at their random init until here.
 # Every stage resumes where it stopped when the script is run again. DATA, RUNS and OUT may be moved.
 # VARIANT=no-vtl|modeflag trains an ablation by the same recipe (matched training; give it its
 # own RUNS and OUT, DATA may be shared). modeflag has no language interface: its language
-# model is not trained and its last fine-tune has no paraphrases.
+# model is not trained, it has no conditioning stage and its finishing round no paraphrases.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${DATA:-data/colon-recipe}
@@ -55,11 +57,21 @@ endolift-twin dagger --phantom colon --phantom-seeds 0,1,2 --rounds 2 --episodes
     --eval-trials 0 "${FT[@]}"
 stage DAgger
 ALL=(--data "$DATA" --data "$RUNS/dagger/round_01/sessions" --data "$RUNS/dagger/round_02/sessions")
+LAST="$RUNS/dagger/round_02/train/policy"
+if [ "$VARIANT" != modeflag ]; then
+  [ -d "$RUNS/condition/policy" ] || endolift-twin train "${ALL[@]}" --out "$RUNS/condition" "${POLICY_ARGS[@]}" \
+      --stage condition --init "$LAST" --steps 2000 --condition-frames 2400 --anchor-fraction 0.2 "${FT[@]}"
+  LAST="$RUNS/condition/policy"
+  stage conditioning
+fi
 [ -d "$RUNS/final/policy" ] || endolift-twin train "${ALL[@]}" --out "$RUNS/final" "${POLICY_ARGS[@]}" \
-    --init "$RUNS/dagger/round_02/train/policy" --steps 1500 --lr 2e-4 --val-every 500 --ckpt-every 500 \
-    "${LANGUAGE[@]}" "${PARAPHRASES[@]}" "${FT[@]}"
+    --init "$LAST" --steps 1500 --lr 2e-4 --val-every 500 --ckpt-every 500 "${FT[@]}"
 stage "last fine-tune"
-mkdir -p "$(dirname "$OUT")" && rm -rf "$OUT" && cp -r "$RUNS/final/policy" "$OUT"
+endolift-twin dagger --phantom colon --phantom-seeds 0,1,2 --rounds 1 --episodes-per-round 16 --beta0 0.25 \
+    --init "$RUNS/final/policy" --data "$DATA" --out "$RUNS/finish" --finetune-steps 1500 --lr 2e-4 \
+    --eval-trials 0 "${LANGUAGE[@]}" "${PARAPHRASES[@]}" "${FT[@]}"
+stage "finishing round"
+mkdir -p "$(dirname "$OUT")" && rm -rf "$OUT" && cp -r "$RUNS/finish/round_01/train/policy" "$OUT"
 python3 - "$OUT" "$DATA" "$(( $(date +%s) - t0 ))" <<'PY'      # the recipe joins the training commands in the metadata
 import json, pathlib, sys
 p = pathlib.Path(sys.argv[1]) / "metadata.json"

@@ -40,6 +40,7 @@ def run(colon_twin, tmp_path_factory):
     cfg = DaggerConfig(data=(str(root / "demos"),), out=str(root / "run"), rounds=1, episodes_per_round=2,
                        beta0=0.5, workers=1, finetune_steps=3, batch_size=4, mirror=True, prior_fraction=0.5,
                        paraphrase_fraction=0.5, distractors=True, word_dropout=0.25, color_jitter=True,
+                       train_language=True,
                        limits=EpisodeLimits(nav_max_s=1.5, trigger_max_s=0.5, retract_max_s=1.0))
     return cfg, init, run_dagger(cfg, str(init), progress=False)
 
@@ -64,7 +65,7 @@ def test_a_round_records_labelled_mixed_rollouts_and_fine_tunes(run):
     assert (policy / "model.pt").exists() and json.loads((policy / "metadata.json").read_text())["steps"] == 3
     tcfg = json.loads((policy / "metadata.json").read_text())["train_config"]
     assert tcfg["mirror"] is True and tcfg["prior_fraction"] == 0.5     # the fine-tune's settings reach train
-    assert tcfg["color_jitter"] is True
+    assert tcfg["color_jitter"] is True and tcfg["train_language"] is True
     assert tcfg["paraphrase_fraction"] == 0.5 and tcfg["distractors"] is True and tcfg["word_dropout"] == 0.25
     assert [p.mode for p in plan_rollouts(cfg, 1)] == ["retraction", "navigation"]
 

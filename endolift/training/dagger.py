@@ -81,6 +81,7 @@ class DaggerConfig:
     paraphrase_fraction: float = 0.0       # fine-tuning: share of samples under a paraphrase (TrainConfig)
     distractors: bool = False              # fine-tuning: paraphrases with distractors (TrainConfig)
     word_dropout: float = 0.0              # fine-tuning: paraphrases' word dropout (TrainConfig)
+    train_language: bool = False           # fine-tuning: the random-init language model learns in full (TrainConfig)
     label_memory: bool = False             # the labelling demonstrator follows each rollout (see above)
     workers: int = 2
 
@@ -241,7 +242,7 @@ def run_dagger(cfg: DaggerConfig, init: str, evaluate: Evaluator | None = None, 
                            skip_failed=cfg.skip_failed, counterfactual=cfg.counterfactual,
                            prior_fraction=cfg.prior_fraction, mirror=cfg.mirror, color_jitter=cfg.color_jitter,
                            paraphrase_fraction=cfg.paraphrase_fraction, distractors=cfg.distractors,
-                           word_dropout=cfg.word_dropout)
+                           word_dropout=cfg.word_dropout, train_language=cfg.train_language)
         new_policy = str(train(model_cfg, tcfg, init=policy, progress=progress,
                                command=f"dagger round {i} of {cfg.out}"))
         evaluation = evaluate(new_policy, folder) if evaluate is not None else None
