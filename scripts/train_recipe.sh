@@ -17,8 +17,8 @@
 #   7. a finishing DAgger round from it (beta 0.25), its fine-tune co-trained on paraphrases:
 #      half the samples under a perturbed paraphrase of their mode (distractors, word dropout),
 #      the language model learning in full. The random-init stand-in knows no words the
-#      paper's pretrained PaliGemma knows, and stage 5 trains only LoRA adapters, so the token
-#      embeddings of the words only paraphrases use stayed at their random init until here.
+#      paper's pretrained PaliGemma knows, and LoRA-only conditioning (stage 5) left the
+#      unseen commands near 0.8 (README: *Which weights learn the words*).
 # Every stage resumes where it stopped when the script is run again. DATA, RUNS and OUT may be moved.
 # VARIANT=no-vtl|modeflag trains an ablation by the same recipe (matched training; give it its
 # own RUNS and OUT, DATA may be shared). modeflag has no language interface: its language
