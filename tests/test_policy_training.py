@@ -145,7 +145,8 @@ def test_policy_predict_motor_units_batch_and_seed(data, tmp_path):
 @pytest.mark.skipif(not SHIPPED.is_dir(), reason="the shipped checkpoint is not in this checkout")
 def test_shipped_checkpoint_follows_the_instruction_in_a_straight_lumen(colon_twin):
     policy = Policy.shipped()
-    assert policy.cfg.preset == "cpu" and policy.metadata["command"].startswith(("endolift-twin train", "endolift-twin dagger"))
+    assert policy.cfg.preset == "cpu"
+    assert policy.metadata["command"].startswith(("endolift-twin train", "endolift-twin dagger"))
     obs = colon_twin.reset(seed=0, options={"bend_deg": (0.0, 0.0), "depth_mm": 0.0})   # the straight rectum
     proprio = proprio_vector(obs.depth_mm, obs.bend_deg, obs.motors) if policy.cfg.proprio else None
     route = route_cue(colon_twin.paths[obs.target], obs.tip_pos_m, obs.tip_quat_xyzw) if policy.cfg.route else None
