@@ -3,6 +3,7 @@ script in the teleop window at the 20 Hz control rate, optionally recording."""
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -11,6 +12,7 @@ from teleop.control_loop import ControlLoop
 from teleop.devices import make_device
 from teleop.devices.config import DeviceConfig, DemonstratorDeviceConfig, KeyboardConfig
 from teleop.sessions.events import ControlEvent
+from teleop.sessions.repair import repair_folder
 from teleop.pacing import RateKeeper, RateMeter
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.window import PanelState, TeleopWindow
@@ -71,6 +73,8 @@ def run_teleop(cfg: TeleopConfig) -> dict:
         window = TeleopWindow(twin)
         if cfg.record:
             Path(cfg.record).parent.mkdir(parents=True, exist_ok=True)
+            for p in repair_folder(Path(cfg.record).parent):     # left open for write by a killed session
+                print(f"repaired {p} (left open for write by a run that was killed)", file=sys.stderr)
             writer = SessionWriter.create(cfg.record, SessionMeta.from_twin(twin, cfg.phantom_seed), cfg.recorder)
         device.connect()
         if autopilot is not None:

@@ -1,4 +1,4 @@
-"""The teleop layer's subcommands: `teleop`, `record`, `replay`, `import`, `compare`,
+"""The teleop layer's subcommands: `teleop`, `record`, `replay`, `repair`, `import`, `compare`,
 `calibrate` and `bench record`.
 Each is a `main(args)`; the loops live in library modules."""
 
@@ -49,6 +49,15 @@ def record_main(args) -> int:
     short["episodes"] = len(summary["episodes"])
     print(json.dumps(short) if args.json else json.dumps(short, indent=2))
     return 0 if summary["success_rate"] == 1.0 else 1
+
+
+def repair_main(args) -> int:
+    from teleop.sessions.repair import repair
+
+    for path in args.files:
+        done = repair(path)
+        print(f"{path}: {'repaired (open-for-write flag cleared)' if done else 'closed cleanly, nothing to do'}")
+    return 0
 
 
 def replay_main(args) -> int:
@@ -205,6 +214,11 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=replay_main)
+
+    p = sub.add_parser("repair", help="clear the open-for-write flag a killed recording left, so that plain h5py, "
+                                      "HDFView and other HDF5 tools open the file (as h5clear -s)")
+    p.add_argument("files", nargs="+", help="session files (.h5); one still being written is refused")
+    p.set_defaults(func=repair_main)
 
     p = sub.add_parser("import", help="an MP4 of the tip camera + a CSV of the host loop -> a real-robot session (.h5)")
     p.add_argument("--mp4", required=True)

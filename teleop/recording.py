@@ -13,6 +13,7 @@ import json
 import multiprocessing as mp
 import os
 import queue as queue_mod
+import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -24,6 +25,7 @@ from teleop.devices.config import DemonstratorDeviceConfig
 from teleop.devices.demonstrator import DemonstratorDevice
 from teleop.errors import SessionError
 from teleop.instructions import BASE_FORWARD_FRAMES
+from teleop.sessions.repair import repair_folder
 from teleop.sessions.schema import episode_name
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.sessions.splits import split_names
@@ -166,6 +168,9 @@ def record(cfg: RecordConfig, out_dir: str | Path, progress: bool = True) -> dic
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    repaired = repair_folder(out_dir)        # files an earlier, killed run left open for write
+    for p in repaired:
+        print(f"repaired {p} (left open for write by a run that was killed)", file=sys.stderr)
     paths = part_paths(out_dir, cfg)
     for p in paths:
         if p.exists():
@@ -200,7 +205,7 @@ def record(cfg: RecordConfig, out_dir: str | Path, progress: bool = True) -> dic
                "success_rate": sum(r["success"] for r in results) / len(results),
                # steps whose bend command sits at the motors' per-step limit (bang-bang bending)
                "bend_limit_fraction": sum(r["bend_limit_fraction"] * r["steps"] for r in results) / max(total_steps, 1),
-               "split": split_names(keys)}
+               "split": split_names(keys), "repaired": [p.name for p in repaired]}
     if cfg.recorder.frames:     # a picture of what was recorded, read back from the file
         from teleop.sessions.contact_sheet import session_sheet
 

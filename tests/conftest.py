@@ -30,3 +30,39 @@ def x_display():
         pytest.skip(f"no X server: {e}")
     yield display
     display.close()
+
+
+
+SWMR_WRITER = """
+import sys, time, h5py
+f = h5py.File(sys.argv[1], "w", libver="latest")
+d = f.create_dataset("x", (0, 4), maxshape=(None, 4), chunks=(16, 4), dtype="f4")
+f.swmr_mode = True
+for i in range(50):
+    d.resize((i + 1, 4)); d[i] = i; d.flush()
+print("flushed", flush=True)
+time.sleep(120)
+"""
+
+
+@pytest.fixture
+def live_h5_writer(tmp_path):
+    """A process writing tmp_path/killed.h5 in SWMR mode, 50 rows (x[i] = i) flushed: (path, process)."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "killed.h5"
+    proc = subprocess.Popen([sys.executable, "-c", SWMR_WRITER, str(path)], stdout=subprocess.PIPE)
+    assert proc.stdout.readline().strip() == b"flushed"
+    yield path, proc
+    proc.kill()
+    proc.wait()
+
+
+@pytest.fixture
+def crash_left_h5(live_h5_writer):
+    """The same file after its writer was killed with SIGKILL."""
+    path, proc = live_h5_writer
+    proc.kill()
+    proc.wait()
+    return path

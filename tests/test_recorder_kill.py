@@ -1,5 +1,6 @@
 """A recording killed with SIGKILL mid-session leaves a file that opens, holds every
-step up to the last flush (about a second before the kill), and still replays exactly."""
+step up to the last flush (about a second before the kill), and still replays exactly;
+the next `record` into the folder repairs it, so that plain h5py opens it too."""
 
 import os
 import signal
@@ -7,7 +8,10 @@ import subprocess
 import sys
 import time
 
+import h5py
+import json
 import numpy as np
+import pytest
 
 from teleop.sessions.replay import replay_session
 from teleop.sessions.reader import SessionReader
@@ -49,6 +53,15 @@ def test_sigkill_mid_recording_loses_at_most_about_a_second(tmp_path):
         assert killed_at - last_wall < 1.6          # at most about one second lost
         assert r.frame(n - 1).std() > 5              # the last kept frame is a real image
         episodes = r.num_episodes
+    with pytest.raises(OSError, match="already open for write"):
+        h5py.File(path, "r")                        # as robomimic, pandas and HDFView open files
+    done = subprocess.run([sys.executable, "-m", "endolift.cli", "record", "--phantom", "colon", "--episodes", "1",
+                           "--max-steps", "10", "--no-frames", "--workers", "1", "--out", str(out), "--quiet",
+                           "--seed", "6"], capture_output=True, text=True)
+    assert f"repaired {path} (left open for write by a run that was killed)" in done.stderr
+    assert json.loads((out / "colon_seed6_summary.json").read_text())["repaired"] == [path.name]
+    with h5py.File(path, "r") as f:
+        assert f["steps/index"].shape == (n,)
     report = replay_session(path)
     assert report.ok and report.max_tip_dev_mm == 0.0
     assert sum(e.steps for e in report.episodes) == n and len(report.episodes) == episodes

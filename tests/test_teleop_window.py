@@ -10,16 +10,20 @@ import cv2
 import numpy as np
 
 from teleop.sessions.reader import SessionReader
+from teleop.sessions.repair import needs_repair
 
 SCRIPT = Path(__file__).resolve().parents[1] / "docs" / "examples" / "teleop_script.json"
 
 
-def test_teleop_window_screenshot_and_recording(tmp_path):
+def test_teleop_window_screenshot_and_recording(tmp_path, crash_left_h5):
     shot, rec = tmp_path / "shot.png", tmp_path / "teleop.h5"
+    assert needs_repair(crash_left_h5)       # a killed session's file in the folder recorded into
     r = subprocess.run([sys.executable, "-m", "endolift.cli", "teleop", "--phantom", "colon", "--device", "script",
                         "--script", str(SCRIPT), "--steps", "40", "--record", str(rec), "--screenshot", str(shot)],
                        capture_output=True, text=True, env={**__import__("os").environ, "SDL_VIDEODRIVER": "dummy"})
     assert r.returncode == 0, r.stderr
+    assert f"repaired {crash_left_h5} (left open for write by a run that was killed)" in r.stderr
+    assert not needs_repair(crash_left_h5)
     assert json.loads(r.stdout.strip().splitlines()[-1])["recorded_steps"] == 40
     img = cv2.imread(str(shot))
     assert img.shape == (480, 2 * 480 + 340, 3)
