@@ -61,8 +61,17 @@ def repair_main(args) -> int:
 
 
 def replay_main(args) -> int:
+    from teleop.real.regression import is_real_session, replay_real
     from teleop.sessions.replay import replay_session
 
+    if is_real_session(args.session):      # a real-robot session: the twin's frames against its own
+        result = replay_real(args.session)
+        print(json.dumps({"session": args.session, "real": True, "frames": result.frames,
+                          "ssim_mean": result.ssim_mean, "ssim_floor": result.floor, "ok": result.ok})
+              if args.json else ("ok: " if result.ok else "DRIFT: ") + result.describe())
+        if not result.ok and not args.json:
+            print(f"error: {result.describe()}", file=sys.stderr)
+        return 0 if result.ok else 1
     report = replay_session(args.session, episodes=args.episode, tolerance_mm=args.tolerance,
                             bend_tolerance_deg=args.bend_tolerance, frames=args.frames, progress=not args.quiet)
     d = report.to_dict()
@@ -205,8 +214,9 @@ def register(sub, bench_sub) -> None:
     recorder_args(p)
     p.set_defaults(func=record_main)
 
-    p = sub.add_parser("replay", help="re-drive the twin with a session's actions and report the deviation")
-    p.add_argument("session", help="session file (.h5)")
+    p = sub.add_parser("replay", help="re-drive the twin with a session's actions and report the deviation; a "
+                                     "real-robot session: the twin's frame similarity against its stored floor")
+    p.add_argument("session", help="session file (.h5): a twin recording or a real-robot session")
     p.add_argument("--episode", type=int, action="append", help="episode to replay (repeatable; default all)")
     p.add_argument("--tolerance", type=float, default=0.0, help="tip deviation (mm) beyond which replay fails")
     p.add_argument("--bend-tolerance", type=float, default=0.0, help="bend deviation (deg) beyond which replay fails")

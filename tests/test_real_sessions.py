@@ -168,7 +168,7 @@ def test_lumen_centre_finds_the_dark_region():
     assert np.allclose(lumen_center(img), [90, 330], atol=12)
 
 
-def test_replay_plugin_holds_real_sessions_to_their_floor(pytester):
+def test_replay_plugin_and_command_hold_real_sessions_to_their_floor(pytester, capsys):
     src = __import__("pathlib").Path(__file__).resolve().parents[1] / "recordings" / "colon_real_latency150_scale110.h5"
     suite = pytester.mkdir("sessions")
     (suite / "ok_real.h5").write_bytes(src.read_bytes())
@@ -179,3 +179,12 @@ def test_replay_plugin_holds_real_sessions_to_their_floor(pytester):
     result = pytester.runpytest("-p", "no:cacheprovider")
     result.assert_outcomes(passed=1, failed=1)
     result.stdout.fnmatch_lines(["*strict_real.h5: the twin's mean SSIM against the real frames is 0.99*, below its floor 1.000*"])
+    # `replay` replays what the plugin replays, with the same verdict
+    from endolift.cli import main
+    capsys.readouterr()
+    assert main(["replay", str(suite / "ok_real.h5"), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["real"] and d["ok"] and d["frames"] == 21 and 0.972 <= d["ssim_mean"] < d["ssim_floor"] + 0.03
+    assert main(["replay", str(suite / "strict_real.h5")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: the twin's mean SSIM against the real frames is 0.99") and err.endswith("below its floor 1.000")

@@ -61,17 +61,14 @@ class SessionFile(pytest.File):
 
 class ReplayItem(pytest.Item):
     def runtest(self):
-        import h5py
+        from teleop.real.regression import is_real_session, replay_real
 
-        from teleop.real.session import REAL_FORMAT
-
-        try:
-            with h5py.File(self.path, "r") as f:
-                real = f.attrs.get("format") == REAL_FORMAT
-        except OSError:            # an interrupted twin recording, or not HDF5: the session reader says which
-            real = False
-        if real:
-            return self._run_real()
+        if is_real_session(self.path):
+            result = replay_real(self.path)
+            self.user_properties.append(("ssim_mean", result.ssim_mean))
+            if not result.ok:
+                raise ReplayDrift(result.describe())
+            return
         from teleop.sessions.replay import replay_session
 
         cfg = self.config
@@ -80,26 +77,6 @@ class ReplayItem(pytest.Item):
         if not report.ok:
             raise ReplayDrift(report.first_drift.describe())
         self.user_properties.append(("max_tip_dev_mm", report.max_tip_dev_mm))
-
-    def _run_real(self):
-        import json
-
-        import h5py
-
-        from teleop.real.compare import Drive, replay, ssim_scores
-        from teleop.real.session import read_real
-        from twin.config import TwinConfig
-        from twin.sim import Twin
-
-        with h5py.File(self.path, "r") as f:
-            floor = float(f.attrs.get("regression_ssim_min", 0.0))
-            drive = Drive(**json.loads(f.attrs.get("regression_drive", "{}")))
-        s = read_real(self.path)
-        with Twin(s.phantom, TwinConfig()) as twin:      # the drive carries the scales, not a calibration
-            ssim = float(ssim_scores(s, replay(twin, s, drive)["frames"]).mean())
-        self.user_properties.append(("ssim_mean", ssim))
-        if ssim < floor:
-            raise ReplayDrift(f"the twin's mean SSIM against the real frames is {ssim:.3f}, below its floor {floor:.3f}")
 
     def repr_failure(self, excinfo):
         from twin.errors import TwinError
