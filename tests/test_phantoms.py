@@ -151,6 +151,16 @@ def test_user_mesh_and_centerline_load_and_drive(tmp_path, monkeypatch):
         for _ in range(10):
             obs = tw.step([-50.0, 0.0, 0.0])
         assert obs.depth_mm > 20 and obs.rgb.mean() > 10
+    # the same centerline as a spreadsheet writes it: a header naming the columns in its own
+    # order, an extra column, CRLF line ends
+    rows = np.loadtxt(csv, delimiter=",")
+    (tmp_path / "header.csv").write_bytes(("radius,Z,note,x,y\r\n" + "".join(
+        f"{r[3]},{r[2]},a,{r[0]},{r[1]}\r\n" for r in rows)).encode())
+    again = load_custom(mesh_file, tmp_path / "header.csv", units="mm")
+    assert np.array_equal(again.branches[0].centerline.points, ph.branches[0].centerline.points)
+    (tmp_path / "bad.csv").write_text("x,y,depth\n0,0,1\n0,0,2\n")
+    with pytest.raises(CenterlineError, match=r"^centerline file bad.csv: cannot parse \(the header x,y,depth has no column z\)$"):
+        load_custom(mesh_file, tmp_path / "bad.csv", units="mm")
 
 
 def test_json_centerline_with_branches(tmp_path, monkeypatch):

@@ -3,6 +3,7 @@ user's own mesh plus centerline file."""
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import inspect
 import json
@@ -146,6 +147,35 @@ def load_custom(mesh_path: str | Path, centerline_path: str | Path, units: str =
                   spec, v, f, uv)
 
 
+def _table_rows(path: Path) -> np.ndarray:
+    """x,y,z[,radius] rows of a CSV (or whitespace-separated) centerline. A first row that
+    is not numbers is a header, and its names pick the columns (x, y, z, and radius or r),
+    in any order; other columns are left out."""
+    with open(path, newline="", encoding="utf-8-sig") as fh:       # CRLF, a BOM from spreadsheets
+        lines = [ln for ln in fh.read().splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if path.suffix.lower() == ".csv":
+        cells = [[c.strip().strip('"') for c in row] for row in csv.reader(lines)]
+    else:
+        cells = [ln.split() for ln in lines]
+    if not cells:
+        raise ValueError("no rows")
+    columns = None
+    try:
+        [float(c) for c in cells[0]]
+    except ValueError:                             # a header
+        names = [c.lower() for c in cells[0]]
+        want = ["x", "y", "z"] + [n for n in ("radius", "r") if n in names][:1]
+        missing = [n for n in ("x", "y", "z") if n not in names]
+        if missing:
+            raise ValueError(f"the header {','.join(cells[0])} has no column {', '.join(missing)}") from None
+        columns = [names.index(n) for n in want]
+        cells = cells[1:]
+    rows = [[float(row[i]) for i in columns] if columns else [float(c) for c in row] for row in cells]
+    if len({len(r) for r in rows}) > 1:
+        raise ValueError("rows of different lengths")
+    return np.asarray(rows, dtype=np.float64).reshape(len(rows), -1)
+
+
 def _read_centerline(path: Path, scale: float):
     try:
         if path.suffix.lower() == ".json":
@@ -166,7 +196,7 @@ def _read_centerline(path: Path, scale: float):
                 raise CenterlineError(f"centerline file {path.name}: a target names a branch that does not exist")
             start = float(d["start_s"]) * scale if "start_s" in d else min(0.02, 0.1 * branches[0][1].length)
             return branches, start, targets
-        rows = np.loadtxt(path, delimiter="," if path.suffix.lower() == ".csv" else None, ndmin=2)
+        rows = _table_rows(path)
     except (ValueError, KeyError, TypeError, IndexError, json.JSONDecodeError) as e:
         raise CenterlineError(f"centerline file {path.name}: cannot parse ({e})") from None
     if rows.shape[1] not in (3, 4) or len(rows) < 2:
