@@ -1,8 +1,12 @@
 """Real-robot sessions against the twin: sessions built in the twin with known
 distortions (150 ms command latency, 10 % axial scale error, timestamp jitter, dropped
-frames, truncation, the MP4 + CSV layout), imported, compared and calibrated."""
+frames, truncation, the MP4 + CSV layout; a lab's 640x480 capture of a circular endoscope
+image at 30 fps with a spreadsheet's CSV), imported, compared and calibrated."""
 
+import csv as csv_mod
 import json
+import re
+from dataclasses import replace
 
 import h5py
 import numpy as np
@@ -13,7 +17,7 @@ from teleop.real.calibrate import calibrate
 from teleop.real.compare import Drive, SearchConfig, compare, frame_scores, lumen_center, replay, timing
 from teleop.errors import SessionError
 from teleop.real.mp4_csv import export_mp4_csv, import_mp4_csv
-from teleop.real.real_like import Distortion, make_real_like
+from teleop.real.real_like import Distortion, LabCamera, make_real_like
 from teleop.real.session import read_real, write_real
 from twin.calibration import ENV
 from twin.sim import Twin
@@ -97,8 +101,62 @@ def test_mp4_and_csv_import(distorted, tmp_path):
 
 
 def read_real_like_prefix(s, n):
-    from dataclasses import replace
     return replace(s, camera_t=s.camera_t[:n], frames=s.frames[:n])
+
+
+def test_a_lab_recording_from_a_640x480_30fps_camera_imports_and_compares(tmp_path):
+    lab = Distortion(latency_ms=200.0, axial_scale=1.1, jitter_ms=3.0, drop_rate=0.05, seed=7, camera_fps=30.0)
+    s = make_real_like("colon", 60, lab)
+    s = replace(s, instruction=np.array(["急停, urgent retraction" if k >= 40 else "forward navigation"
+                                         for k in range(60)]))
+    mp4, table = export_mp4_csv(s, tmp_path / "lab.mp4", tmp_path / "export.csv", frame_of=LabCamera())
+    assert cv2_size(mp4) == (640, 480)
+    # the lab's spreadsheet: its own column order, a column outside the schema, CRLF, quoting
+    rows = list(csv_mod.reader(table.open(newline="", encoding="utf-8")))
+    order = [rows[0].index(c) for c in ("M4", "M3", "instruction", "M2", "M1", "command_time_s", "frame_time_s",
+                                        "source", "human_takeover")]
+    lab_csv = tmp_path / "lab.csv"
+    with lab_csv.open("w", newline="", encoding="utf-8") as fh:
+        w = csv_mod.writer(fh)
+        for k, row in enumerate(rows):
+            w.writerow([row[i] for i in order] + (["force_N"] if k == 0 else [f"{0.01 * k:.2f}"]))
+    raw = lab_csv.read_bytes()
+    assert raw.count(b"\r\n") == len(rows) and '"急停, urgent retraction"'.encode() in raw
+    assert sum(1 for r in rows[1:] if r[0] and not r[1]) > 15          # frame rows of their own: 30 fps on 20 Hz
+
+    r = import_mp4_csv(mp4, lab_csv, phantom="colon", start_depth_mm=s.start_depth_mm, start_bend_deg=s.start_bend_deg)
+    assert r.frames.shape == (len(s.camera_t), 480, 480, 3) and len(r.command_t) == 60
+    assert np.allclose(r.motors, s.motors, atol=1e-5) and r.instruction[45] == "急停, urgent retraction"
+    assert r.fov_mask.shape == (480, 480) and abs(r.fov_mask.mean() - np.pi / 4) < 0.03    # the circle
+    note = next(n for n in r.notes if "lab.mp4: frames 640x480 -> 480x480: the square x " in n)
+    x0, x1, y0, y1 = map(int, re.search(r"x (\d+)\.\.(\d+), y (\d+)\.\.(\d+) around the endoscope's field of view, "
+                                        r"outside the endoscope's image masked \(2\d % of the view\)$", note).groups())
+    assert np.allclose([x0, x1, y0, y1], [90, 550, 10, 470], atol=3)     # the 460 px circle, found to MP4's blur
+    assert any("column(s) force_N are not in the session schema: kept aside under extra/" in n for n in r.notes)
+    inside = r.fov_mask
+    assert np.abs(r.frames[:, inside].astype(int) - s.frames[:, inside].astype(int)).mean() < 8   # lossy, not wrong
+    path = write_real(tmp_path / "lab.h5", r)
+    with h5py.File(path, "r") as f:                    # what import stored satisfies the schema, mask and all
+        assert f["camera/rgb"].shape[1:] == (480, 480, 3) and f["camera/fov_mask"].shape == (480, 480)
+        assert json.loads(f.attrs["camera_transform"]) == {"source_wh": [640, 480], "crop": [x0, y0, x1 - x0]}
+        assert f["extra/force_N"].shape == (len(rows) - 1,)
+    back = read_real(path)
+    assert np.array_equal(back.fov_mask, r.fov_mask)
+
+    rep = compare(back, tmp_path / "cmp", search=SEARCH, video=False, progress=False)
+    assert abs(rep["estimated_latency_ms"] - 200.0) <= 50.0
+    assert abs(rep["axial_scale"] - 1.1) <= 0.025
+    fitted = rep["search"]["fitted"]                        # inside the endoscope's image only:
+    assert fitted["ssim_mean"] > 0.9 > rep["ssim_mean"]      # the fitted twin looks like the lab's video
+    assert fitted["lumen_center_error_px"] < 5              # and the black corners are taken for no lumen
+
+
+def cv2_size(mp4):
+    import cv2
+    cap = cv2.VideoCapture(str(mp4))
+    size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+    cap.release()
+    return size
 
 
 def test_bad_files_are_one_line_errors(distorted, tmp_path, capsys):
@@ -121,6 +179,11 @@ def test_bad_files_are_one_line_errors(distorted, tmp_path, capsys):
         read_real(apart)
     with pytest.raises(SessionError, match="refusing to overwrite"):
         write_real(path, s)
+    wide = replace(s, frames=np.zeros((len(s.camera_t), 480, 640, 3), np.uint8))
+    with pytest.raises(SessionError, match=r"^camera/rgb has shape \(\d+, 480, 640, 3\), the real-session schema needs "
+                                           r"\(\d+, 480, 480, 3\) \(import maps other frame sizes to the 480x480 view\)$"):
+        write_real(tmp_path / "wide.h5", wide)
+    assert not (tmp_path / "wide.h5").exists()
     rc = main(["compare", str(tmp_path / "junk.h5"), "--out", str(tmp_path / "o")])
     assert rc == 2 and capsys.readouterr().err.strip().count("\n") == 0
     bad = tmp_path / "calib.json"

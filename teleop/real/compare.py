@@ -7,7 +7,8 @@ k / hz) runs toward the last target sent at or before k / hz - latency (to the n
 step, for timestamp jitter; no command yet: hold), scaled by the axial and bending calibration factors (robot units -> twin units).
 Each real frame is paired with the twin frame of its tick. Measured: per-frame image
 similarity (SSIM of 120 px grey images), the lumen centre (centroid of the dark region
-of the blurred image) in both frames, loop timing (command and frame jitter, dropped
+of the blurred image) in both frames, both inside the endoscope's field of view when the
+session has a mask (`camera/fov_mask`; the twin's frame is masked the same way), loop timing (command and frame jitter, dropped
 frames), and, by searching the twin over latency and scale, the command-to-motion
 latency and the axial and bending scale that make the twin look most like the robot."""
 
@@ -49,13 +50,27 @@ def small_grey(rgb: np.ndarray) -> np.ndarray:
     return cv2.resize(g, (SMALL, SMALL), interpolation=cv2.INTER_AREA)
 
 
-def lumen_center(rgb: np.ndarray) -> np.ndarray:
+def small_mask(fov_mask: np.ndarray | None) -> np.ndarray | None:
+    """The field of view at the size images are compared at (None: the whole frame)."""
+    if fov_mask is None:
+        return None
+    return cv2.resize(fov_mask.astype(np.float32), (SMALL, SMALL), interpolation=cv2.INTER_AREA) > 0.99
+
+
+def lumen_center(rgb: np.ndarray, fov_mask: np.ndarray | None = None) -> np.ndarray:
     """[x, y] in pixels of the full frame: the centroid of the dark region (the lumen),
-    the blurred pixels below 30 % of the way from the darkest to the median."""
+    the blurred pixels below 30 % of the way from the darkest to the median, inside the
+    endoscope's field of view (the black outside it is no lumen)."""
     g = cv2.GaussianBlur(small_grey(rgb).astype(np.float32), (9, 9), 0)
-    lo = g.min()
-    ys, xs = np.nonzero(g <= lo + 0.3 * (np.median(g) - lo))
+    inside = np.ones_like(g, bool) if fov_mask is None else small_mask(fov_mask)
+    lo = g[inside].min()
+    ys, xs = np.nonzero(inside & (g <= lo + 0.3 * (np.median(g[inside]) - lo)))
     return np.array([xs.mean(), ys.mean()]) * rgb.shape[1] / SMALL
+
+
+def masked(rgb: np.ndarray, fov_mask: np.ndarray | None) -> np.ndarray:
+    """The twin's frame as the session's endoscope would show it: black outside its field of view."""
+    return rgb if fov_mask is None else np.where(fov_mask[..., None], rgb, 0).astype(np.uint8)
 
 
 def timing(s: RealSession) -> dict:
@@ -105,14 +120,23 @@ def ssim_scores(s: RealSession, twin_frames: dict[int, np.ndarray], real_grey: d
     """Per paired frame, in row order; `real_grey` (row -> small_grey) spares recomputing
     the real side when one session is scored against many replays."""
     grey = real_grey or {r: small_grey(s.frames[r]) for r in twin_frames}
-    return np.array([structural_similarity(grey[r], small_grey(twin_frames[r]), data_range=255)
-                     for r in sorted(twin_frames)])
+    inside = small_mask(s.fov_mask)
+    if inside is None:
+        return np.array([structural_similarity(grey[r], small_grey(twin_frames[r]), data_range=255)
+                         for r in sorted(twin_frames)])
+    out = []                # the mean of the SSIM map over the field of view only
+    for r in sorted(twin_frames):
+        _, full = structural_similarity(grey[r], small_grey(masked(twin_frames[r], s.fov_mask)), data_range=255,
+                                        full=True)
+        out.append(full[inside].mean())
+    return np.array(out)
 
 
 def frame_scores(s: RealSession, twin_frames: dict[int, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     rows = sorted(twin_frames)
     ssim = ssim_scores(s, twin_frames)
-    lumen = np.array([np.linalg.norm(lumen_center(s.frames[r]) - lumen_center(twin_frames[r])) for r in rows])
+    lumen = np.array([np.linalg.norm(lumen_center(s.frames[r], s.fov_mask) - lumen_center(twin_frames[r], s.fov_mask))
+                      for r in rows])
     return ssim, lumen
 
 
@@ -154,6 +178,10 @@ def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, dri
         rep = replay(twin, s, drive)
         ssim, lumen = frame_scores(s, rep["frames"])
         est = estimate(twin, s, search, progress) if search is not None else None
+        if est is not None:         # how alike the two look at the fitted drive, on every frame
+            fit_ssim, fit_lumen = frame_scores(s, replay(twin, s, Drive(est["latency_ms"], est["axial_scale"],
+                                                                        est["bend_scale"]))["frames"])
+            est["fitted"] = {"ssim_mean": float(fit_ssim.mean()), "lumen_center_error_px": float(np.median(fit_lumen))}
     report = {"phantom": name, "frames_compared": int(len(ssim)), "drive": asdict(drive),
               "ssim_mean": float(ssim.mean()), "ssim_min": float(ssim.min()),
               "lumen_center_error_px": float(np.median(lumen)), "lumen_center_error_px_p90": float(np.percentile(lumen, 90)),
@@ -210,7 +238,7 @@ def side_by_side(s: RealSession, twin_frames: dict, ssim: np.ndarray, out: Path,
         for j, r in enumerate(tqdm(rows, desc="compare video", unit="frame", disable=not progress)):
             canvas = np.zeros((h + 60, 2 * w, 3), np.uint8)
             canvas[:h, :w] = cv2.cvtColor(np.asarray(s.frames[r]), cv2.COLOR_RGB2BGR)
-            canvas[:h, w:] = cv2.cvtColor(twin_frames[r], cv2.COLOR_RGB2BGR)
+            canvas[:h, w:] = cv2.cvtColor(masked(twin_frames[r], s.fov_mask), cv2.COLOR_RGB2BGR)
             c = max(idx[r], 0)
             m = s.motors[c]
             cv2.putText(canvas, "REAL", (10, 26), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (255, 255, 255), 2, cv2.LINE_AA)
@@ -228,13 +256,18 @@ def side_by_side(s: RealSession, twin_frames: dict, ssim: np.ndarray, out: Path,
 
 def html_report(report: dict, out: Path) -> Path:
     t = report["timing"]
-    rows = [("frames compared", report["frames_compared"]), ("SSIM mean / min", f"{report['ssim_mean']:.3f} / "
-                                                                                 f"{report['ssim_min']:.3f}"),
-            ("lumen centre error (median / p90)", f"{report['lumen_center_error_px']:.1f} / "
-                                                  f"{report['lumen_center_error_px_p90']:.1f} px"),
+    rows = [("frames compared", report["frames_compared"]),
+            ("SSIM mean / min", f"{report['ssim_mean']:.3f} / {report['ssim_min']:.3f}"),
+            ("lumen centre error (median / p90)",
+             f"{report['lumen_center_error_px']:.1f} / {report['lumen_center_error_px_p90']:.1f} px"),
             ("estimated latency", report["estimated_latency_ms"]), ("axial scale", report["axial_scale"]),
-            ("bending scale", report["bend_scale"]), ("command jitter", f"{t['command_jitter_ms']:.1f} ms"),
-            ("dropped frames", t["dropped_frames"])] + [("note", n) for n in report["notes"]]
+            ("bending scale", report["bend_scale"])]
+    if report["search"]:
+        fit = report["search"]["fitted"]
+        rows.append(("at the fitted drive: SSIM mean / lumen centre error (median)",
+                     f"{fit['ssim_mean']:.3f} / {fit['lumen_center_error_px']:.1f} px"))
+    rows += [("command jitter", f"{t['command_jitter_ms']:.1f} ms"), ("dropped frames", t["dropped_frames"])]
+    rows += [("note", n) for n in report["notes"]]
     table = "".join(f"<tr><td>{k}</td><td>{v}</td></tr>" for k, v in rows)
     out.write_text(f"<html><head><meta charset='utf-8'><title>compare</title></head><body>"
                    f"<h1>Real session vs twin ({report['phantom']})</h1><table border=1>{table}</table>"

@@ -7,20 +7,30 @@ loop, one row per tick:
 MP4 has no frame for that row); `command_time_s` when the motor targets M1..M4 were
 sent (empty: no command this tick). The MP4's frames belong, in order, to the rows
 with a frame time. A CSV cut mid-line or an MP4 shorter than its rows imports up to
-where it breaks, with a note."""
+where it breaks, with a note.
+
+Columns are found by their header names, in any order; the file is read as UTF-8 (a BOM
+and CRLF line ends are fine, quoted fields may hold commas). Columns outside the schema
+are kept aside under `extra/` with a note. The camera may run at its own rate: rows with
+a frame time and no command, and rows with a command and no frame, are both fine (a
+30 fps camera against a 20 Hz host loop). Frames of any size are mapped to the twin's
+480x480 view around the endoscope's field of view (field_of_view.py), with a note."""
 
 from __future__ import annotations
 
 import csv
+import io
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from teleop.errors import SessionError
+from teleop.real.field_of_view import find_field_of_view
 from teleop.real.session import RealSession
 
 REQUIRED = ("frame_time_s", "command_time_s", "M1", "M2", "M3", "M4")
+OPTIONAL = ("instruction", "source", "human_takeover")
 
 
 def _float(x: str) -> float:
@@ -34,14 +44,20 @@ def import_mp4_csv(mp4: str | Path, table: str | Path, *, phantom: str = "", sta
         if not p.is_file():
             raise SessionError(f"{p} does not exist")
     notes = []
-    with table.open(newline="") as fh:
+    try:
+        text = table.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise SessionError(f"{table} is not UTF-8 text (byte {e.start}): save the CSV as UTF-8") from None
+    with io.StringIO(text, newline="") as fh:
         reader = csv.DictReader(fh)
-        cols = reader.fieldnames or []
+        cols = [c.strip() for c in reader.fieldnames or []]
+        reader.fieldnames = cols
         missing = [c for c in REQUIRED if c not in cols]
         if missing:
             raise SessionError(f"{table} is not a host-loop CSV: missing column(s) {', '.join(missing)} "
                                f"(needs {', '.join(REQUIRED)})")
-        rows = []
+        others = [c for c in cols if c not in REQUIRED + OPTIONAL and c]
+        rows, extra = [], {c: [] for c in others}
         for i, row in enumerate(reader):
             try:
                 rows.append((_float(row["frame_time_s"]), _float(row["command_time_s"]),
@@ -51,6 +67,11 @@ def import_mp4_csv(mp4: str | Path, table: str | Path, *, phantom: str = "", sta
             except (TypeError, ValueError, AttributeError):
                 notes.append(f"{table}: row {i + 2} is incomplete or not numbers: imported the {len(rows)} rows before")
                 break
+            for c in others:
+                extra[c].append(row.get(c) or "")
+    if others:
+        notes.append(f"{table}: column(s) {', '.join(others)} are not in the session schema: kept aside under "
+                     f"extra/, one entry per CSV row")
     if not rows:
         raise SessionError(f"{table} has no rows")
     frame_t = np.array([r[0] for r in rows])
@@ -69,37 +90,50 @@ def import_mp4_csv(mp4: str | Path, table: str | Path, *, phantom: str = "", sta
         raise SessionError(f"{mp4} holds no frames")
     if len(frames) < want:
         notes.append(f"{mp4} ends after {len(frames)} of the {want} frames the CSV lists: imported up to there")
+    frames = np.stack(frames)
+    fov = find_field_of_view(frames)
+    if not fov.transform.identity or fov.mask is not None:
+        frames = np.stack([fov.transform.apply(f) for f in frames])
+        notes.append(f"{mp4}: {fov.describe()}")
     cam_t = frame_t[np.isfinite(frame_t)][:len(frames)]
     cmd = [(r[1], r[2], r[3], r[4], r[5]) for r in rows if np.isfinite(r[1]) and np.all(np.isfinite(r[2]))]
     if not cmd:
         raise SessionError(f"{table} has no complete command (command_time_s with M1..M4)")
-    return RealSession(cam_t, np.stack(frames), np.array([c[0] for c in cmd]), np.array([c[1] for c in cmd]),
+    return RealSession(cam_t, frames, np.array([c[0] for c in cmd]), np.array([c[1] for c in cmd]),
                        np.array([c[2] for c in cmd]), np.array([c[3] for c in cmd]), np.array([c[4] for c in cmd]),
-                       None, [], control_hz, phantom, start_depth_mm, tuple(start_bend_deg), robot, notes)
+                       None, [], control_hz, phantom, start_depth_mm, tuple(start_bend_deg), robot, notes,
+                       fov.mask, "" if fov.transform.identity else fov.transform.to_json(),
+                       {c: np.array(v) for c, v in extra.items()})
 
 
-def export_mp4_csv(s: RealSession, mp4: str | Path, table: str | Path) -> tuple[Path, Path]:
+def export_mp4_csv(s: RealSession, mp4: str | Path, table: str | Path, frame_of=None) -> tuple[Path, Path]:
     """The inverse: a session as the lab layout (frames on the command ticks they were
-    captured at; a tick without a frame has an empty frame_time_s)."""
+    captured at; a tick without a frame has an empty frame_time_s). `frame_of` maps each
+    480x480 view to the camera's frame (e.g. real_like.LabCamera)."""
     mp4, table = Path(mp4), Path(table)
-    h, w = s.frames.shape[1:3]
-    vw = cv2.VideoWriter(str(mp4), cv2.VideoWriter_fourcc(*"mp4v"), s.control_hz, (w, h))
+    frame_of = frame_of or (lambda view: view)
+    h, w = frame_of(np.asarray(s.frames[0])).shape[:2]
+    fps = (len(s.camera_t) - 1) / max(s.camera_t[-1] - s.camera_t[0], 1e-9)
+    vw = cv2.VideoWriter(str(mp4), cv2.VideoWriter_fourcc(*"mp4v"), float(np.round(fps)), (w, h))
     for f in s.frames:
-        vw.write(cv2.cvtColor(np.asarray(f), cv2.COLOR_RGB2BGR))
+        vw.write(cv2.cvtColor(frame_of(np.asarray(f)), cv2.COLOR_RGB2BGR))
     vw.release()
-    tick_of_frame = np.round(s.camera_t * s.control_hz).astype(int)
-    tick_of_cmd = np.round(s.command_t * s.control_hz).astype(int)
-    for name, ticks in (("frames", tick_of_frame), ("commands", tick_of_cmd)):
-        if len(np.unique(ticks)) != len(ticks):
-            raise SessionError(f"two {name} fall on one host-loop tick: the one-row-per-tick CSV cannot hold them")
-    frames_at = {int(k): float(t) for k, t in zip(tick_of_frame, s.camera_t)}
-    cmds_at = {int(k): i for i, k in enumerate(tick_of_cmd)}
-    with table.open("w", newline="") as fh:
-        wr = csv.writer(fh)
+    # one row per host-loop tick where a frame and a command share it; a camera at its own
+    # rate adds rows of a frame alone, a dropped frame leaves a command alone
+    cmd_of_tick = {int(k): i for i, k in enumerate(np.round(s.command_t * s.control_hz).astype(int))}
+    rows, merged = [], set()
+    for t in s.camera_t:
+        i = cmd_of_tick.get(int(round(t * s.control_hz)))
+        if i is not None and i in merged:
+            i = None
+        merged.add(i)
+        rows.append((float(t), float(t), i))
+    rows += [(float(s.command_t[i]), None, i) for i in range(len(s.command_t)) if i not in merged]
+    with table.open("w", newline="", encoding="utf-8") as fh:
+        wr = csv.writer(fh)           # the csv module's dialect: CRLF line ends, quotes where a field needs them
         wr.writerow(list(REQUIRED) + ["instruction", "source", "human_takeover"])
-        for k in range(min(min(frames_at), min(cmds_at)), max(max(frames_at), max(cmds_at)) + 1):
-            i = cmds_at.get(k)
-            ft = f"{frames_at[k]:.6f}" if k in frames_at else ""
+        for _, ft, i in sorted(rows, key=lambda r: r[0]):
+            ft = "" if ft is None else f"{ft:.6f}"
             if i is None:
                 wr.writerow([ft, "", "", "", "", "", "", "", ""])
             else:

@@ -3,12 +3,14 @@ a "robot" twin whose motors move `axial_scale` / `bend_scale` times as far per u
 the nominal twin's, and which carries out each command `latency_ms` late, driven by the
 demonstrator; the log keeps what the host loop would: the commanded absolute motor targets
 with their send times and the frames with their capture times, both with timestamp
-jitter, some frames dropped."""
+jitter, some frames dropped; optionally a camera at its own frame rate, and (LabCamera)
+the frame a lab's capture card would record around the endoscope's circular image."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+import cv2
 import numpy as np
 
 from teleop.real.session import RealSession
@@ -22,6 +24,30 @@ class Distortion:
     jitter_ms: float = 0.0       # sd of the timestamp noise (clipped to +-20 ms)
     drop_rate: float = 0.0       # share of frames lost
     seed: int = 0
+    camera_fps: float | None = None   # a camera at its own rate (None: one frame per control step)
+
+
+@dataclass(frozen=True)
+class LabCamera:
+    """What a lab's capture card records of the tip view: the endoscope's image scaled to
+    `image_px`, inside a circular mask (`circle`), centred on a black `width` x `height`
+    frame (black bars at the sides of a 640x480 capture). For `export_mp4_csv(frame_of=)`."""
+
+    width: int = 640
+    height: int = 480
+    image_px: int = 460
+    circle: bool = True
+
+    def __call__(self, view: np.ndarray) -> np.ndarray:
+        n = self.image_px
+        img = cv2.resize(view, (n, n), interpolation=cv2.INTER_AREA)
+        if self.circle:
+            yy, xx = np.mgrid[:n, :n] + 0.5 - n / 2
+            img[xx ** 2 + yy ** 2 > (n / 2) ** 2] = 0
+        frame = np.zeros((self.height, self.width, 3), np.uint8)
+        x0, y0 = (self.width - n) // 2, (self.height - n) // 2
+        frame[y0:y0 + n, x0:x0 + n] = img
+        return frame
 
 
 def make_real_like(phantom: str, steps: int, d: Distortion, reset_seed: int = 0) -> RealSession:
@@ -55,9 +81,13 @@ def make_real_like(phantom: str, steps: int, d: Distortion, reset_seed: int = 0)
     def jit(n: int) -> np.ndarray:
         return np.clip(rng.normal(0, d.jitter_ms / 1e3, n), -0.02, 0.02) if d.jitter_ms else np.zeros(n)
 
+    frame_t = np.asarray(frame_t)
+    if d.camera_fps:            # the camera samples the motion at its own times: the nearest step's view
+        frame_t = np.arange(0.0, steps / hz + 1e-9, 1.0 / d.camera_fps)
+        frames = [frames[int(k)] for k in np.round(frame_t * hz)]
     keep = np.ones(len(frames), bool)
     keep[1:] = rng.random(len(frames) - 1) >= d.drop_rate
-    cam_t = np.asarray(frame_t)[keep] + jit(int(keep.sum()))
+    cam_t = frame_t[keep] + jit(int(keep.sum()))
     cmd_t = np.arange(steps) / hz + jit(steps)
     return RealSession(cam_t, np.stack(frames)[keep], cmd_t,
                        np.asarray(targets), np.array(["forward navigation"] * steps), np.array(["expert"] * steps),

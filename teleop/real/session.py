@@ -13,10 +13,13 @@ and drop), so a real session keeps them apart and `compare` aligns them:
     commands/source    str     (M,)           -                     teleop, policy, ...
     commands/human_takeover bool (M,)         -                     the operator took over at this command
     events/timestamp, events/kind, events/data (JSON)               triggers, switches, takeovers
+    camera/fov_mask    bool    (480, 480)     optional              where the endoscope's image is
+    extra/NAME         str     (R,)           optional              a CSV column outside this schema, per CSV row
 
 Root attributes: format 'endolift-real-session', format_version 'MAJOR.MINOR',
 control_hz, phantom (name, or '' when unknown), start_depth_mm, start_bend_deg [ud, lr],
-robot (free text). A reader refuses another format or a newer major version, and
+robot (free text), optionally camera_transform (JSON: the source frame size and the
+square cut from it, see field_of_view.py). The writer validates the shapes first; a reader refuses another format or a newer major version, and
 imports a truncated session up to where its streams stop agreeing, saying so."""
 
 from __future__ import annotations
@@ -54,12 +57,35 @@ class RealSession:
     start_bend_deg: tuple[float, float] = (0.0, 0.0)
     robot: str = ""
     notes: list[str] = field(default_factory=list)      # what the reader had to cut
+    fov_mask: np.ndarray | None = None    # (480, 480) bool: where the endoscope's image is (None: everywhere)
+    view_transform: str = ""              # JSON: how import mapped the camera's frames to the 480x480 view
+    extra: dict[str, np.ndarray] = field(default_factory=dict)   # CSV columns outside the schema, per CSV row
+
+
+def validate(s: RealSession) -> None:
+    """The schema above, checked before anything is written."""
+    n, m = len(s.camera_t), len(s.command_t)
+    want = {"camera/rgb": (np.shape(s.frames), (n, 480, 480, 3)), "commands/motors": (np.shape(s.motors), (m, 4))}
+    for name, arr in (("commands/instruction", s.instruction), ("commands/source", s.source),
+                      ("commands/human_takeover", s.human_takeover)):
+        want[name] = (np.shape(arr), (m,))
+    if s.action_norm is not None:
+        want["commands/action_norm"] = (np.shape(s.action_norm), (m, 3))
+    if s.fov_mask is not None:
+        want["camera/fov_mask"] = (np.shape(s.fov_mask), (480, 480))
+    for name, (got, expected) in want.items():
+        if tuple(got) != expected:
+            raise SessionError(f"{name} has shape {tuple(got)}, the real-session schema needs {expected}"
+                               + (" (import maps other frame sizes to the 480x480 view)" if name == "camera/rgb" else ""))
+    if np.asarray(s.frames).dtype != np.uint8:
+        raise SessionError(f"camera/rgb is {np.asarray(s.frames).dtype}, the real-session schema needs uint8")
 
 
 def write_real(path: str | Path, s: RealSession) -> Path:
     path = Path(path)
     if path.exists():
         raise SessionError(f"{path} exists; refusing to overwrite a session")
+    validate(s)
     path.parent.mkdir(parents=True, exist_ok=True)
     strs = h5py.string_dtype()
     m = len(s.command_t)
@@ -80,6 +106,12 @@ def write_real(path: str | Path, s: RealSession) -> Path:
         f["events/timestamp"] = np.array([e["timestamp"] for e in s.events], float)
         f.create_dataset("events/kind", data=[e["kind"] for e in s.events], dtype=strs)
         f.create_dataset("events/data", data=[json.dumps(e.get("data", {})) for e in s.events], dtype=strs)
+        if s.fov_mask is not None:
+            f["camera/fov_mask"] = np.asarray(s.fov_mask, bool)
+        if s.view_transform:
+            f.attrs["camera_transform"] = s.view_transform
+        for name, col in s.extra.items():
+            f.create_dataset(f"extra/{name}", data=[str(x) for x in col], dtype=strs)
     return path
 
 
@@ -137,4 +169,5 @@ def read_real(path: str | Path) -> RealSession:
                            float(a.get("control_hz", 20.0)), str(a.get("phantom", "")),
                            float(a.get("start_depth_mm", 0.0)), tuple(np.asarray(a.get("start_bend_deg", (0, 0)),
                                                                                  float)), str(a.get("robot", "")),
-                           notes)
+                           notes, f["camera/fov_mask"][:].astype(bool) if "camera/fov_mask" in f else None,
+                           str(a.get("camera_transform", "")))
