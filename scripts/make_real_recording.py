@@ -11,7 +11,7 @@ from pathlib import Path
 
 import h5py
 
-from teleop.real.compare import Drive, replay, ssim_scores
+from teleop.real.drive import Drive, replay, ssim_scores
 from teleop.real.mp4_csv import export_mp4_csv
 from teleop.real.real_like import Distortion, make_real_like
 from teleop.real.session import read_real

@@ -1,5 +1,5 @@
 """The teleop layer's subcommands: `teleop`, `record`, `replay`, `repair`, `import`, `compare`,
-`calibrate` and `bench record`.
+`calibrate`, `bench record` and `bench search`.
 Each is a `main(args)`; the loops live in library modules."""
 
 from __future__ import annotations
@@ -103,7 +103,9 @@ def import_main(args) -> int:
 
 
 def _compare_one(path, out, args) -> dict:
-    from teleop.real.compare import Drive, SearchConfig, compare
+    from teleop.real.compare import compare
+    from teleop.real.drive import Drive
+    from teleop.real.search import SearchConfig
     from teleop.real.session import read_real
     from twin.calibration import active_calibration
 
@@ -162,6 +164,14 @@ def bench_record_main(args) -> int:
     from teleop.bench import bench_record
 
     print(json.dumps(bench_record(args.phantom, args.steps, args.compression)))
+    return 0
+
+
+def bench_search_main(args) -> int:
+    from teleop.bench import bench_search
+
+    print(json.dumps(bench_search(args.phantom, args.ticks, args.latency_ms, args.axial_scale, args.bend_scale,
+                                  args.seed)))
     return 0
 
 
@@ -266,3 +276,14 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--compression", default="blosc-lz4-bitshuffle", choices=sorted(COMPRESSORS))
     p.add_argument("--json", action="store_true", help="accepted; the output is always JSON")
     p.set_defaults(func=bench_record_main)
+
+    p = bench_sub.add_parser("search", help="compare/calibrate's latency and scale search on a twin-made session "
+                                            "with known distortions: seconds, replays, what it found")
+    p.add_argument("--phantom", default="colon")
+    p.add_argument("--ticks", type=int, default=240, help="session length in 20 Hz control steps (default 240)")
+    p.add_argument("--latency-ms", type=float, default=150.0)
+    p.add_argument("--axial-scale", type=float, default=1.1)
+    p.add_argument("--bend-scale", type=float, default=0.95)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="accepted; the output is always JSON")
+    p.set_defaults(func=bench_search_main)

@@ -14,7 +14,9 @@ import pytest
 
 from endolift.cli import main
 from teleop.real.calibrate import calibrate
-from teleop.real.compare import Drive, SearchConfig, compare, frame_scores, lumen_center, replay, timing
+from teleop.real.compare import compare
+from teleop.real.drive import Drive, frame_scores, lumen_center, replay, timing
+from teleop.real.search import SearchConfig
 from teleop.errors import SessionError
 from teleop.real.mp4_csv import export_mp4_csv, import_mp4_csv
 from teleop.real.real_like import Distortion, LabCamera, make_real_like

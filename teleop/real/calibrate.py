@@ -1,6 +1,6 @@
 """`endolift-twin calibrate`: fit the twin's motor calibration (mm and degrees per motor
 unit) and the command-to-motion latency to real sessions, by the same twin search as
-`compare` (`teleop.compare.estimate`), one session at a time; the fit is the median
+`compare` (`teleop.real.search.estimate`), one session at a time; the fit is the median
 over the sessions. Writes a calibration file (`twin.calibration`)."""
 
 from __future__ import annotations
@@ -10,7 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop.real.compare import Drive, SearchConfig, estimate, replay, ssim_scores
+from teleop.real.drive import Drive, replay, ssim_scores
+from teleop.real.search import SearchConfig, estimate
 from teleop.errors import SessionError
 from teleop.real.session import read_real
 from twin.calibration import FORMAT
@@ -30,7 +31,7 @@ def calibrate(paths: list[str | Path], phantom: str | None, out: str | Path,
         with Twin(name) as twin:
             base = twin.cfg.scope
             before = float(ssim_scores(s, replay(twin, s, Drive())["frames"]).mean())
-            est = estimate(twin, s, search, progress)
+            est = estimate(name, twin.cfg, s, search, progress)
         fits.append({"session": str(p), "phantom": name, "latency_ms": est["latency_ms"],
                      "mm_per_unit": base.mm_per_unit * est["axial_scale"],
                      "deg_per_unit": base.deg_per_unit * est["bend_scale"],

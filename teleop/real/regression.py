@@ -39,7 +39,7 @@ class RealReplay:
 
 
 def replay_real(path: str | Path) -> RealReplay:
-    from teleop.real.compare import Drive, replay, ssim_scores
+    from teleop.real.drive import Drive, replay, ssim_scores
     from teleop.real.session import read_real
     from twin.config import TwinConfig
     from twin.sim import Twin

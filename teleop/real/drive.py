@@ -1,0 +1,134 @@
+"""The twin driven by a real session's recorded commands, and how alike the two look.
+
+The twin starts at the session's start (insertion depth and bend from the file) and is
+driven with the recorded motor targets at the recorded times: twin step k (from
+k / hz) runs toward the last target sent at or before k / hz - latency (to the nearest half
+step, for timestamp jitter; no command yet: hold), scaled by the axial and bending
+calibration factors (robot units -> twin units). Each real frame is paired with the twin
+frame of its tick. Measured per frame: image similarity (SSIM of 120 px grey images) and
+the lumen centre (centroid of the dark region of the blurred image) in both frames, both
+inside the endoscope's field of view when the session has a mask (`camera/fov_mask`; the
+twin's frame is masked the same way); and the loop's timing (command and frame jitter,
+dropped frames)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from skimage.metrics import structural_similarity
+
+from teleop.real.session import RealSession
+
+SMALL = 120          # px, the size images are compared at
+
+
+@dataclass(frozen=True)
+class Drive:
+    """How recorded targets become twin motion."""
+
+    latency_ms: float = 0.0
+    axial_scale: float = 1.0        # twin M1 units per robot M1 unit
+    bend_scale: float = 1.0         # twin M3/M4 units per robot unit
+
+
+def small_grey(rgb: np.ndarray) -> np.ndarray:
+    g = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
+    return cv2.resize(g, (SMALL, SMALL), interpolation=cv2.INTER_AREA)
+
+
+def small_mask(fov_mask: np.ndarray | None) -> np.ndarray | None:
+    """The field of view at the size images are compared at (None: the whole frame)."""
+    if fov_mask is None:
+        return None
+    return cv2.resize(fov_mask.astype(np.float32), (SMALL, SMALL), interpolation=cv2.INTER_AREA) > 0.99
+
+
+def lumen_center(rgb: np.ndarray, fov_mask: np.ndarray | None = None) -> np.ndarray:
+    """[x, y] in pixels of the full frame: the centroid of the dark region (the lumen),
+    the blurred pixels below 30 % of the way from the darkest to the median, inside the
+    endoscope's field of view (the black outside it is no lumen)."""
+    g = cv2.GaussianBlur(small_grey(rgb).astype(np.float32), (9, 9), 0)
+    inside = np.ones_like(g, bool) if fov_mask is None else small_mask(fov_mask)
+    lo = g[inside].min()
+    ys, xs = np.nonzero(inside & (g <= lo + 0.3 * (np.median(g[inside]) - lo)))
+    return np.array([xs.mean(), ys.mean()]) * rgb.shape[1] / SMALL
+
+
+def masked(rgb: np.ndarray, fov_mask: np.ndarray | None) -> np.ndarray:
+    """The twin's frame as the session's endoscope would show it: black outside its field of view."""
+    return rgb if fov_mask is None else np.where(fov_mask[..., None], rgb, 0).astype(np.uint8)
+
+
+def timing(s: RealSession) -> dict:
+    hz = s.control_hz
+    dc, df = np.diff(s.command_t), np.diff(s.camera_t)
+    dropped = int(np.clip(np.round(df * hz) - 1, 0, None).sum()) if len(df) else 0
+    return {"commands": len(s.command_t), "frames": len(s.camera_t),
+            "command_jitter_ms": float(1e3 * np.std(dc - 1 / hz)) if len(dc) else 0.0,
+            "command_max_gap_ms": float(1e3 * dc.max()) if len(dc) else 0.0,
+            "frame_jitter_ms": float(1e3 * np.std(df - np.round(df * hz) / hz)) if len(df) else 0.0,
+            "dropped_frames": dropped}
+
+
+def _ticks(s: RealSession) -> tuple[np.ndarray, int]:
+    """Twin step whose end each real frame shows (-1: the start), and the step count."""
+    k = np.round(s.camera_t * s.control_hz).astype(int) - 1
+    return k, int(k.max()) + 1
+
+
+def replay(twin, s: RealSession, drive: Drive, frame_rows: np.ndarray | None = None) -> dict:
+    """Drive the twin through the session; returns per-step achieved depth/bend and
+    commanded targets, and the twin frames of `frame_rows` (all real frames if None; given
+    rows, the drive stops at the last of their ticks)."""
+    hz = s.control_hz
+    k_of_frame, n = _ticks(s)
+    rows = np.arange(len(s.camera_t)) if frame_rows is None else frame_rows
+    want: dict[int, list[int]] = {}
+    for r in rows:
+        want.setdefault(int(k_of_frame[r]), []).append(int(r))
+    if frame_rows is not None:
+        n = max(want) + 1
+    scale = np.array([drive.axial_scale, drive.axial_scale, drive.bend_scale, drive.bend_scale])
+    obs = twin.reset(seed=0, options={"depth_mm": s.start_depth_mm, "bend_deg": tuple(s.start_bend_deg)})
+    frames = {r: obs.rgb for r in want.get(-1, [])}
+    start = twin.motors.copy()
+    eff_t = np.arange(n) / hz - drive.latency_ms / 1e3 + 0.5 / hz        # half a step for timestamp jitter
+    idx = np.searchsorted(s.command_t, eff_t, side="right") - 1
+    depth, bend, target = np.zeros(n), np.zeros((n, 2)), np.zeros((n, 4))
+    for k in range(n):
+        tgt = start if idx[k] < 0 else s.motors[idx[k]] * scale
+        m = twin.motors
+        obs = twin.step([tgt[0] - m[0], tgt[3] - m[3], tgt[2] - m[2]], render=k in want)
+        depth[k], bend[k], target[k] = obs.depth_mm, obs.bend_deg, tgt
+        for r in want.get(k, []):
+            frames[r] = obs.rgb
+    return {"depth_mm": depth, "bend_deg": bend, "target": target, "frames": frames, "steps": n}
+
+
+def ssim_scores(s: RealSession, twin_frames: dict[int, np.ndarray], real_grey: dict | None = None) -> np.ndarray:
+    """Per paired frame, in row order; `real_grey` (row -> small_grey) spares recomputing
+    the real side when one session is scored against many replays."""
+    grey = real_grey or {r: small_grey(s.frames[r]) for r in twin_frames}
+    inside = small_mask(s.fov_mask)
+    if inside is None:
+        return np.array([structural_similarity(grey[r], small_grey(twin_frames[r]), data_range=255)
+                         for r in sorted(twin_frames)])
+    # the twin's frame masked as the endoscope's (at the compared size, so a twin rendered
+    # smaller is masked alike), the SSIM map averaged over the field of view only
+    soft = cv2.resize(s.fov_mask.astype(np.float32), (SMALL, SMALL), interpolation=cv2.INTER_AREA)
+    out = []
+    for r in sorted(twin_frames):
+        twin_grey = (small_grey(twin_frames[r]) * soft).round().astype(np.uint8)
+        _, full = structural_similarity(grey[r], twin_grey, data_range=255, full=True)
+        out.append(full[inside].mean())
+    return np.array(out)
+
+
+def frame_scores(s: RealSession, twin_frames: dict[int, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    rows = sorted(twin_frames)
+    ssim = ssim_scores(s, twin_frames)
+    lumen = np.array([np.linalg.norm(lumen_center(s.frames[r], s.fov_mask) - lumen_center(twin_frames[r], s.fov_mask))
+                      for r in rows])
+    return ssim, lumen
