@@ -3,7 +3,6 @@ script in the teleop window at the 20 Hz control rate, optionally recording."""
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -73,8 +72,7 @@ def run_teleop(cfg: TeleopConfig) -> dict:
         window = TeleopWindow(twin)
         if cfg.record:
             Path(cfg.record).parent.mkdir(parents=True, exist_ok=True)
-            for p in repair_folder(Path(cfg.record).parent):     # left open for write by a killed session
-                print(f"repaired {p} (left open for write by a run that was killed)", file=sys.stderr)
+            repair_folder(Path(cfg.record).parent)          # files a killed session left open for write
             writer = SessionWriter.create(cfg.record, SessionMeta.from_twin(twin, cfg.phantom_seed), cfg.recorder)
         device.connect()
         if autopilot is not None:

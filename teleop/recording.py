@@ -13,7 +13,6 @@ import json
 import multiprocessing as mp
 import os
 import queue as queue_mod
-import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -169,8 +168,6 @@ def record(cfg: RecordConfig, out_dir: str | Path, progress: bool = True) -> dic
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     repaired = repair_folder(out_dir)        # files an earlier, killed run left open for write
-    for p in repaired:
-        print(f"repaired {p} (left open for write by a run that was killed)", file=sys.stderr)
     paths = part_paths(out_dir, cfg)
     for p in paths:
         if p.exists():

@@ -73,7 +73,7 @@ def find_field_of_view(frames: np.ndarray) -> FieldOfView:
     lit = np.zeros((h, w), bool)
     for i in np.linspace(0, len(frames) - 1, min(SAMPLE, len(frames))).astype(int):
         lit |= frames[i].max(axis=2) > DARK
-    n, labels = cv2.connectedComponents((~lit).astype(np.uint8), connectivity=4)
+    _, labels = cv2.connectedComponents((~lit).astype(np.uint8), connectivity=4)
     edge = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
     outside = np.isin(labels, edge[edge != 0]) & ~lit
     inside = ~outside

@@ -1,5 +1,5 @@
 """Importing the layout many labs have: an MP4 of the tip camera plus a CSV of the host
-loop, one row per tick:
+loop, rows in time order:
 
     frame_time_s,command_time_s,M1,M2,M3,M4[,instruction][,source][,human_takeover]
 
@@ -124,14 +124,13 @@ def export_mp4_csv(s: RealSession, mp4: str | Path, table: str | Path, frame_of=
     rows, merged = [], set()
     for t in s.camera_t:
         i = cmd_of_tick.get(int(round(t * s.control_hz)))
-        if i is not None and i in merged:
-            i = None
+        i = None if i in merged else i          # a second frame on the tick gets a row of its own
         merged.add(i)
         rows.append((float(t), float(t), i))
     rows += [(float(s.command_t[i]), None, i) for i in range(len(s.command_t)) if i not in merged]
     with table.open("w", newline="", encoding="utf-8") as fh:
         wr = csv.writer(fh)           # the csv module's dialect: CRLF line ends, quotes where a field needs them
-        wr.writerow(list(REQUIRED) + ["instruction", "source", "human_takeover"])
+        wr.writerow(REQUIRED + OPTIONAL)
         for _, ft, i in sorted(rows, key=lambda r: r[0]):
             ft = "" if ft is None else f"{ft:.6f}"
             if i is None:

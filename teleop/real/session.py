@@ -19,8 +19,9 @@ and drop), so a real session keeps them apart and `compare` aligns them:
 Root attributes: format 'endolift-real-session', format_version 'MAJOR.MINOR',
 control_hz, phantom (name, or '' when unknown), start_depth_mm, start_bend_deg [ud, lr],
 robot (free text), optionally camera_transform (JSON: the source frame size and the
-square cut from it, see field_of_view.py). The writer validates the shapes first; a reader refuses another format or a newer major version, and
-imports a truncated session up to where its streams stop agreeing, saying so."""
+square cut from it, see field_of_view.py). The writer validates the shapes first; a
+reader refuses another format or a newer major version, and imports a truncated session
+up to where its streams stop agreeing, saying so."""
 
 from __future__ import annotations
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import struct
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -146,7 +147,8 @@ def repair(path: str | Path) -> bool:
 
 
 def repair_folder(folder: str | Path) -> list[Path]:
-    """Repair every crash-left .h5 directly in `folder`; the files repaired."""
+    """Repair every crash-left .h5 directly in `folder` and say so on stderr; the files
+    repaired. `record` and `teleop --record` run it on their output folder first."""
     folder = Path(folder)
     if not folder.is_dir():
         return []
@@ -155,6 +157,7 @@ def repair_folder(folder: str | Path) -> list[Path]:
         try:
             if repair(p):
                 fixed.append(p)
+                print(f"repaired {p} (left open for write by a run that was killed)", file=sys.stderr)
         except SessionError:
             continue            # not ours to judge here (not HDF5, or being written): left as it is
     return fixed
