@@ -2,7 +2,8 @@
 # Installs what EndoLIFT Twin needs on a fresh Debian/Ubuntu machine: the system
 # libraries open3d and PyBullet's EGL renderer load (via apt, as root or with sudo),
 # then the Python packages (torch from the CPU build, the project in editable mode).
-# --test adds what the tests need: pytest, and Xvfb + xdotool for the window tests.
+# --test adds what the tests need: pytest, Xvfb + xdotool for the window tests, Chromium for the
+# HTML report.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 test_extra=0
@@ -22,6 +23,7 @@ have_lib 'libGL.so.1' || missing+=(libgl1)
 if ((test_extra)); then
   command -v Xvfb >/dev/null || missing+=(xvfb)             # a real X display for the window tests
   command -v xdotool >/dev/null || missing+=(xdotool)       # key presses sent as X events
+  command -v chromium >/dev/null || missing+=(chromium)     # the compare report in a real browser
 fi
 if ((${#missing[@]})); then
   sudo=""; [ "$(id -u)" -eq 0 ] || sudo="sudo"

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 from teleop.errors import SessionError
 
@@ -114,13 +115,16 @@ def _compare_one(path, out, args) -> dict:
     s = read_real(path)
     for note in s.notes:
         print(f"note: {path}: {note}", file=sys.stderr)
-    return compare(s, out, args.phantom, drive, None if args.no_search else SearchConfig(), video=not args.no_video,
-                   progress=not args.quiet)
+    rep = compare(s, out, args.phantom, drive, None if args.no_search else SearchConfig(), video=not args.no_video,
+                  progress=not args.quiet)
+    if args.screenshot:
+        from teleop.real.browser import screenshot
+
+        rep["screenshot"] = str(screenshot(rep["html"], Path(out) / "compare.png"))
+    return rep
 
 
 def compare_main(args) -> int:
-    from pathlib import Path
-
     src = Path(args.session)
     if src.is_dir():
         files = sorted(src.glob("*.h5"))
@@ -255,6 +259,8 @@ def register(sub, bench_sub) -> None:
                                        "similarity, latency and scale")
     p.add_argument("session", help="real-robot session (.h5), or a folder of them (one summary table)")
     p.add_argument("--out", required=True, help="folder for compare.mp4, axes.png, compare.html, compare.json")
+    p.add_argument("--screenshot", action="store_true",
+                   help="also save the HTML report as a headless Chromium shows it (compare.png)")
     p.add_argument("--phantom", help="default: the one the file names")
     p.add_argument("--no-search", action="store_true", help="skip the latency/scale search")
     p.add_argument("--no-video", action="store_true")

@@ -16,12 +16,13 @@ from endolift.cli import main
 from teleop.real.calibrate import calibrate
 from teleop.real.compare import compare
 from teleop.real.drive import Drive, frame_scores, lumen_center, replay, timing
-from teleop.real.search import SearchConfig
+from teleop.real.search import SearchConfig, estimate
 from teleop.errors import SessionError
 from teleop.real.mp4_csv import export_mp4_csv, import_mp4_csv
 from teleop.real.real_like import Distortion, LabCamera, make_real_like
 from teleop.real.session import read_real, write_real
 from twin.calibration import ENV
+from twin.config import TwinConfig
 from twin.sim import Twin
 
 SEARCH = SearchConfig(max_latency_ms=250.0, scales=(0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2), frame_stride=3)
@@ -56,6 +57,35 @@ def test_compare_recovers_latency_and_scale(distorted, tmp_path):
     for key in ("video", "plot", "html"):
         assert (tmp_path / rep[key].split("/")[-1]).stat().st_size > 500
     assert json.loads((tmp_path / "compare.json").read_text())["axial_scale"] == rep["axial_scale"]
+
+
+@pytest.mark.parametrize("latency_ms,axial,bend", [(0.0, 0.9, 1.1), (300.0, 1.1, 0.9), (150.0, 1.025, 0.95)])
+def test_the_shipped_search_recovers_latency_within_a_step_and_scales_within_0025(latency_ms, axial, bend):
+    # 240-step sessions as `bench search` times them, the search as compare and calibrate run it
+    s = make_real_like("colon", 240, Distortion(latency_ms=latency_ms, axial_scale=axial, bend_scale=bend,
+                                                jitter_ms=5.0, drop_rate=0.05, seed=int(latency_ms)))
+    est = estimate("colon", TwinConfig(), s)
+    assert abs(est["latency_ms"] - latency_ms) <= 50.0
+    assert abs(est["axial_scale"] - axial) <= 0.025 and abs(est["bend_scale"] - bend) <= 0.025
+    assert est["replays"] <= 50
+
+
+def test_the_compare_report_in_a_real_browser(distorted, tmp_path, capsys):
+    """compare --screenshot: headless Chromium loads compare.html with its plot, as a
+    person opens it; the PNG shows the table's text and the plot's curves."""
+    import cv2
+
+    _, path = distorted
+    assert main(["compare", str(path), "--out", str(tmp_path), "--no-search", "--no-video", "--screenshot",
+                 "--json", "--quiet"]) == 0
+    rep = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    shot = cv2.imread(rep["screenshot"])
+    assert shot.shape == (1400, 1000, 3)
+    white = (shot > 245).all(axis=2).mean()
+    assert 0.5 < white < 0.97                                   # a page: mostly background, something drawn
+    blue = np.abs(shot.astype(int) - (180, 119, 31)).max(axis=2) < 30     # matplotlib's tab:blue, BGR
+    orange = np.abs(shot.astype(int) - (14, 127, 255)).max(axis=2) < 30   # tab:orange
+    assert blue.sum() > 300 and orange.sum() > 300              # the plot loaded beside the page: both curves
 
 
 def test_a_faithful_session_matches_the_twin_exactly():

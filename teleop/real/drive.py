@@ -72,7 +72,7 @@ def timing(s: RealSession) -> dict:
             "dropped_frames": dropped}
 
 
-def _ticks(s: RealSession) -> tuple[np.ndarray, int]:
+def frame_ticks(s: RealSession) -> tuple[np.ndarray, int]:
     """Twin step whose end each real frame shows (-1: the start), and the step count."""
     k = np.round(s.camera_t * s.control_hz).astype(int) - 1
     return k, int(k.max()) + 1
@@ -82,17 +82,23 @@ def replay(twin, s: RealSession, drive: Drive, frame_rows: np.ndarray | None = N
     """Drive the twin through the session; returns per-step achieved depth/bend and
     commanded targets, and the twin frames of `frame_rows` (all real frames if None; given
     rows, the drive stops at the last of their ticks)."""
-    hz = s.control_hz
-    k_of_frame, n = _ticks(s)
+    k_of_frame, n = frame_ticks(s)
     rows = np.arange(len(s.camera_t)) if frame_rows is None else frame_rows
-    want: dict[int, list[int]] = {}
-    for r in rows:
-        want.setdefault(int(k_of_frame[r]), []).append(int(r))
-    if frame_rows is not None:
-        n = max(want) + 1
+    rep = drive_ticks(twin, s, drive, {int(k_of_frame[r]) for r in rows}, None if frame_rows is None else 0)
+    tick_frames = rep.pop("tick_frames")
+    rep["frames"] = {int(r): tick_frames[int(k_of_frame[r])] for r in rows}
+    return rep
+
+
+def drive_ticks(twin, s: RealSession, drive: Drive, render: set[int], steps: int | None = None) -> dict:
+    """The drive behind `replay`: the twin frames at the end of the steps in `render`
+    (-1: the start), as `tick_frames`; `steps` steps (None: the session's; 0: up to the
+    last rendered)."""
+    hz = s.control_hz
+    n = frame_ticks(s)[1] if steps is None else (steps or max(render) + 1)
     scale = np.array([drive.axial_scale, drive.axial_scale, drive.bend_scale, drive.bend_scale])
     obs = twin.reset(seed=0, options={"depth_mm": s.start_depth_mm, "bend_deg": tuple(s.start_bend_deg)})
-    frames = {r: obs.rgb for r in want.get(-1, [])}
+    frames = {-1: obs.rgb} if -1 in render else {}
     start = twin.motors.copy()
     eff_t = np.arange(n) / hz - drive.latency_ms / 1e3 + 0.5 / hz        # half a step for timestamp jitter
     idx = np.searchsorted(s.command_t, eff_t, side="right") - 1
@@ -100,30 +106,36 @@ def replay(twin, s: RealSession, drive: Drive, frame_rows: np.ndarray | None = N
     for k in range(n):
         tgt = start if idx[k] < 0 else s.motors[idx[k]] * scale
         m = twin.motors
-        obs = twin.step([tgt[0] - m[0], tgt[3] - m[3], tgt[2] - m[2]], render=k in want)
+        obs = twin.step([tgt[0] - m[0], tgt[3] - m[3], tgt[2] - m[2]], render=k in render)
         depth[k], bend[k], target[k] = obs.depth_mm, obs.bend_deg, tgt
-        for r in want.get(k, []):
-            frames[r] = obs.rgb
-    return {"depth_mm": depth, "bend_deg": bend, "target": target, "frames": frames, "steps": n}
+        if k in render:
+            frames[k] = obs.rgb
+    return {"depth_mm": depth, "bend_deg": bend, "target": target, "tick_frames": frames, "steps": n}
 
 
-def ssim_scores(s: RealSession, twin_frames: dict[int, np.ndarray], real_grey: dict | None = None) -> np.ndarray:
-    """Per paired frame, in row order; `real_grey` (row -> small_grey) spares recomputing
-    the real side when one session is scored against many replays."""
-    grey = real_grey or {r: small_grey(s.frames[r]) for r in twin_frames}
-    inside = small_mask(s.fov_mask)
-    if inside is None:
-        return np.array([structural_similarity(grey[r], small_grey(twin_frames[r]), data_range=255)
-                         for r in sorted(twin_frames)])
-    # the twin's frame masked as the endoscope's (at the compared size, so a twin rendered
-    # smaller is masked alike), the SSIM map averaged over the field of view only
-    soft = cv2.resize(s.fov_mask.astype(np.float32), (SMALL, SMALL), interpolation=cv2.INTER_AREA)
-    out = []
-    for r in sorted(twin_frames):
-        twin_grey = (small_grey(twin_frames[r]) * soft).round().astype(np.uint8)
-        _, full = structural_similarity(grey[r], twin_grey, data_range=255, full=True)
-        out.append(full[inside].mean())
-    return np.array(out)
+class Similarity:
+    """SSIM of a twin frame to a real one (as `small_grey`) inside the session's field of
+    view: the twin's frame masked as the endoscope's at the compared size (so a twin
+    rendered smaller is masked alike), the SSIM map averaged over the field of view only."""
+
+    def __init__(self, fov_mask: np.ndarray | None):
+        self.inside = small_mask(fov_mask)
+        self.soft = None if fov_mask is None else cv2.resize(fov_mask.astype(np.float32), (SMALL, SMALL),
+                                                             interpolation=cv2.INTER_AREA)
+
+    def __call__(self, real_grey: np.ndarray, twin_rgb: np.ndarray) -> float:
+        twin_grey = small_grey(twin_rgb)
+        if self.inside is None:
+            return float(structural_similarity(real_grey, twin_grey, data_range=255))
+        twin_grey = (twin_grey * self.soft).round().astype(np.uint8)
+        _, full = structural_similarity(real_grey, twin_grey, data_range=255, full=True)
+        return float(full[self.inside].mean())
+
+
+def ssim_scores(s: RealSession, twin_frames: dict[int, np.ndarray]) -> np.ndarray:
+    """Per paired frame (real row -> twin frame), in row order."""
+    sim = Similarity(s.fov_mask)
+    return np.array([sim(small_grey(s.frames[r]), twin_frames[r]) for r in sorted(twin_frames)])
 
 
 def frame_scores(s: RealSession, twin_frames: dict[int, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

@@ -1,27 +1,40 @@
-"""The latency and scales that make the twin look most like the robot: a coordinate
-search over replays of the session (drive.py), scored by the mean SSIM over every
-`frame_stride`-th frame: latency at unit scale, then the axial scale, then the bending
-scale, then the latency again, each over its whole grid.
+"""The latency and scales that make the twin look most like the robot: a search over
+replays of the session (drive.py), scored by the mean SSIM of the twin's frames against
+the real ones, coarse to fine. On the session's first third (at least `coarse_min_steps`):
+both scales at once on a 0.1 grid, then each in turn (a coordinate search, again until a
+pass changes nothing) on a 0.05 grid around the best; then each in turn on the fine grid
+around that, on the whole session. Every replay scores every latency at once.
 
-Each candidate drive is one replay of the session (physics of every step up to the last
-compared frame, a render per compared frame); the candidates of each grid run in
-parallel, one twin per worker process. The grids stay whole on purpose: with contact, a
-bend a few per cent off sends the twin's tip along another path, and the score is a
-narrow peak over flat ground (measured on a 240-step session: SSIM 0.965 at the true
-bending scale, 0.46-0.58 at 0.05 and more away; a coarse-to-fine search on a 0.1 grid
-settled on 0.8 instead of 0.95).
+Latency costs no replays of its own: the twin starts at rest and holds still until the
+first command arrives, so the replay at latency l steps is the zero-latency replay
+delayed by l steps, bit for bit (measured: depth and bend identical at every step). One
+zero-latency replay, rendered every `frame_stride`-th step, is scored at each latency l by
+pairing its frame of step t with the real frame of step t + l.
+
+Why coarse on a prefix: with contact, a bend a few per cent off sends the twin's tip along
+another path, and over a whole session the score is a narrow peak over flat ground
+(measured on a 240-step session: SSIM 0.965 at the true bending scale, 0.46-0.58 at 0.05
+and more away; a coarse search on the whole session settled on bending 0.8 instead of
+0.95). Over its first 60 steps the paths have not parted yet: 0.974 at 0.95, 0.64 and 0.62
+at 0.90 and 1.00, falling off further out, so a coarse grid's best lies next to the
+truth. Why both scales at once first: one scale searched with the other 0.1 off peaks at
+the wrong value (axial 1.15 instead of 1.1 with bending at 1.0 instead of 0.9), and the
+coordinate search then stays there. The twin renders at the compared size (drive.SMALL) while searching: the search
+ranks drives, and the report's similarity at the fitted drive is measured on full frames
+(compare.py). The candidates of each grid run in parallel, one twin per worker process.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from tqdm import tqdm
 
-from teleop.real.drive import Drive, replay, small_grey, ssim_scores
+from teleop.errors import SessionError
+from teleop.real.drive import SMALL, Drive, Similarity, drive_ticks, frame_ticks, small_grey
 from teleop.real.session import RealSession
 
 
@@ -29,22 +42,37 @@ from teleop.real.session import RealSession
 class SearchConfig:
     max_latency_ms: float = 400.0   # latency candidates: 0 .. this, one control step apart
     scales: tuple[float, ...] = tuple(np.round(np.arange(0.80, 1.201, 0.025), 3))
-    frame_stride: int = 3           # compare every n-th frame while searching
+    coarse_every: int = 2           # the middle grid: every n-th of `scales`; the coarse one every 2n-th
+    coarse_min_steps: int = 60      # the coarse search's prefix: the first third, at least this many steps
+    refine_span: int = 2            # the fine search: this many grid steps either side of the coarse best
+    frame_stride: int = 6           # the twin renders every n-th step while searching
+    max_passes: int = 2             # axial then bending grid, at most this often per stage
     workers: int = 0                # replay processes; 0: one per core, at most 2
 
 
 _WORKER: dict = {}
 
 
-def _init(phantom, twin_cfg, s, rows, grey) -> None:
+def _init(phantom, twin_cfg, s, ticks, lags, real_by_tick) -> None:
     from twin.sim import Twin
 
-    _WORKER.update(twin=Twin(phantom, twin_cfg), s=s, rows=rows, grey=grey)
+    small = replace(twin_cfg, camera=replace(twin_cfg.camera, width_px=SMALL, height_px=SMALL))
+    _WORKER.update(twin=Twin(phantom, small), s=s, ticks=ticks, lags=lags, real=real_by_tick,
+                   sim=Similarity(s.fov_mask))
 
 
-def _score(drive: Drive) -> float:
+def _score(task: tuple[float, float, int]) -> np.ndarray:
+    """Mean SSIM per latency candidate for one (axial, bending) scale pair, over the
+    compared steps before `steps`."""
+    axial, bend, steps = task
     w = _WORKER
-    return float(ssim_scores(w["s"], replay(w["twin"], w["s"], drive, w["rows"])["frames"], w["grey"]).mean())
+    ticks = [t for t in w["ticks"] if t + w["lags"][-1] < steps]
+    frames = drive_ticks(w["twin"], w["s"], Drive(0.0, axial, bend), set(ticks), 0)["tick_frames"]
+    out = []
+    for lag in w["lags"]:
+        vals = [w["sim"](g, frames[t]) for t in ticks for g in w["real"].get(t + lag, ())]
+        out.append(np.mean(vals) if vals else -1.0)
+    return np.array(out)
 
 
 def estimate(phantom: str, twin_cfg, s: RealSession, cfg: SearchConfig = SearchConfig(),
@@ -52,25 +80,50 @@ def estimate(phantom: str, twin_cfg, s: RealSession, cfg: SearchConfig = SearchC
     """The drive (latency_ms, axial_scale, bend_scale) with the highest mean SSIM, its
     score, and the number of replays it took. `twin_cfg`: the twin to replay in (nominal,
     or calibrated)."""
-    rows = np.arange(0, len(s.camera_t), cfg.frame_stride)
-    grey = {int(r): small_grey(s.frames[r]) for r in rows}
-    args = (phantom, twin_cfg, replace(s, frames=s.frames[:0]), rows, grey)   # workers need no frames
+    k_of_frame, n = frame_ticks(s)
+    step_ms = 1e3 / s.control_hz
+    lags = np.arange(0, min(int(cfg.max_latency_ms / step_ms + 1e-9), n // 2) + 1)
+    ticks = list(range(0, n - int(lags[-1]), cfg.frame_stride))
+    real_by_tick: dict[int, list[np.ndarray]] = {}
+    for r, k in enumerate(k_of_frame):
+        if k >= 0:
+            real_by_tick.setdefault(int(k), []).append(small_grey(s.frames[r]))
+    if not ticks or len(real_by_tick) < 2:
+        raise SessionError(f"the session is too short to search: {n} control steps, {len(s.camera_t)} frames")
+    args = (phantom, twin_cfg, replace(s, frames=s.frames[:0]), ticks, lags, real_by_tick)   # workers need no frames
     workers = cfg.workers or max(1, min(2, os.cpu_count() or 1))
     pool = mp.get_context("spawn").Pool(workers, initializer=_init, initargs=args) if workers > 1 else None
     if pool is None:
         _init(*args)
-    cache: dict[Drive, float] = {}
+    cache: dict[tuple[float, float, int], np.ndarray] = {}
     bar = tqdm(desc="calibration search", unit="replay", disable=not progress)
-    lat_grid = np.arange(0.0, cfg.max_latency_ms + 1e-9, 1e3 / s.control_hz)
-    best = Drive()
+
+    def run(cands: list[tuple[float, float, int]]) -> tuple[float, float]:
+        todo = [c for c in cands if c not in cache]
+        cache.update(zip(todo, pool.map(_score, todo) if pool else map(_score, todo)))
+        bar.update(len(todo))
+        return max(cands, key=lambda c: cache[c].max())[:2]     # the first of equals, as the grid runs
+
+    def coordinate(grids: tuple[list[float], list[float]], best: tuple[float, float], steps: int):
+        for _ in range(cfg.max_passes):
+            before = best
+            best = run([(v, best[1], steps) for v in grids[0]])
+            best = run([(best[0], v, steps) for v in grids[1]])
+            if best == before:
+                break
+        return best
+
+    def around(grid: list[float], v: float, span: int) -> list[float]:
+        i = grid.index(min(grid, key=lambda g: abs(g - v)))
+        return grid[max(0, i - span):i + span + 1]
+
+    fine = [float(v) for v in cfg.scales]
+    mid, coarse = fine[::cfg.coarse_every], fine[::2 * cfg.coarse_every]
+    prefix = min(n, max(cfg.coarse_min_steps, n // 3))
     try:
-        for name, grid in (("latency_ms", lat_grid), ("axial_scale", cfg.scales), ("bend_scale", cfg.scales),
-                           ("latency_ms", lat_grid)):
-            cands = [replace(best, **{name: float(v)}) for v in grid]
-            todo = [d for d in cands if d not in cache]
-            cache.update(zip(todo, pool.map(_score, todo) if pool else map(_score, todo)))
-            bar.update(len(todo))
-            best = max(cands, key=cache.__getitem__)     # the first of equals, as the grid runs
+        best = run([(a, b, prefix) for a in coarse for b in coarse])          # both scales at once, coarsely
+        best = coordinate(tuple(around(mid, v, 2) for v in best), best, prefix)
+        best = coordinate(tuple(around(fine, v, cfg.refine_span) for v in best), best, n)
     finally:
         bar.close()
         if pool:
@@ -79,4 +132,6 @@ def estimate(phantom: str, twin_cfg, s: RealSession, cfg: SearchConfig = SearchC
         else:
             _WORKER.pop("twin").close()
         _WORKER.clear()
-    return {**asdict(best), "score_ssim": cache[best], "replays": len(cache)}
+    scores = cache[(*best, n)]
+    return {"latency_ms": float(lags[int(scores.argmax())] * step_ms), "axial_scale": best[0], "bend_scale": best[1],
+            "score_ssim": float(scores.max()), "replays": len(cache)}
