@@ -38,8 +38,13 @@ def teleop_main(args) -> int:
 def record_main(args) -> int:
     from teleop.recording import RecordConfig, record
     from twin.cli import retraction_config
+    from twin.phantoms.custom import LumenFiles
 
+    if args.mesh and not args.centerline:
+        raise SessionError("--mesh needs --centerline (the lumen's centerline file)")
+    lumen = LumenFiles(args.mesh, args.centerline, args.units) if args.mesh else None
     cfg = RecordConfig(phantom=args.phantom, phantom_seed=args.phantom_seed, episodes=args.episodes, seed=args.seed,
+                       lumen=lumen,
                        retract_fraction=args.retract_fraction, max_steps=args.max_steps, workers=args.workers,
                        recorder=_recorder(args),
                        demonstrator=retraction_config(args, steering=args.steering))
@@ -183,7 +188,7 @@ def add_phantom_args(p) -> None:
 def register(sub, bench_sub) -> None:
     from teleop.recording import default_workers
     from teleop.sessions.writer import COMPRESSORS
-    from twin.cli import retraction_args
+    from twin.cli import add_phantom_args as twin_phantom_args, retraction_args
 
     def recorder_args(p):
         p.add_argument("--no-frames", action="store_true", help="leave the 480x480 frames out (physics only)")
@@ -205,7 +210,7 @@ def register(sub, bench_sub) -> None:
 
     p = sub.add_parser("record", help="headless demonstrations by the demonstrator (the scripted driver), "
                                       "on all cores (HDF5)")
-    add_phantom_args(p)
+    twin_phantom_args(p)            # a procedural phantom, or a user's --mesh and --centerline
     p.add_argument("--episodes", type=int, default=4)
     p.add_argument("--out", required=True, help="folder for the session files")
     p.add_argument("--seed", type=int, default=0, help="seed of the episode plan")

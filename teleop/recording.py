@@ -30,6 +30,7 @@ from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.sessions.splits import split_names
 from teleop.supervision import MONITOR, SPEECH
 from twin.demonstrator import DemonstratorConfig
+from twin.phantoms.custom import LumenFiles
 from twin.tasks import Mode, TaskMonitor
 
 FORWARD, TRIGGERED = "forward", "triggered_retraction"
@@ -47,6 +48,18 @@ class RecordConfig:
     workers: int = 2
     recorder: RecorderConfig = RecorderConfig()
     demonstrator: DemonstratorConfig = DemonstratorConfig()   # its steering: lumen (default) or centerline
+    lumen: LumenFiles | None = None         # a user's mesh + centerline instead of the procedural `phantom`
+
+    @property
+    def name(self) -> str:
+        """What the session files are called after: the phantom, or the user's mesh file."""
+        return Path(self.lumen.mesh).stem if self.lumen else self.phantom
+
+    def make_twin(self):
+        from twin.sim import Twin
+
+        return Twin(self.lumen.load() if self.lumen else self.phantom, render=self.recorder.frames,
+                    phantom_seed=self.phantom_seed)
 
     def __post_init__(self):
         if self.episodes < 1:
@@ -121,10 +134,8 @@ def run_episode(loop: ControlLoop, plan: EpisodePlan, max_steps: int, on_step=No
 def _worker(cfg: RecordConfig, plans: list[EpisodePlan], path: str, progress) -> list[dict]:
     """Record `plans` into one session file; `progress.put((kind, value))` after each step
     and episode (a queue across processes, or the caller's bar in-process)."""
-    from twin.sim import Twin
-
     results = []
-    with Twin(cfg.phantom, render=cfg.recorder.frames, phantom_seed=cfg.phantom_seed) as twin:
+    with cfg.make_twin() as twin:
         writer = SessionWriter.create(path, SessionMeta.from_twin(twin, cfg.phantom_seed), cfg.recorder)
         try:
             with DemonstratorDevice(DemonstratorDeviceConfig(demonstrator=cfg.demonstrator)) as device:
@@ -158,7 +169,7 @@ class _Progress:
 
 def part_paths(out_dir: Path, cfg: RecordConfig) -> list[Path]:
     n = min(cfg.workers, cfg.episodes)
-    return [out_dir / f"{cfg.phantom}_seed{cfg.seed}_part{k}.h5" for k in range(n)]
+    return [out_dir / f"{cfg.name}_seed{cfg.seed}_part{k}.h5" for k in range(n)]
 
 
 def record(cfg: RecordConfig, out_dir: str | Path, progress: bool = True) -> dict:
@@ -172,10 +183,11 @@ def record(cfg: RecordConfig, out_dir: str | Path, progress: bool = True) -> dic
     for p in paths:
         if p.exists():
             raise SessionError(f"{p} exists; refusing to overwrite a recording (use another --out or --seed)")
-    build_phantom(cfg.phantom, cfg.phantom_seed)        # fill the mesh cache once, not per worker
+    # fill the mesh cache once, not per worker (a user's lumen is checked here, before any file is made)
+    cfg.lumen.load() if cfg.lumen else build_phantom(cfg.phantom, cfg.phantom_seed)
     plans = plan_episodes(cfg)
     shares = [plans[k::len(paths)] for k in range(len(paths))]
-    bar = tqdm(total=cfg.episodes, desc=f"recording {cfg.phantom}", unit="episode", disable=not progress)
+    bar = tqdm(total=cfg.episodes, desc=f"recording {cfg.name}", unit="episode", disable=not progress)
     report = _Progress(bar)
     try:
         if len(paths) == 1:
@@ -197,7 +209,7 @@ def record(cfg: RecordConfig, out_dir: str | Path, progress: bool = True) -> dic
         bar.close()
     total_steps = sum(r["steps"] for r in results)
     keys = [f"{r['file'][:-3]}/{episode_name(r['episode_index'])}" for r in results]
-    summary = {"phantom": cfg.phantom, "config": asdict(cfg), "files": [p.name for p in paths],
+    summary = {"phantom": cfg.name, "config": asdict(cfg), "files": [p.name for p in paths],
                "episodes": sorted(results, key=lambda r: r["number"]), "steps": total_steps,
                "success_rate": sum(r["success"] for r in results) / len(results),
                # steps whose bend command sits at the motors' per-step limit (bang-bang bending)
@@ -206,8 +218,8 @@ def record(cfg: RecordConfig, out_dir: str | Path, progress: bool = True) -> dic
     if cfg.recorder.frames:     # a picture of what was recorded, read back from the file
         from teleop.sessions.contact_sheet import session_sheet
 
-        summary["sheet"] = str(session_sheet(paths[0], out_dir / f"{cfg.phantom}_seed{cfg.seed}_sheet.png"))
-    (out_dir / f"{cfg.phantom}_seed{cfg.seed}_summary.json").write_text(json.dumps(summary, indent=2))
+        summary["sheet"] = str(session_sheet(paths[0], out_dir / f"{cfg.name}_seed{cfg.seed}_sheet.png"))
+    (out_dir / f"{cfg.name}_seed{cfg.seed}_summary.json").write_text(json.dumps(summary, indent=2))
     return summary
 
 

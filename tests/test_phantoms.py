@@ -180,8 +180,10 @@ def test_missing_mesh_file(tmp_path):
         load_custom(tmp_path / "nope.stl", tmp_path / "cl.csv")
 
 
-def test_non_watertight_mesh_is_refused(tmp_path):
-    # an open cylinder: no end caps
+def test_a_tube_open_at_both_ends_is_capped_there(tmp_path, monkeypatch):
+    # an open cylinder (a CT volume cut at both ends): each end is closed, the entry opened
+    # again for the tube (an opening anywhere else: tests/test_custom_lumens.py)
+    monkeypatch.setenv("ENDOLIFT_TWIN_CACHE", str(tmp_path / "cache"))
     mesh = o3d.geometry.TriangleMesh.create_cylinder(radius=10.0, height=100.0, resolution=24, split=4)
     tris = np.asarray(mesh.triangles)
     verts = np.asarray(mesh.vertices)
@@ -190,9 +192,13 @@ def test_non_watertight_mesh_is_refused(tmp_path):
     mesh.triangles = o3d.utility.Vector3iVector(tris[keep])
     f = tmp_path / "open.obj"
     o3d.io.write_triangle_mesh(str(f), mesh)
-    (tmp_path / "cl.csv").write_text("0,0,-40\n0,0,40\n")
-    with pytest.raises(MeshError, match="not watertight"):
-        load_custom(f, tmp_path / "cl.csv")
+    (tmp_path / "cl.csv").write_text("0,0,-50\n0,0,50\n")
+    ph = load_custom(f, tmp_path / "cl.csv")
+    closed = o3d.io.read_triangle_mesh(str(ph.mesh_path)).remove_duplicated_vertices()
+    assert closed.is_edge_manifold(allow_boundary_edges=False)
+    assert ph.entry_point[2] == pytest.approx(-0.049, abs=1e-3)     # the path starts inside, past the cap
+    with Twin(ph, render=False) as tw:
+        assert tw.reset(seed=0).contact_force_n == 0.0
 
 
 def test_centerline_outside_the_mesh_is_refused(tmp_path, monkeypatch):

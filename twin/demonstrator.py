@@ -75,6 +75,7 @@ class DemonstratorConfig:
     retract_min_speed: float = 1.0    # ... down to this share of retract_units (1: never slower; the first
                                       # lumen demonstrator slowed to 0.3, so straightening outweighed the pull)
     recentre_deg: float = 20.0        # retraction: re-centre only when the opening is this far off axis
+    dead_end_margin_mm: float = 10.0  # no opening in view, the route ending within the view's reach plus this
     aim_memory: float = 0.3           # weight of the opening followed a step ago against the route's
     report_gap_steps: int = 10        # a condition off for this long is reported again when it returns
 
@@ -206,8 +207,13 @@ class Demonstrator:
             slower = 1.0 - (magnitude - c.retract_bent_deg) / 60.0
             speed = c.retract_units * float(np.clip(slower, c.retract_min_speed, 1.0))
             return speed, self._limit(bend, d, c.straighten_max_deg)
-        if self._condition(NO_VIEW, not sight.visible):
+        # a short view is no wall in the way where the route itself ends there (a dead end
+        # as narrow as the view's reach): go on along the route
+        dead_end = (self.path.length - s) * 1e3 <= sight.depth_mm + c.dead_end_margin_mm
+        if self._condition(NO_VIEW, not sight.visible and not dead_end):
             return 0.5 * c.backoff_units, self._limit(bend, c.lumen_gain * self._aim_error(obs, s))
+        if not sight.visible:
+            return self._forward(obs, s, -0.5 * c.advance_units), self._limit(bend, c.lumen_gain * self._aim_error(obs, s))
         err = sight.error_deg
         misalign = float(np.hypot(*err))
         speed = c.advance_units * float(np.clip(1.0 - (misalign - c.align_slow_deg) /
@@ -215,7 +221,8 @@ class Demonstrator:
         a_fwd = self._forward(obs, s, -speed)
         hooked = a_fwd > 0 and self._last_depth is not None and obs.depth_mm > self._last_depth - c.hooked_mm
         self._last_depth = obs.depth_mm
-        if hooked:      # pulling back, and the bent tip holds the shaft at a fold: relax it
+        pressing = obs.tip_contact_force_n > c.contact_backoff_n
+        if hooked or pressing:      # the bent tip holds the shaft at a fold, or presses the wall: relax it
             return a_fwd, self._limit(bend, -c.relax_rate * bend)
         return a_fwd, self._limit(bend, c.lumen_gain * err)
 

@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import label
 from twin.quiet import pybullet as pb
 
 STATIC = 2      # btBroadphaseProxy::StaticFilter, the collision group of mass-0 bodies
@@ -72,9 +73,17 @@ class LumenView:
                             physicsClientId=self.client)[0][0] != self.wall
         dmax = float(depth.max())
         open_ = depth >= cfg.open_fraction * dmax
-        w = (depth / dmax) ** 4 * open_
         if toward is not None:
             cos = self.fan @ (rot.T @ (toward / np.linalg.norm(toward)))
+            # separate openings (a bifurcation seen from before the carina): the one the
+            # route leads into, not a blend of both, which would aim at the carina
+            parts, n = label(open_.reshape(cfg.rays, cfg.rays))
+            if n > 1:
+                parts = parts.ravel()
+                best = max(range(1, n + 1), key=lambda k: float(cos[parts == k].max()))
+                open_ &= parts == best
+        w = (depth / dmax) ** 4 * open_
+        if toward is not None:
             w = w * ((1.0 + cos) / 2.0) ** cfg.route_power
         v = (self.fan * w[:, None]).sum(axis=0)
         error = np.array([math.degrees(math.atan2(-v[1], v[2])), math.degrees(math.atan2(v[0], v[2]))])

@@ -147,7 +147,11 @@ class Twin:
         self.target = target
         depth_mm = float(np.clip(opts.get("depth_mm", rng.uniform(-3.0, 3.0)),
                                  self.depth_range_m[0] * 1e3, self.depth_range_m[1] * 1e3))
-        ud, lr = opts.get("bend_deg", rng.uniform(-10.0, 10.0, 2))
+        drawn = rng.uniform(-10.0, 10.0, 2)
+        most = self.phantom.start_bend_max_deg
+        if most is not None and np.hypot(*drawn) > most:       # a narrow entry: the same draw, scaled in
+            drawn = drawn * most / np.hypot(*drawn)
+        ud, lr = opts.get("bend_deg", drawn)
         ud = float(np.clip(ud, -sc.bend_limit_ud_deg, sc.bend_limit_ud_deg))
         lr = float(np.clip(lr, -sc.bend_limit_lr_deg, sc.bend_limit_lr_deg))
         self.motors = np.array([-depth_mm / sc.mm_per_unit, depth_mm / sc.mm_per_unit,

@@ -15,6 +15,7 @@ from teleop.errors import SessionError
 from teleop.sessions.reader import Episode, SessionReader
 from teleop.sessions.writer import phantom_digest
 from twin.config import TwinConfig
+from twin.phantoms.custom import LumenFiles
 
 
 @dataclass(frozen=True)
@@ -89,8 +90,15 @@ def twin_for(reader: SessionReader, render: bool):
         cfg = TwinConfig.from_dict(reader.attrs["twin_config"])
     except (ValueError, TypeError) as e:
         raise SessionError(f"{reader.path}: twin configuration does not fit this version ({e})") from None
-    return Twin(ph["name"], cfg, render=render, phantom_seed=int(ph.get("seed", 0)),
-                phantom_params=ph.get("params") or None)
+    params = ph.get("params") or {}
+    if "mesh" in params:            # recorded in a user's lumen: the same files again
+        lumen = LumenFiles(params["mesh"], params["centerline"], params.get("units", "mm"))
+        for f in (lumen.mesh, lumen.centerline):
+            if not Path(f).is_file():
+                raise SessionError(f"{reader.path}: recorded in a user's lumen, and its file {f} is not here "
+                                   "(replay needs the mesh and centerline it was recorded on)")
+        return Twin(lumen.load(), cfg, render=render)
+    return Twin(ph["name"], cfg, render=render, phantom_seed=int(ph.get("seed", 0)), phantom_params=params or None)
 
 
 def replay_episode(twin, reader: SessionReader, ep: Episode, tolerance_mm: float, bend_tolerance_deg: float,
@@ -143,12 +151,13 @@ def replay_session(path: str | Path, *, episodes: list[int] | None = None, toler
             raise SessionError(f"{path} was recorded without frames; replay it without --frames")
         chosen = list(range(reader.num_episodes)) if episodes is None else episodes
         eps = [reader.episode(k) for k in chosen]
+        twin = twin_for(reader, render=frames)
         bar = tqdm(total=sum(e.length for e in eps), desc=f"replay {Path(path).name}", unit="step",
                    disable=not progress)
-        twin = twin_for(reader, render=frames)
         recorded = reader.attrs["phantom"].get("mesh_sha256")
         if recorded is not None and recorded != phantom_digest(twin.phantom):
             twin.close()
+            bar.close()
             raise SessionError(f"{path}: the {twin.phantom.name} phantom built here is not the mesh the session was "
                                "recorded on (mesh digest differs); an exact replay needs the same wall")
         try:

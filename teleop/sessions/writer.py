@@ -76,7 +76,8 @@ class SessionMeta:
         sc = twin.cfg.scope
         calib = {"mm_per_unit": sc.mm_per_unit, "deg_per_unit": sc.deg_per_unit,
                  "max_step_units": list(sc.max_step_units), "action_scale": list(schema.ACTION_SCALE)}
-        phantom = {"name": twin.phantom.name, "seed": phantom_seed, "params": phantom_params or {},
+        params = dict(twin.phantom.params) if phantom_params is None else phantom_params   # a user's lumen: its files
+        phantom = {"name": twin.phantom.name, "seed": phantom_seed, "params": params,
                    "mesh_sha256": phantom_digest(twin.phantom)}
         return cls(phantom, twin.cfg.to_dict(), twin.state_names(), twin.cfg.physics.control_hz, calib)
 

@@ -2,6 +2,7 @@
 (unseen), or a user's mesh."""
 
 from twin.phantoms.model import Branch, Phantom, Region
-from twin.phantoms.registry import NAMES, build_phantom, load_custom
+from twin.phantoms.custom import LumenFiles, load_custom
+from twin.phantoms.registry import NAMES, build_phantom
 
-__all__ = ["Branch", "Phantom", "Region", "NAMES", "build_phantom", "load_custom"]
+__all__ = ["Branch", "Phantom", "Region", "NAMES", "build_phantom", "load_custom", "LumenFiles"]

@@ -166,11 +166,12 @@ def corner_uvs(v: np.ndarray, f: np.ndarray, samples) -> np.ndarray:
     return uv
 
 
-def open_entry(v: np.ndarray, f: np.ndarray, entry: np.ndarray, axis: np.ndarray) -> np.ndarray:
+def open_entry(v: np.ndarray, f: np.ndarray, entry: np.ndarray, axis: np.ndarray, slab_m: float = 0.0) -> np.ndarray:
     """The faces of the collision mesh: the watertight lumen without the cap behind the
-    entry plane, so the tube enters through an opening (anus, mouth) and the part still
-    outside never meets a wall."""
-    behind = ((v[f] - entry) @ axis).max(axis=1) < 0.0
+    entry plane (or less than `slab_m` in front of it: a cap at the entry point itself),
+    so the tube enters through an opening (anus, mouth) and the part still outside never
+    meets a wall."""
+    behind = ((v[f] - entry) @ axis).max(axis=1) < slab_m
     return f[~behind]
 
 

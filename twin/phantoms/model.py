@@ -44,6 +44,9 @@ class Phantom:
     target_branches: tuple[int, ...]   # branch whose distal end each target sits on
     seed: int = 0
     params: dict = field(default_factory=dict)
+    # the largest bend a seeded reset may draw (deg, total): a narrow user lumen has no room
+    # for the default +-10 deg per axis at the entry; None: the default
+    start_bend_max_deg: float | None = None
 
     @property
     def collision_path(self) -> Path:
@@ -84,6 +87,7 @@ class Phantom:
             "start": _region_json(self.start),
             "targets": [_region_json(t) for t in self.targets],
             "target_branches": list(self.target_branches),
+            "start_bend_max_deg": self.start_bend_max_deg,
         }
 
     @classmethod
@@ -96,7 +100,7 @@ class Phantom:
             start=_region_from(d["start"]),
             targets=tuple(_region_from(t) for t in d["targets"]),
             target_branches=tuple(d["target_branches"]),
-            seed=d.get("seed", 0), params=d.get("params", {}),
+            seed=d.get("seed", 0), params=d.get("params", {}), start_bend_max_deg=d.get("start_bend_max_deg"),
         )
 
     def save(self, folder: Path) -> None:
