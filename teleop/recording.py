@@ -184,7 +184,10 @@ def record(cfg: RecordConfig, out_dir: str | Path, progress: bool = True) -> dic
         if p.exists():
             raise SessionError(f"{p} exists; refusing to overwrite a recording (use another --out or --seed)")
     # fill the mesh cache once, not per worker (a user's lumen is checked here, before any file is made)
-    cfg.lumen.load() if cfg.lumen else build_phantom(cfg.phantom, cfg.phantom_seed)
+    if cfg.lumen:
+        cfg.lumen.load()
+    else:
+        build_phantom(cfg.phantom, cfg.phantom_seed)
     plans = plan_episodes(cfg)
     shares = [plans[k::len(paths)] for k in range(len(paths))]
     bar = tqdm(total=cfg.episodes, desc=f"recording {cfg.name}", unit="episode", disable=not progress)

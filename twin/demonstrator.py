@@ -210,10 +210,12 @@ class Demonstrator:
         # a short view is no wall in the way where the route itself ends there (a dead end
         # as narrow as the view's reach): go on along the route
         dead_end = (self.path.length - s) * 1e3 <= sight.depth_mm + c.dead_end_margin_mm
-        if self._condition(NO_VIEW, not sight.visible and not dead_end):
-            return 0.5 * c.backoff_units, self._limit(bend, c.lumen_gain * self._aim_error(obs, s))
         if not sight.visible:
-            return self._forward(obs, s, -0.5 * c.advance_units), self._limit(bend, c.lumen_gain * self._aim_error(obs, s))
+            along_route = self._limit(bend, c.lumen_gain * self._aim_error(obs, s))
+            if self._condition(NO_VIEW, not dead_end):
+                return 0.5 * c.backoff_units, along_route
+            return self._forward(obs, s, -0.5 * c.advance_units), along_route
+        self._condition(NO_VIEW, False)
         err = sight.error_deg
         misalign = float(np.hypot(*err))
         speed = c.advance_units * float(np.clip(1.0 - (misalign - c.align_slow_deg) /

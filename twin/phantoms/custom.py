@@ -40,6 +40,7 @@ class LumenFiles:
         return load_custom(self.mesh, self.centerline, self.units, **kw)
 
 
+UNIT_M = {"mm": 1e-3, "m": 1.0}     # metres per unit of a user's files
 MAX_TRIANGLES = 40_000      # denser user meshes are decimated: contact cost grows with the triangles
 ENTRY_SLAB_M = 1.0e-3       # the collision mesh opens everything this close behind the entry's plane (a cap drawn
                             # at the centerline's first point)
@@ -61,7 +62,7 @@ def load_custom(mesh_path: str | Path, centerline_path: str | Path, units: str =
     outside the opening) are dropped. Refused up front, with where and why: a lumen
     narrower than the scope (`scope`), a turn sharper than it can follow. The
     start pose is placed where the straight tube clears the wall."""
-    scale = {"mm": 1e-3, "m": 1.0}.get(units)
+    scale = UNIT_M.get(units)
     if scale is None:
         raise TwinError(f"unknown units '{units}' (choose mm or m)")
     mesh_path, centerline_path = Path(mesh_path), Path(centerline_path)
@@ -145,7 +146,7 @@ def _cap_open_ends(mesh: o3d.geometry.TriangleMesh, branches, what: str, units: 
         return mesh
     ends = [branches[0][1].points[0]] + [b[1].points[-1] for i, b in enumerate(branches)
                                           if all(o[2] != i for o in branches)]
-    radius = [max(float(branches[0][1].radius.max()), 0.0)] * len(ends)
+    slack = 5e-3 + float(branches[0][1].radius.max())      # the radius, where the file gives one
     nxt = {int(a): int(b) for a, b in boundary}
     caps, seen = [], set()
     for start in nxt:
@@ -159,8 +160,8 @@ def _cap_open_ends(mesh: o3d.geometry.TriangleMesh, branches, what: str, units: 
         centre = v[loop].mean(0)
         span = float(np.linalg.norm(v[loop] - centre, axis=1).max())
         gap = min(float(np.linalg.norm(centre - e)) for e in ends)
-        if gap > span + 5e-3 + max(radius):
-            c = centre / {"mm": 1e-3, "m": 1.0}[units]
+        if gap > span + slack:
+            c = centre / UNIT_M[units]
             raise MeshError(f"{what}: not watertight: an opening of {len(loop)} edges around ({c[0]:.1f}, {c[1]:.1f}, "
                             f"{c[2]:.1f}) {units}, away from the lumen's entry and ends (only those may be open)")
         caps.append((loop, centre))
@@ -181,7 +182,7 @@ def check_passable(branches, clearance: list[np.ndarray], scope: ScopeConfig, un
     on a path, or turning more sharply than the scope can follow (the
     turn radius of the centerline, plus what the lumen's width leaves to cut the corner,
     under the bending section's tightest curve: its length over its largest bend)."""
-    k = {"mm": 1e3, "m": 1.0}[units]
+    k = 1.0 / UNIT_M[units]
     r_scope = scope.radius_m
     min_turn_m = scope.bending_links * scope.bending_link_length_mm * 1e-3 / np.radians(scope.bend_limit_deg)
     leaves = [i for i in range(len(branches)) if all(b[2] != i for b in branches)]
