@@ -54,10 +54,11 @@ def handoff_main(args) -> int:
     from teleop.sessions.contact_sheet import steps_sheet
     from endolift.runtime.timeline import timeline_figure
     from endolift.runtime.trigger_report import format_table
+    from twin.cli import render_mode
 
     policy = _policy(args.checkpoint, args.variant)
     cfg = HandoffConfig(phantom=args.phantom, phantom_seed=args.phantom_seed, seed=args.seed,
-                        realtime=not args.lockstep, max_s=args.max_s)
+                        realtime=not args.lockstep, max_s=args.max_s, render_mode=render_mode(args))
     bar = tqdm(total=int(cfg.max_s * 20), desc=f"hand-off {args.phantom}", unit="step", disable=args.quiet,
                mininterval=1.0)
 
@@ -199,7 +200,10 @@ def _paraphrase_args(p) -> None:
 def bench_policy_main(args) -> int:
     from endolift.policy.bench import bench_policy
 
-    print(json.dumps(bench_policy(args.checkpoint, args.runs)))
+    from twin.cli import render_mode
+
+    print(json.dumps(bench_policy(args.checkpoint, args.runs, args.batch, args.threads, not args.alone,
+                                  render_mode(args))))
     return 0
 
 
@@ -214,6 +218,8 @@ def _policy_autopilot(options: dict):
 
 def _register_policy_commands(sub, bench_sub) -> None:
     """The policy layer's subcommands: train, handoff, eval offline / closed-loop, bench policy."""
+    from twin.cli import render_mode_args
+
     from endolift.policy.config import VARIANTS
     from teleop.app import AUTOPILOTS
     from twin.cli import retraction_args
@@ -286,6 +292,7 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--lockstep", action="store_true",
                    help="reproducible: inference inline with a fixed 2-step delay, no wall-clock pacing")
     p.add_argument("--max-s", type=float, default=100.0, help="scenario time limit (session seconds)")
+    render_mode_args(p, renderer="gl")
     p.add_argument("--no-video", action="store_true")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -356,9 +363,15 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=eval_closed_loop_main)
 
-    p = bench_sub.add_parser("policy", help="chunk latency (prefix + 20 Euler steps, batch 1) and parameter counts")
+    p = bench_sub.add_parser("policy", help="chunk latency (prefix + 20 Euler steps) alone and beside the twin, "
+                                            "and parameter counts")
     p.add_argument("--checkpoint", help="policy folder to time (default: the shipped checkpoint, else a fresh cpu preset)")
     p.add_argument("--runs", type=int, default=50)
+    p.add_argument("--batch", type=int, default=2, choices=[1, 2],
+                   help="instructions per chunk (the runtime plans 2: the active one and the standby)")
+    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (the runtime's inference uses 1)")
+    p.add_argument("--alone", action="store_true", help="skip the measurement with the twin running beside it")
+    render_mode_args(p)
     p.add_argument("--json", action="store_true", help="accepted; the output is always JSON")
     p.set_defaults(func=bench_policy_main)
 

@@ -12,7 +12,8 @@ from teleop.devices import make_device
 from teleop.devices.config import DeviceConfig, DemonstratorDeviceConfig, KeyboardConfig
 from teleop.sessions.events import ControlEvent
 from teleop.sessions.repair import repair_folder
-from teleop.pacing import RateKeeper, RateMeter
+from teleop.pacing import RateKeeper, RateMeter, StepRates
+from twin.config import RenderMode
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.window import PanelState, TeleopWindow
 
@@ -42,6 +43,7 @@ class TeleopConfig:
     steps: int | None = None            # stop after this many control steps
     screenshot: str | None = None       # PNG of the window at the end
     recorder: RecorderConfig = RecorderConfig()
+    render_mode: RenderMode = RenderMode()   # pipelined frames, the rasteriser
 
 
 def _speed(device) -> str:
@@ -55,6 +57,7 @@ def _speed(device) -> str:
 def run_teleop(cfg: TeleopConfig) -> dict:
     import pygame
 
+    from twin.calibration import default_config
     from twin.sim import Twin
 
     device = make_device(cfg.device)          # a bad input script fails before anything is built
@@ -64,7 +67,8 @@ def run_teleop(cfg: TeleopConfig) -> dict:
             from teleop.errors import DeviceError
             raise DeviceError(f"unknown autopilot {cfg.autopilot!r}; known: {', '.join(sorted(AUTOPILOTS))}")
         autopilot, supervisor = AUTOPILOTS[cfg.autopilot](cfg.autopilot_options)
-    twin = Twin(cfg.phantom, phantom_seed=cfg.phantom_seed)
+    twin = Twin(cfg.phantom, cfg.render_mode.applied(default_config()),
+                phantom_seed=cfg.phantom_seed)
     writer = None
     window = None
     steps = 0
@@ -81,7 +85,7 @@ def run_teleop(cfg: TeleopConfig) -> dict:
         seed = cfg.seed
         loop.start_episode(seed)
         pace = RateKeeper(twin.cfg.physics.control_hz)
-        rate = RateMeter()
+        rate, rates = RateMeter(), StepRates()
         running = True
         while running:
             for ev in pygame.event.get():
@@ -89,6 +93,7 @@ def run_teleop(cfg: TeleopConfig) -> dict:
                 if ev.type == pygame.QUIT:
                     running = False
             info = loop.step()
+            rates.tick()
             steps += 1
             for ev in info.caller_events:
                 if ev == ControlEvent.QUIT:
@@ -122,4 +127,5 @@ def run_teleop(cfg: TeleopConfig) -> dict:
         twin.close()
         pygame.display.quit()
     return {"steps": steps, "recorded_steps": writer.num_steps if writer else 0,
-            "episodes": writer.num_episodes if writer else 0, "record": cfg.record, "screenshot": cfg.screenshot}
+            "episodes": writer.num_episodes if writer else 0, "record": cfg.record, "screenshot": cfg.screenshot,
+            **rates.summary()}

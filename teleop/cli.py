@@ -22,6 +22,7 @@ def _recorder(args):
 def teleop_main(args) -> int:
     from teleop.devices.config import GamepadConfig, KeyboardConfig, ScriptConfig
     from teleop.app import TeleopConfig, run_teleop
+    from twin.cli import render_mode
 
     if args.device == "script" and not args.script:
         raise SessionError("--device script needs --script FILE (timed key/axis events)")
@@ -31,14 +32,15 @@ def teleop_main(args) -> int:
                                      device=device, autopilot=args.autopilot,
                                      autopilot_options={"checkpoint": getattr(args, "checkpoint", None)},
                                      record=args.record,
-                                     steps=args.steps, screenshot=args.screenshot, recorder=_recorder(args)))
+                                     steps=args.steps, screenshot=args.screenshot, recorder=_recorder(args),
+                                     render_mode=render_mode(args)))
     print(json.dumps(result))
     return 0
 
 
 def record_main(args) -> int:
     from teleop.recording import RecordConfig, record
-    from twin.cli import retraction_config
+    from twin.cli import render_mode, retraction_config
     from twin.phantoms.custom import LumenFiles
 
     if args.mesh and not args.centerline:
@@ -47,7 +49,7 @@ def record_main(args) -> int:
     cfg = RecordConfig(phantom=args.phantom, phantom_seed=args.phantom_seed, episodes=args.episodes, seed=args.seed,
                        lumen=lumen,
                        retract_fraction=args.retract_fraction, max_steps=args.max_steps, workers=args.workers,
-                       recorder=_recorder(args),
+                       recorder=_recorder(args), render_mode=render_mode(args),
                        demonstrator=retraction_config(args, steering=args.steering))
     summary = record(cfg, args.out, progress=not args.quiet)
     short = {k: summary[k] for k in ("phantom", "files", "steps", "success_rate", "bend_limit_fraction", "sheet")
@@ -192,7 +194,7 @@ def add_phantom_args(p) -> None:
 def register(sub, bench_sub) -> None:
     from teleop.recording import default_workers
     from teleop.sessions.writer import COMPRESSORS
-    from twin.cli import add_phantom_args as twin_phantom_args, retraction_args
+    from twin.cli import add_phantom_args as twin_phantom_args, render_mode_args, retraction_args
 
     def recorder_args(p):
         p.add_argument("--no-frames", action="store_true", help="leave the 480x480 frames out (physics only)")
@@ -210,6 +212,7 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--steps", type=int, help="stop after this many control steps")
     p.add_argument("--screenshot", help="save the window as PNG at the end")
     recorder_args(p)
+    render_mode_args(p, renderer="gl")
     p.set_defaults(func=teleop_main)
 
     p = sub.add_parser("record", help="headless demonstrations by the demonstrator (the scripted driver), "
@@ -231,6 +234,7 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     recorder_args(p)
+    render_mode_args(p)
     p.set_defaults(func=record_main)
 
     p = sub.add_parser("replay", help="re-drive the twin with a session's actions and report the deviation; a "

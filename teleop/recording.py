@@ -29,6 +29,7 @@ from teleop.sessions.schema import episode_name
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.sessions.splits import split_names
 from teleop.supervision import MONITOR, SPEECH
+from twin.config import RenderMode
 from twin.demonstrator import DemonstratorConfig
 from twin.phantoms.custom import LumenFiles
 from twin.tasks import Mode, TaskMonitor
@@ -49,6 +50,7 @@ class RecordConfig:
     recorder: RecorderConfig = RecorderConfig()
     demonstrator: DemonstratorConfig = DemonstratorConfig()   # its steering: lumen (default) or centerline
     lumen: LumenFiles | None = None         # a user's mesh + centerline instead of the procedural `phantom`
+    render_mode: RenderMode = RenderMode()  # pipelined frames, the rasteriser
 
     @property
     def name(self) -> str:
@@ -56,9 +58,11 @@ class RecordConfig:
         return Path(self.lumen.mesh).stem if self.lumen else self.phantom
 
     def make_twin(self):
+        from twin.calibration import default_config
         from twin.sim import Twin
 
-        return Twin(self.lumen.load() if self.lumen else self.phantom, render=self.recorder.frames,
+        return Twin(self.lumen.load() if self.lumen else self.phantom,
+                    self.render_mode.applied(default_config()), render=self.recorder.frames,
                     phantom_seed=self.phantom_seed)
 
     def __post_init__(self):

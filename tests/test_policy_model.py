@@ -155,3 +155,27 @@ def test_saved_paligemma_loads_back_offline_through_the_pretrained_path(tmp_path
         assert torch.allclose(built(img, ids, mask), loaded(img, *loaded.tokenize(["urgent retraction"])), atol=1e-5)
     with pytest.raises(PolicyError, match="nothing is downloaded at run time"):
         Backbone.build(replace(cfg, weights=str(tmp_path / "absent")))
+
+
+def test_sampling_with_the_norms_modulation_batched_over_euler_steps_is_the_step_by_step_flow():
+    """`sample_actions` computes every Euler step's norm scales and shifts in one batch;
+    integrating the plain velocity(tau, z) step by step gives the same chunk."""
+    import torch.nn.functional as F
+
+    from endolift.policy.action_expert import TanhGELU
+
+    torch.manual_seed(0)
+    m = EndoLIFT(preset("dummy")).eval()
+    with torch.no_grad():
+        for p in m.expert.parameters():
+            p.add_(0.3 * torch.randn_like(p))      # zero-initialized modulation: make it matter
+        batch = _batch(b=2)
+        noise = (torch.randn(2, 32, 3, generator=torch.Generator().manual_seed(1)),
+                 torch.randn(2, m.cfg.expert.latent_dim, generator=torch.Generator().manual_seed(2)))
+        fast = m.sample_actions(batch["image"], batch["instruction"], batch["state"], noise=noise)
+        encoded = m.embed_prefix(batch["image"], batch["instruction"])
+        plain = integrate(lambda x_, tau: m.expert.velocity(encoded, batch["state"], x_, tau, noise[1]), noise[0],
+                          m.cfg.flow.euler_steps)
+    assert torch.allclose(fast, plain, atol=1e-6) and fast.abs().max() > 0.1
+    x = torch.linspace(-8, 8, 4001)
+    assert torch.allclose(TanhGELU()(x), F.gelu(x, approximate="tanh"), atol=1e-6)

@@ -164,6 +164,8 @@ def test_cli_bench_policy_prints_latency_and_parameters():
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
     assert d["chunk_ms_p50"] > 0 and d["chunk_ms_p95"] >= d["chunk_ms_p50"] and d["euler_steps"] == 20
+    assert d["batch"] == 2 and d["threads"] == 1      # the runtime's plan: active + standby, one thread
+    assert d["chunk_ms_p95_beside_twin"] >= d["chunk_ms_p50_beside_twin"] > 0
     assert d["parameters"]["paper"]["backbone"] > 2.9e9 and d["parameters"]["cpu"]["total"] < 2e7
 
 
@@ -175,8 +177,8 @@ def test_bench_policy_times_a_policy_with_proprioception(tmp_path):
     from endolift.policy.model import EndoLIFT
 
     folder = save_policy(EndoLIFT(replace(preset("dummy"), proprio=True)), tmp_path / "p", {"steps": 0})
-    d = bench_policy(str(folder), runs=2)
-    assert d["runs"] == 2 and d["chunk_ms_p50"] > 0
+    d = bench_policy(str(folder), runs=2, beside_twin=False)
+    assert d["runs"] == 2 and d["chunk_ms_p50"] > 0 and "chunk_ms_p50_beside_twin" not in d
 
 
 def test_modeflag_refuses_either_way_of_training_the_language_interface(data, tmp_path):

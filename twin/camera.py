@@ -24,11 +24,18 @@ REFERENCE_WIDTH_PX = 480      # pixel-sized settings (the depth smoothing) are g
 
 
 class TipCamera:
-    def __init__(self, client: int, cfg: CameraConfig, use_egl: bool = True):
+    def __init__(self, client: int, cfg: CameraConfig, use_egl: bool = True, scene=None):
+        """`scene` (`twin.gl_renderer.GLScene`): what the "gl" renderer draws; the
+        "pybullet" renderer draws the client's own world."""
         self.client = client
         self.cfg = cfg
         self.renderer = pb.ER_TINY_RENDERER
-        if use_egl:
+        self._gl = None
+        if cfg.renderer == "gl":
+            from twin.gl_renderer import GLRenderer
+
+            self._gl = GLRenderer(scene, cfg.width_px, cfg.height_px)
+        elif use_egl:
             spec = importlib.util.find_spec("eglRenderer")
             plugin = -1 if spec is None else pb.loadPlugin(spec.origin, "_eglRendererPlugin", physicsClientId=client)
             if plugin >= 0:
@@ -44,6 +51,8 @@ class TipCamera:
 
     @property
     def renderer_name(self) -> str:
+        if self._gl is not None:
+            return "gl"
         return "egl" if self.renderer == pb.ER_BULLET_HARDWARE_OPENGL else "tiny"
 
     def _distortion_maps(self):
@@ -59,21 +68,25 @@ class TipCamera:
         scale = np.where(rd > 1e-6, ru / np.maximum(rd, 1e-6), 1.0)
         return ((x * scale) * (w / 2) + w / 2).astype(np.float32), ((y * scale) * (h / 2) + h / 2).astype(np.float32)
 
-    def render(self, eye: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """eye [3] m; rot [3,3] camera axes in world (columns: right, down, forward).
+    def render(self, eye: np.ndarray, rot: np.ndarray, scope_poses=()) -> tuple[np.ndarray, np.ndarray]:
+        """eye [3] m; rot [3,3] camera axes in world (columns: right, down, forward);
+        `scope_poses`: the scope segments' (position, quaternion) for the "gl" renderer.
         Returns RGB uint8 [H, W, 3] and depth along the optical axis [H, W] in metres
         (inf where the ray escapes the lumen)."""
         cfg = self.cfg
         fwd, down = rot[:, 2], rot[:, 1]
         view = pb.computeViewMatrix(eye.tolist(), (eye + fwd).tolist(), (-down).tolist())
-        _, _, rgba, zbuf, _ = pb.getCameraImage(
-            cfg.width_px, cfg.height_px, view, self.proj, renderer=self.renderer,
-            flags=pb.ER_NO_SEGMENTATION_MASK, lightDirection=[0, 0, 1], shadow=0,
-            # TinyRenderer honours these (pure albedo); the EGL renderer ignores them
-            lightAmbientCoeff=1.0, lightDiffuseCoeff=0.0, lightSpecularCoeff=0.0,
-            physicsClientId=self.client)
-        albedo = np.asarray(rgba, dtype=np.uint8).reshape(cfg.height_px, cfg.width_px, 4)[..., :3]
-        zbuf = np.asarray(zbuf, dtype=np.float32).reshape(cfg.height_px, cfg.width_px)
+        if self._gl is not None:
+            albedo, zbuf = self._gl.render(view, self.proj, scope_poses)
+        else:
+            _, _, rgba, zbuf, _ = pb.getCameraImage(
+                cfg.width_px, cfg.height_px, view, self.proj, renderer=self.renderer,
+                flags=pb.ER_NO_SEGMENTATION_MASK, lightDirection=[0, 0, 1], shadow=0,
+                # TinyRenderer honours these (pure albedo); the EGL renderer ignores them
+                lightAmbientCoeff=1.0, lightDiffuseCoeff=0.0, lightSpecularCoeff=0.0,
+                physicsClientId=self.client)
+            albedo = np.asarray(rgba, dtype=np.uint8).reshape(cfg.height_px, cfg.width_px, 4)[..., :3]
+            zbuf = np.asarray(zbuf, dtype=np.float32).reshape(cfg.height_px, cfg.width_px)
         near, far = cfg.near_mm * 1e-3, cfg.far_mm * 1e-3
         z = far * near / (far - (far - near) * zbuf)
         miss = zbuf >= 0.99999

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 from pathlib import Path
@@ -13,6 +14,8 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from twin.calibration import default_config
+from twin.config import RenderMode
 from twin.demonstrator import DemonstratorConfig
 from twin.episode import run_demonstrator_episode
 from twin.errors import TwinError
@@ -27,6 +30,23 @@ def add_phantom_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mesh", help="your own lumen mesh (OBJ/STL/PLY) instead of a procedural phantom")
     p.add_argument("--centerline", help="centerline file for --mesh (CSV x,y,z[,r] or JSON)")
     p.add_argument("--units", default="mm", choices=["mm", "m"], help="units of --mesh and --centerline")
+
+
+def render_mode_args(p: argparse.ArgumentParser, renderer: str = "pybullet") -> None:
+    """`renderer`: the default. The real-time commands (handoff, teleop) take "gl", where
+    the twin keeps 20 Hz; record, replay and evaluation keep PyBullet's, which every
+    recording and the shipped checkpoint's training data were made with."""
+    p.add_argument("--pipelined", action="store_true",
+                   help="render each frame in a process of its own while the physics computes the next step: "
+                        "frames one control step late (recorded per step as frame_latency_steps), replay still exact")
+    p.add_argument("--renderer", default=renderer, choices=["pybullet", "gl"],
+                   help="the tip camera's rasteriser: PyBullet's EGL plugin (every recording so far) or OpenGL "
+                        "directly (the same frames to a few hundredths of a grey level, 3-4 times faster; see "
+                        "docs/twin.md); default %(default)s")
+
+
+def render_mode(args) -> RenderMode:
+    return RenderMode(frame_latency_steps=int(args.pipelined), renderer=args.renderer)
 
 
 def retraction_args(p: argparse.ArgumentParser) -> None:
@@ -45,11 +65,12 @@ def retraction_config(args, **kw) -> DemonstratorConfig:
                               straighten_max_deg=args.straighten_max_deg, **kw)
 
 
-def _twin(args, render: bool = True) -> Twin:
+def _twin(args, render: bool = True, mode: RenderMode = RenderMode()) -> Twin:
     if args.mesh and not args.centerline:
         raise TwinError("--mesh needs --centerline (the lumen's centerline file)")
     return make_twin(args.phantom, mesh=args.mesh, centerline=args.centerline, units=args.units,
-                     render=render, phantom_seed=args.phantom_seed)
+                     render=render, phantom_seed=args.phantom_seed,
+                     config=mode.applied(default_config()))
 
 
 def _caption(twin: Twin, obs, mode: Mode, status) -> list[str]:
@@ -133,21 +154,23 @@ def expert_main(args) -> int:
 
 # -- bench twin ----------------------------------------------------------------------------
 def bench_twin_main(args) -> int:
-    """Control rate with a 480x480 frame per step, without rendering, and the cost of
-    one frame, on a demonstrator-driven episode."""
-    def timed(render: bool) -> tuple[float, Twin]:
-        twin = _twin(args, render=render)
-        steps = {"n": 0}
+    """Control rate with a 480x480 frame per step (synchronous and pipelined), without
+    rendering, and the cost of one frame, on a demonstrator-driven episode."""
+    def timed(render: bool, latency: int = 0) -> tuple[float, Twin, list[int]]:
+        twin = _twin(args, render=render, mode=RenderMode(latency, args.renderer))
+        ages = []
 
-        def count(*_):
-            steps["n"] += 1
+        def count(obs, *_):
+            ages.append(obs.frame_latency_steps)
         t0 = time.perf_counter()
         run_demonstrator_episode(twin, args.seed, max_steps=args.steps, retract=True, on_step=count, render=render)
-        return steps["n"] / (time.perf_counter() - t0), twin
+        return len(ages) / (time.perf_counter() - t0), twin, ages
 
-    hz_phys, twin = timed(False)
+    hz_phys, twin, _ = timed(False)
     twin.close()
-    hz_render, twin = timed(True)
+    hz_pipe, twin, ages = timed(True, latency=1)
+    twin.close()
+    hz_render, twin, _ = timed(True)
     pos, rot = twin.tip_pose()
     times = []
     for _ in range(args.frames):
@@ -155,9 +178,11 @@ def bench_twin_main(args) -> int:
         twin.camera.render(pos, rot)
         times.append((time.perf_counter() - t0) * 1e3)
     result = {"phantom": twin.phantom.name, "steps": args.steps,
-              "control_hz_render480": round(hz_render, 2), "control_hz_physics": round(hz_phys, 2),
+              "control_hz_render480": round(hz_render, 2), "control_hz_pipelined": round(hz_pipe, 2),
+              "frame_latency_steps_pipelined": max(ages), "control_hz_physics": round(hz_phys, 2),
               "render_ms_480": round(statistics.median(times), 2), "renderer": twin.camera.renderer_name,
-              "physics_hz": round(1.0 / twin.cfg.physics.dt, 1), "realtime": hz_render >= twin.cfg.physics.control_hz}
+              "physics_hz": round(1.0 / twin.cfg.physics.dt, 1), "realtime": hz_render >= twin.cfg.physics.control_hz,
+              "mesa_threads": os.environ.get("LP_NUM_THREADS", "all cores")}
     twin.close()
     print(json.dumps(result) if args.json else json.dumps(result, indent=2))
     return 0
@@ -191,6 +216,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     add_phantom_args(p)
     p.add_argument("--steps", type=int, default=300, help="demonstrator steps per measurement")
     p.add_argument("--frames", type=int, default=30, help="frames for render_ms_480")
+    p.add_argument("--renderer", default="pybullet", choices=["pybullet", "gl"], help="the rasteriser to time")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=bench_twin_main)

@@ -100,6 +100,22 @@ class CameraConfig:
                                             # wide (scaled with the width, so a smaller frame looks the same)
     distortion_k1: float = 0.0              # barrel distortion (e.g. -0.25); 0 = pinhole
     policy_size_px: int = 224               # the policy input is a resize of the frame
+    # the frame's age in control steps. 0: each step returns the frame of its own pose,
+    # rendered after the physics (exact, the default). 1 (pipelined): a render process
+    # rasterises the pose of step t while the physics computes step t + 1, so each step
+    # returns the frame of the step before, as a real endoscope's video arrives late.
+    frame_latency_steps: int = 0
+    # the rasteriser: "pybullet" (PyBullet's EGL plugin, TinyRenderer where EGL is missing;
+    # what every recording so far was made with) or "gl" (`twin.gl_renderer`: the same
+    # textured lumen through OpenGL directly, without the plugin's fixed cost per frame)
+    renderer: str = "pybullet"
+
+    def __post_init__(self):
+        if self.renderer not in ("pybullet", "gl"):
+            raise ValueError(f"renderer must be 'pybullet' or 'gl', got {self.renderer!r}")
+        if self.frame_latency_steps not in (0, 1):
+            raise ValueError(f"frame_latency_steps must be 0 (synchronous) or 1 (pipelined), "
+                             f"got {self.frame_latency_steps}")
 
 
 @dataclass(frozen=True)
@@ -140,6 +156,19 @@ class TwinConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "TwinConfig":
         return from_locked_dict(cls, d)
+
+
+@dataclass(frozen=True)
+class RenderMode:
+    """How the tip camera's frames are made, chosen per run (`--pipelined`, `--renderer`);
+    see `CameraConfig`. A session stores the result in its twin configuration."""
+
+    frame_latency_steps: int = 0            # 1: pipelined, frames one control step late
+    renderer: str = "pybullet"              # or "gl"
+
+    def applied(self, cfg: TwinConfig) -> TwinConfig:
+        camera = dataclasses.replace(cfg.camera, frame_latency_steps=self.frame_latency_steps, renderer=self.renderer)
+        return dataclasses.replace(cfg, camera=camera)
 
 
 def from_locked_dict(klass, values: dict[str, Any]):

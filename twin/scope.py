@@ -121,6 +121,20 @@ def build_scope(client: int, cfg: ScopeConfig, base_pos: np.ndarray, base_quat: 
     return body, layout
 
 
+def segment_capsules(cfg: ScopeConfig, lay: ScopeLayout) -> tuple[tuple[float, float], ...]:
+    """(radius, length) m of each segment's capsule, in `lay.segment_links` order: each
+    spans z in [0, length] of its link frame."""
+    lengths = ([cfg.passive_link_length_mm] * lay.n_passive + [cfg.bending_link_length_mm] * cfg.bending_links
+               + [cfg.tip_length_mm])
+    return tuple((cfg.radius_m, mm * 1e-3) for mm in lengths)
+
+
+def segment_poses(client: int, body: int, lay: ScopeLayout) -> list[tuple[tuple, tuple]]:
+    """World (position, quaternion xyzw) of each segment's link frame."""
+    states = pb.getLinkStates(body, list(lay.segment_links), computeForwardKinematics=True, physicsClientId=client)
+    return [(s[4], s[5]) for s in states]
+
+
 def drive(client: int, body: int, lay: ScopeLayout, cfg: ScopeConfig, feed_speed_m_s: float,
           bend_ud_rad: float, bend_lr_rad: float) -> None:
     """Motor commands. The feeding unit's rollers impose a tube speed with at most the

@@ -5,7 +5,11 @@
     obs = twin.step([-40, 0, 10])        # advance 2 mm, bend right 0.2 deg
 
 Data flows one way: action -> motors -> physics -> observation. The action is a
-motor-unit increment `[a_fwd, a_ud, a_lr]` per control step; a_fwd < 0 advances."""
+motor-unit increment `[a_fwd, a_ud, a_lr]` per control step; a_fwd < 0 advances.
+
+Pipelined (`CameraConfig.frame_latency_steps = 1`): the frame of each step is rendered
+in a process of its own (`twin.render_process`) while the physics of the next step runs,
+so a step returns the frame of the step before, its age in `Observation.frame_latency_steps`."""
 
 from __future__ import annotations
 
@@ -34,9 +38,21 @@ class Twin:
         self.phantom = phantom if isinstance(phantom, Phantom) else build_phantom(phantom, phantom_seed, phantom_params)
         self.render_enabled = render
         self.client = None
+        self._render_proc = None       # the pipelined camera (`twin.render_process`)
+        self._ahead = None             # pipelined: the frame of the current pose, when already at hand
         self._token = uuid.uuid4().hex      # tells this twin's in-process snapshots from others'
         with c_output_silenced():      # PyBullet and Mesa print banners while setting up
             self._build(use_egl)
+        if render and self.cfg.camera.frame_latency_steps:
+            from twin.render_process import RenderProcess, ScopePlacement
+
+            placement = ScopePlacement(self.cfg.scope, tuple(self.base_pos), tuple(self.base_quat),
+                                       self._tube_m)
+            try:
+                self._render_proc = RenderProcess(self.phantom, self.cfg.camera, placement, use_egl)
+            except Exception:
+                self.close()
+                raise
         self.reset(seed=0)
 
     def _build(self, use_egl: bool) -> None:
@@ -46,8 +62,10 @@ class Twin:
         pb.setTimeStep(ph.dt, physicsClientId=c)
         pb.setPhysicsEngineParameter(numSolverIterations=ph.solver_iterations, deterministicOverlappingPairs=1,
                                      physicsClientId=c)
-        # the renderer plugin must be loaded before any visual shape exists
-        self.camera = TipCamera(c, self.cfg.camera, use_egl=use_egl) if self.render_enabled else None
+        # the renderer plugin must be loaded before any visual shape exists; the "gl"
+        # renderer draws a scene of its own, built below
+        gl = self.cfg.camera.renderer == "gl"
+        self.camera = TipCamera(c, self.cfg.camera, use_egl=use_egl) if self.render_enabled and not gl else None
         self.wall = self._load_lumen()
         self._lumen_view = LumenView(c, self.wall)
         sc = self.cfg.scope
@@ -60,6 +78,7 @@ class Twin:
         self.base_quat = scope_mod.rotation_to(self.axis)
         # the carriage starts so that the tip face sits at the start region's centre
         self.body, self.layout = scope_mod.build_scope(c, sc, self.entry, self.base_quat, tube)
+        self._tube_m = tube
         self.base_pos = self.entry + self.axis * (self.start_s - self.layout.tube_length_m)
         pb.resetBasePositionAndOrientation(self.body, self.base_pos.tolist(), self.base_quat.tolist(),
                                            physicsClientId=c)
@@ -77,6 +96,22 @@ class Twin:
         self.step_count = 0
         self.target = 0
         self.clip_count = 0
+        if self.render_enabled and gl:
+            self.camera = TipCamera(c, self.cfg.camera, scene=self.gl_scene())
+
+    def gl_scene(self):
+        """What the "gl" renderer draws: the lumen's visual mesh and texture, the scope's capsules."""
+        from twin.gl_renderer import GLScene
+
+        tex = self.phantom.texture_path
+        return GLScene(str(self.phantom.mesh_path), str(tex) if tex is not None else None,
+                       scope_mod.segment_capsules(self.cfg.scope, self.layout))
+
+    def scope_poses(self):
+        """The segments' poses where the "gl" renderer needs them (PyBullet's draws its own world)."""
+        if self.cfg.camera.renderer != "gl":
+            return ()
+        return scope_mod.segment_poses(self.client, self.body, self.layout)
 
     # -- set-up ----------------------------------------------------------------------------
     def _load_lumen(self) -> int:
@@ -182,6 +217,13 @@ class Twin:
         self._update_guide(force=True)
 
     def step(self, action, render: bool | None = None) -> Observation:
+        render = self.render_enabled if render is None else render
+        proc = self._render_proc
+        if proc is not None:
+            if not render:
+                self._drop_frame()
+            elif self._ahead is None and not proc.busy:     # the last step had no frame: ask for it now
+                proc.submit(*self.tip_pose(), self._joint_positions())
         depth0 = self._achieved_depth_m()
         new, clipped, executed, depth1 = self._apply_action(action, depth0)
         self.clip_count += int(clipped)
@@ -202,8 +244,8 @@ class Twin:
                     tip_force += cp[9]
         self.motors = new
         self.step_count += 1
-        return self._observe(executed, clipped, (force / n_sub, tip_force / n_sub, indent),
-                             render=self.render_enabled if render is None else render)
+        return self._observe(executed, clipped, (force / n_sub, tip_force / n_sub, indent), render=render,
+                             pipelined=proc is not None)
 
     def snapshot(self) -> TwinState:
         with bullet_file() as path:
@@ -264,6 +306,9 @@ class Twin:
         return probe_wall(self, force_n, seconds)
 
     def close(self) -> None:
+        if self._render_proc is not None:
+            self._render_proc.close()
+            self._render_proc = None
         if self.client is not None:
             with c_output_silenced():
                 pb.disconnect(physicsClientId=self.client)
@@ -291,7 +336,7 @@ class Twin:
         """The tip-camera frame of the current pose (what `step` would have returned)."""
         if self.camera is None:
             raise TwinError("this twin was built with render=False: it has no camera")
-        return self.camera.render(*self.tip_pose())[0]
+        return self.camera.render(*self.tip_pose(), self.scope_poses())[0]
 
     def sight_lumen(self, toward: np.ndarray | None = None) -> LumenSighting:
         """Where the tip camera sees the lumen now (`twin.lumen_view`); `toward` (world
@@ -323,11 +368,38 @@ class Twin:
                 k = sc.passive_stiffness_nm_per_rad if inside else sc.guide_stiffness_nm_per_rad
                 self._stiffness[2 * i:2 * i + 2] = k
 
-    def _observe(self, executed, clipped, contact, render: bool = True) -> Observation:
+    def _joint_positions(self) -> np.ndarray:
+        js = pb.getJointStates(self.body, range(pb.getNumJoints(self.body, physicsClientId=self.client)),
+                               physicsClientId=self.client)
+        return np.array([s[0] for s in js])
+
+    def _drop_frame(self) -> None:
+        """Forget the pipelined frame in flight or at hand (the pose it shows is gone)."""
+        if self._render_proc.busy:
+            self._render_proc.collect()
+        self._ahead = None
+
+    def _frame(self, pos, rot, pipelined: bool) -> tuple[np.ndarray | None, int]:
+        """(frame, its age in steps). Pipelined, a step returns the frame of the pose
+        before it and leaves its own pose rendering; otherwise the frame is of `pos`."""
+        proc = self._render_proc
+        if proc is None:
+            return (self.camera.render(pos, rot, self.scope_poses())[0] if self.camera is not None else None), 0
+        if pipelined:
+            rgb = self._ahead if self._ahead is not None else proc.collect()
+            proc.submit(pos, rot, self._joint_positions())
+            self._ahead = None
+            return rgb, 1
+        self._drop_frame()          # reset, restore: the frame of this pose, now, from the same renderer
+        proc.submit(pos, rot, self._joint_positions())
+        self._ahead = proc.collect()
+        return self._ahead, 0
+
+    def _observe(self, executed, clipped, contact, render: bool = True, pipelined: bool = False) -> Observation:
         c, lay = self.client, self.layout
         pos, rot = self.tip_pose()
         quat = scope_mod.quat_from_matrix(rot)
-        rgb = self.camera.render(pos, rot)[0] if (render and self.camera is not None) else None
+        rgb, age = self._frame(pos, rot, pipelined) if render else (None, 0)
         js = pb.getJointStates(self.body, [lay.feeder] + list(lay.bend_x) + list(lay.bend_y), physicsClientId=c)
         n = len(lay.bend_x)
         q = np.array([s[0] for s in js])
@@ -337,7 +409,7 @@ class Twin:
             bend_deg=np.degrees([q[1:1 + n].sum(), q[1 + n:].sum()]), motors=self.motors.copy(),
             action=np.asarray(executed, dtype=np.float64), clipped=clipped,
             contact_force_n=float(contact[0]), tip_contact_force_n=float(contact[1]),
-            wall_indent_mm=float(contact[2] * 1e3), target=self.target)
+            wall_indent_mm=float(contact[2] * 1e3), target=self.target, frame_latency_steps=age)
 
 
 def make_twin(phantom: str, *, mesh: str | None = None, centerline: str | None = None, units: str = "mm",

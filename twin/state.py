@@ -31,6 +31,7 @@ class Observation:
     tip_contact_force_n: float       # the part of it on the bending section and tip
     wall_indent_mm: float            # deepest wall indentation this step
     target: int                      # index of the active target region
+    frame_latency_steps: int = 0     # the frame's age: 1 when it shows the previous step's pose (pipelined)
 
     @property
     def tip_rot(self) -> np.ndarray:

@@ -8,7 +8,8 @@ learned chunk positions. Each block: self-attention over state/action tokens,
 cross-attention to the prefix P_t, FFN, each behind an adaptive RMSNorm conditioned
 on c = time_embed(tau) + W_z z (+ the ModeFlag embedding). The cross-attention keys
 and values depend on the prefix only, so `prefix_kv` computes them once per chunk and
-every Euler step reuses them."""
+every Euler step reuses them; the norms' scales and shifts depend on tau and z only, so
+`modulations` computes them for all Euler steps of a chunk in one batch."""
 
 from __future__ import annotations
 
@@ -30,9 +31,26 @@ class AdaRMSNorm(nn.Module):
         nn.init.zeros_(self.mod.weight)
         nn.init.zeros_(self.mod.bias)
 
-    def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+    def modulation(self, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(1 + g(c), b(c)), each [B, 1, W]."""
         g, b = self.mod(c).unsqueeze(1).chunk(2, dim=-1)
-        return F.rms_norm(x, (x.shape[-1],)) * (1 + g) + b
+        return 1 + g, b
+
+    def modulate(self, x: torch.Tensor, gb: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+        return torch.addcmul(gb[1], F.rms_norm(x, (x.shape[-1],)), gb[0])
+
+    def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        return self.modulate(x, self.modulation(c))
+
+
+class TanhGELU(nn.Module):
+    """GELU, tanh approximation, as x * sigmoid(2u) with u = sqrt(2/pi) (x + 0.044715 x^3):
+    0.5 (1 + tanh(u)) = sigmoid(2u) exactly, and PyTorch's CPU sigmoid is vectorised where
+    its tanh is not (half the time; equal to F.gelu(approximate="tanh") to float rounding)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        c = 2.0 * math.sqrt(2.0 / math.pi)
+        return x * torch.sigmoid(c * x + (0.044715 * c) * (x * x * x))
 
 
 def time_embedding(tau: torch.Tensor, dim: int) -> torch.Tensor:
@@ -41,6 +59,11 @@ def time_embedding(tau: torch.Tensor, dim: int) -> torch.Tensor:
     freqs = torch.exp(-math.log(1000.0) * torch.arange(half, device=tau.device) / half)
     ang = tau[:, None] * 1000.0 * freqs[None]
     return torch.cat([ang.sin(), ang.cos()], dim=-1)
+
+
+def _rows(tree, rows: slice):
+    """The same rows of every tensor in nested tuples."""
+    return tuple(_rows(t, rows) for t in tree) if isinstance(tree, tuple) else tree[rows]
 
 
 class Block(nn.Module):
@@ -54,8 +77,7 @@ class Block(nn.Module):
         self.cross_q = nn.Linear(w, w, bias=False)
         self.cross_kv = nn.Linear(w, 2 * w, bias=False)
         self.cross_out = nn.Linear(w, w, bias=False)
-        self.ffn = nn.Sequential(nn.Linear(w, cfg.ffn_mult * w), nn.GELU(approximate="tanh"),
-                                 nn.Linear(cfg.ffn_mult * w, w))
+        self.ffn = nn.Sequential(nn.Linear(w, cfg.ffn_mult * w), TanhGELU(), nn.Linear(cfg.ffn_mult * w, w))
 
     def _split(self, x: torch.Tensor) -> torch.Tensor:        # [B, T, W] -> [B, h, T, W/h]
         b, t, w = x.shape
@@ -69,13 +91,17 @@ class Block(nn.Module):
         k, v = self.cross_kv(prefix).chunk(2, dim=-1)
         return self._split(k), self._split(v)
 
-    def forward(self, x, c, kv, prefix_mask):
-        q, k, v = self.qkv(self.n1(x, c)).chunk(3, dim=-1)
+    def modulations(self, c: torch.Tensor) -> tuple:
+        return self.n1.modulation(c), self.n2.modulation(c), self.n3.modulation(c)
+
+    def forward(self, x, mods, kv, prefix_mask):
+        """`mods`: this block's `modulations(c)`."""
+        q, k, v = self.qkv(self.n1.modulate(x, mods[0])).chunk(3, dim=-1)
         x = x + self.self_out(self._merge(F.scaled_dot_product_attention(self._split(q), self._split(k),
                                                                          self._split(v))))
-        q = self._split(self.cross_q(self.n2(x, c)))
+        q = self._split(self.cross_q(self.n2.modulate(x, mods[1])))
         x = x + self.cross_out(self._merge(F.scaled_dot_product_attention(q, kv[0], kv[1], attn_mask=prefix_mask)))
-        return x + self.ffn(self.n3(x, c))
+        return x + self.ffn(self.n3.modulate(x, mods[2]))
 
 
 class ActionExpert(nn.Module):
@@ -128,13 +154,29 @@ class ActionExpert(nn.Module):
         tokens = torch.cat([self.state_in(state)[:, None], self.action_in(x_tau)], dim=1)
         return tokens + self.positions
 
-    def velocity(self, encoded, state, x_tau, tau, z) -> torch.Tensor:
-        kv, mask, _, mode_cond = encoded
+    def modulations(self, tau: torch.Tensor, z: torch.Tensor | None, mode_cond: torch.Tensor | None) -> tuple:
+        """Every norm's (1 + g, b) for condition c(tau, z, mode): per block, then the output norm."""
         c = self.condition(tau, z, mode_cond)
+        return tuple(blk.modulations(c) for blk in self.blocks), self.out_norm.modulation(c)
+
+    def euler_modulations(self, encoded, z: torch.Tensor | None, steps: int) -> list:
+        """`modulations` for each Euler step k (tau = 1 - k / steps) of a batch, computed as
+        one batch of steps * B conditions."""
+        mode_cond = encoded[3]
+        b = encoded[2].shape[0]
+        tau = torch.tensor([1.0 - k * (1.0 / steps) for k in range(steps)]).repeat_interleave(b)
+        rep = (lambda t: None if t is None else t.repeat(steps, 1))
+        mods = self.modulations(tau, rep(z), rep(mode_cond))
+        return [_rows(mods, slice(k * b, (k + 1) * b)) for k in range(steps)]
+
+    def velocity(self, encoded, state, x_tau, tau, z, mods=None) -> torch.Tensor:
+        """`mods` (from `modulations`) stands in for tau and z when given."""
+        kv, mask, _, mode_cond = encoded
+        blocks_mods, out_mods = mods if mods is not None else self.modulations(tau, z, mode_cond)
         x = self.embed_suffix(state, x_tau)
-        for blk, blk_kv in zip(self.blocks, kv):
-            x = blk(x, c, blk_kv, mask)
-        return self.out(self.out_norm(x[:, 1:], c))
+        for blk, blk_kv, blk_mods in zip(self.blocks, kv, blocks_mods):
+            x = blk(x, blk_mods, blk_kv, mask)
+        return self.out(self.out_norm.modulate(x[:, 1:], out_mods))
 
 
 class Posterior(nn.Module):

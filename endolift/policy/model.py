@@ -105,8 +105,10 @@ class EndoLIFT(nn.Module):
             noise = (torch.randn((b, ec.horizon, ec.action_dim), generator=generator),       # x at tau = 1
                      torch.randn((b, ec.latent_dim), generator=generator) if ec.latent_dim > 0 else None)
         x1, z = noise
-        return integrate(lambda x_, tau: self.expert.velocity(encoded, state, x_, tau, z), x1,
-                         self.cfg.flow.euler_steps)
+        steps = self.cfg.flow.euler_steps
+        mods = iter(self.expert.euler_modulations(encoded, z, steps))    # in the order integrate takes the steps
+        return integrate(lambda x_, tau: self.expert.velocity(encoded, state, x_, tau, z, mods=next(mods)), x1,
+                         steps)
 
     def frame_noise(self, seed: int) -> tuple[torch.Tensor, torch.Tensor | None]:
         """One sample's (x_1 [H, 3], z [latent] or None) from its own seed."""

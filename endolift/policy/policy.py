@@ -33,6 +33,9 @@ class Chunk:
 class Policy:
     def __init__(self, model, metadata: dict | None = None):
         self.model = model.eval()
+        # inference only: fold the LoRA adapters into their base weights (one matmul per
+        # projection instead of three; the same prefix to float rounding)
+        self.model.backbone.vlm.merge_adapter()
         self.cfg = model.cfg
         self.metadata = metadata or {}
         self.scale = np.asarray(self.cfg.action_scale, dtype=np.float64)

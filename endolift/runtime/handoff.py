@@ -24,6 +24,7 @@ from teleop.errors import SessionError
 from teleop.pacing import RateKeeper, RateMeter
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.supervision import MONITOR, RESUME, SPEECH
+from twin.config import RenderMode
 from twin.tasks import Mode, TaskMonitor
 
 
@@ -57,6 +58,7 @@ class HandoffConfig:
     retract_timeout_s: float = 30.0        # a retraction not back at start by then fails
     max_s: float = 100.0                   # the whole scenario, session seconds
     realtime: bool = True                  # hold 20 Hz on the wall clock (inference in its own process)
+    render_mode: RenderMode = RenderMode()   # pipelined frames, the rasteriser
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     recorder: RecorderConfig = RecorderConfig()
@@ -129,6 +131,7 @@ def run_handoff(cfg: HandoffConfig, policy, out_dir: str | Path, *, window: bool
                 progress=None) -> dict:
     """Run the scenario; write handoff.h5, handoff_report.json and vitals.csv. Returns
     the report (the pictures are drawn from the session afterwards)."""
+    from twin.calibration import default_config
     from twin.sim import Twin
 
     out = Path(out_dir)
@@ -141,7 +144,8 @@ def run_handoff(cfg: HandoffConfig, policy, out_dir: str | Path, *, window: bool
     operator = ScriptedDevice(ScriptConfig(events=_operator_events(cfg)))
     runtime = PolicyRuntime(policy, runtime_cfg)
     view = None
-    with Twin(cfg.phantom, phantom_seed=cfg.phantom_seed) as twin:
+    twin_cfg = cfg.render_mode.applied(default_config())
+    with Twin(cfg.phantom, twin_cfg, phantom_seed=cfg.phantom_seed) as twin:
         writer = SessionWriter.create(session, SessionMeta.from_twin(twin, cfg.phantom_seed), cfg.recorder)
         try:
             operator.connect()

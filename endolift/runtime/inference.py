@@ -21,6 +21,7 @@ from typing import Callable
 import numpy as np
 
 from endolift.errors import PolicyError
+from twin.processes import stop_serving
 
 
 @dataclass(frozen=True)
@@ -162,15 +163,7 @@ class ProcessInference:
             return PlanResult(None, None, f"the inference process died (exit code {self._proc.exitcode})", 0.0)
 
     def close(self) -> None:
-        try:
-            self._conn.send(None)
-        except (BrokenPipeError, OSError):
-            pass
-        self._proc.join(timeout=10)
-        if self._proc.is_alive():
-            self._proc.kill()
-            self._proc.join(timeout=5)
-        self._conn.close()
+        stop_serving(self._proc, self._conn)
 
 
 class LockstepInference:

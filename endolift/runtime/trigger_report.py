@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from endolift.stats import clopper_pearson
+from teleop.pacing import step_rate
 from teleop.sessions.events import LogKind
 from teleop.sessions.schema import ACTION_SCALE
 from teleop.sessions.reader import SessionReader
@@ -53,16 +54,6 @@ def is_triggered_switch(event: dict) -> bool:
     """An instruction switch to urgent retraction caused by a trigger (it carries the onset)."""
     d = event["data"]
     return event["kind"] == LogKind.INSTRUCTION.value and d.get("mode") == "retract" and "onset_s" in d
-
-
-def _step_rate(wall: np.ndarray) -> dict:
-    """The loop's achieved rate from the steps' wall times: median and 5th percentile
-    (the slow steps) in Hz."""
-    dt = np.diff(wall)
-    dt = dt[dt > 0]
-    if not dt.size:
-        return {"step_hz_median": None, "step_hz_p5": None}
-    return {"step_hz_median": float(1.0 / np.median(dt)), "step_hz_p5": float(1.0 / np.percentile(dt, 95))}
 
 
 def trigger_report(path, cfg: ReportConfig | None = None) -> dict:
@@ -114,7 +105,7 @@ def trigger_report(path, cfg: ReportConfig | None = None) -> dict:
         "success_ci95": list(clopper_pearson(ok, len(outcomes))) if outcomes else None,
         "duration_s": n / hz, "control_steps": n,
         "wall_duration_s": float(wall[-1] - wall[0]) if n else 0.0,
-        **_step_rate(wall),
+        **step_rate(wall),
         "trigger_to_switch_ms": _spread(trigger_ms)["mean"],
         "trigger_to_switch_ms_stats": _spread(trigger_ms),
         "switch_to_first_retract_ms": _spread(first_ms)["mean"],

@@ -10,7 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 FORMAT_NAME = "endolift-twin-session"
-FORMAT_VERSION = "1.2"          # 1.1: steps/label (DAgger rounds); 1.2: steps/label_other
+FORMAT_VERSION = "1.3"          # 1.1: steps/label (DAgger rounds); 1.2: steps/label_other;
+                                # 1.3: steps/frame_latency_steps
 MAJOR = int(FORMAT_VERSION.split(".")[0])
 
 ACTION_SCALE = (60.0, 150.0, 150.0)     # normalization of [a_fwd, a_ud, a_lr] (paper)
@@ -55,6 +56,9 @@ STEPS = (
     Entry("steps/human_takeover", "bool", (), "-", "the operator took control back at this step"),
     Entry("steps/rgb", "uint8", FRAME_SHAPE, "-", "tip-camera frame seen before the action, one chunk per frame",
           optional=True),
+    Entry("steps/frame_latency_steps", "int8", (), "control steps", "age of that frame: 0 when it shows the pose "
+          "the action was chosen at, 1 when it shows the pose one step earlier (the pipelined twin renders a "
+          "step's frame while the physics computes the next); absent before format 1.3 (all 0)", optional=True),
     Entry("steps/label", "float64", (3,), "motor units", "the demonstrator's action from the state before the "
           "step, where another source drove (DAgger rounds), or under a changed demonstrator's retraction "
           "(`relabel --retraction`); training takes it as the target", optional=True),

@@ -112,6 +112,7 @@ class StepRow:
     mode: str
     source: str
     human_takeover: bool = False
+    frame_latency_steps: int = 0        # the age of `rgb` in control steps
     rgb: np.ndarray | None = field(default=None, repr=False)
     label: np.ndarray | None = None     # the demonstrator's action at this state (sessions with labels)
     label_other: np.ndarray | None = None   # ... and under the other axial mode
@@ -129,7 +130,7 @@ class StepRow:
                    bend=after.bend_deg, contact_force=after.contact_force_n,
                    tip_contact_force=after.tip_contact_force_n, wall_indent=after.wall_indent_mm,
                    state=state, instruction=instruction, mode=Mode(mode).value, source=Source(source).value,
-                   human_takeover=human_takeover, rgb=before.rgb)
+                   human_takeover=human_takeover, frame_latency_steps=before.frame_latency_steps, rgb=before.rgb)
 
 
 def _shape(entry: schema.Entry, n_state: int) -> tuple:

@@ -1,0 +1,149 @@
+"""The pipelined twin: frames rendered in their own process while the physics steps,
+one control step late, recorded as such and replayed exactly."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from tests.sessions import plan, record_short
+from teleop.sessions.replay import replay_session
+from twin.calibration import default_config
+from twin.config import RenderMode
+from twin.demonstrator import Demonstrator
+from twin.sim import Twin
+from twin.tasks import Mode
+
+PIPELINED = RenderMode(frame_latency_steps=1).applied(default_config())
+
+
+def _drive(twin: Twin, steps: int, render_at=lambda k: True):
+    obs = twin.reset(seed=2)
+    demonstrator = Demonstrator.for_twin(twin)
+    seen = [obs]
+    for k in range(steps):
+        obs = twin.step(demonstrator.act(obs, Mode.ADVANCE), render=render_at(k))
+        seen.append(obs)
+    return seen
+
+
+@pytest.fixture(scope="module")
+def synchronous_run():
+    with Twin("colon") as twin:
+        return _drive(twin, 12)
+
+
+def test_pipelined_frames_are_the_synchronous_frames_one_step_late(synchronous_run):
+    with Twin("colon", PIPELINED) as twin:
+        piped = _drive(twin, 12)
+    sync = synchronous_run
+    # the physics is the same to the bit: the frame is only looked at, never fed back
+    assert all(np.array_equal(a.tip_pos_m, b.tip_pos_m) for a, b in zip(sync, piped))
+    assert [o.frame_latency_steps for o in sync] == [0] * 13
+    assert [o.frame_latency_steps for o in piped] == [0] + [1] * 12
+    assert np.array_equal(piped[0].rgb, sync[0].rgb)                  # reset: the frame of this pose
+    for k in range(1, 13):                                            # step k shows the pose of step k - 1
+        assert np.array_equal(piped[k].rgb, sync[k - 1].rgb), k
+    assert not np.array_equal(sync[12].rgb, sync[11].rgb)             # the scope moved: a real shift
+
+
+def test_a_pipelined_step_after_one_without_a_frame_shows_the_pose_before_it(synchronous_run):
+    with Twin("colon", PIPELINED) as twin:
+        piped = _drive(twin, 8, render_at=lambda k: k not in (3, 4))
+    assert piped[4].rgb is None and piped[5].rgb is None
+    assert piped[6].frame_latency_steps == 1 and np.array_equal(piped[6].rgb, synchronous_run[5].rgb)
+    assert np.array_equal(piped[7].rgb, synchronous_run[6].rgb)
+
+
+def test_restore_gives_the_frame_of_the_restored_pose_at_once(synchronous_run):
+    with Twin("colon", PIPELINED) as twin:
+        obs = twin.reset(seed=2)
+        demonstrator = Demonstrator.for_twin(twin)
+        for _ in range(3):
+            obs = twin.step(demonstrator.act(obs, Mode.ADVANCE))
+        state = twin.snapshot()
+        twin.step([-40, 0, 0])
+        back = twin.restore(state)
+    assert back.frame_latency_steps == 0 and np.array_equal(back.rgb, synchronous_run[3].rgb)
+
+
+def test_a_pipelined_session_records_the_frame_age_and_replays_exactly(tmp_path):
+    path = tmp_path / "piped.h5"
+    with Twin("colon", PIPELINED) as twin:
+        record_short(twin, path, [plan(0, 5)], max_steps=25)
+    with h5py.File(path, "r") as f:                  # as anyone opens it
+        age = f["steps/frame_latency_steps"][:]
+        assert json.loads(f.attrs["twin_config"])["camera"]["frame_latency_steps"] == 1
+        assert f.attrs["format_version"] == "1.3"
+        rgb = f["steps/rgb"]
+        assert np.array_equal(rgb[0], rgb[1])       # the first two rows show the same (start) pose
+    assert age.tolist() == [0] + [1] * 24
+    report = replay_session(path, frames=True)
+    assert report.ok and report.episodes[0].max_frame_dev == 0.0 and report.episodes[0].max_tip_dev_mm == 0.0
+
+
+def test_bench_twin_reports_the_pipelined_rate_and_frame_age():
+    r = subprocess.run([sys.executable, "-m", "endolift.cli", "bench", "twin", "--steps", "20", "--frames", "2",
+                        "--json"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["control_hz_pipelined"] > 0 and d["control_hz_render480"] > 0
+    assert d["frame_latency_steps_pipelined"] == 1
+
+
+def test_frame_latency_other_than_zero_or_one_is_refused():
+    with pytest.raises(ValueError, match="frame_latency_steps must be 0 .* or 1 .*, got 2"):
+        RenderMode(frame_latency_steps=2).applied(default_config())
+
+
+GL = RenderMode(renderer="gl").applied(default_config())
+
+
+def test_the_gl_renderer_draws_the_pybullet_frames_to_a_fraction_of_a_grey_level(synchronous_run):
+    with Twin("colon", GL) as twin:
+        gl = _drive(twin, 12)
+        assert twin.camera.renderer_name == "gl"
+    diff = np.stack([np.abs(a.rgb.astype(int) - b.rgb) for a, b in zip(synchronous_run, gl)])
+    assert all(np.array_equal(a.tip_pos_m, b.tip_pos_m) for a, b in zip(synchronous_run, gl))
+    assert diff.mean() < 0.1 and np.percentile(diff, 99.9) <= 8
+
+
+def test_pipelined_gl_frames_are_the_synchronous_gl_frames_one_step_late():
+    with Twin("colon", GL) as twin:
+        sync = _drive(twin, 6)
+    with Twin("colon", RenderMode(1, "gl").applied(default_config())) as twin:
+        piped = _drive(twin, 6)
+    assert [o.frame_latency_steps for o in piped] == [0] + [1] * 6
+    for k in range(1, 7):
+        assert np.array_equal(piped[k].rgb, sync[k - 1].rgb), k
+
+
+def test_the_gl_renderer_draws_the_scope_where_the_shaft_is_in_view():
+    """A camera placed behind the tip looks along the shaft: PyBullet draws its capsules
+    (as debug hulls), and the gl renderer draws the scope's capsules over most of the same
+    pixels (as a dark sheath)."""
+    depth = {}
+    for name, cfg in (("pybullet", default_config()), ("gl", GL)):
+        with Twin("colon", cfg) as twin:
+            twin.reset(seed=0)
+            for _ in range(5):
+                twin.step([-40, 0, 0], render=False)
+            behind = twin.tip_pose()
+            for _ in range(25):
+                twin.step([-40, 0, 0], render=False)
+            depth[name] = twin.camera.render(*behind, twin.scope_poses())[1]
+            if name == "gl":
+                depth["lumen only"] = twin.camera.render(*behind, ())[1]
+
+    def scope_pixels(name):
+        x, y = np.minimum(depth[name], 1.0), np.minimum(depth["lumen only"], 1.0)   # inf: no wall hit
+        return np.abs(x - y) > 0.02 * np.minimum(x, y)       # depth resolution falls with distance
+    pb_scope, gl_scope = scope_pixels("pybullet"), scope_pixels("gl")
+    assert pb_scope.mean() > 0.05 and gl_scope.mean() > 0.05
+    # PyBullet draws hulls a little fatter than the capsules (IoU 0.56 measured)
+    assert (pb_scope & gl_scope).sum() / (pb_scope | gl_scope).sum() > 0.45

@@ -1,0 +1,130 @@
+"""The tip camera in a process of its own, for the pipelined twin.
+
+PyBullet holds the interpreter lock while it steps and while it renders, so in one
+process the frame and the physics run one after the other. A second PyBullet world
+with the same textured lumen and the same scope (whose capsules the renderer draws:
+the tip camera can see its own shaft when it loops ahead), posed from the twin's joint
+positions, renders exactly the frame the twin's own camera would, and it can do so
+while the twin steps the physics of the next control step.
+
+    cam = RenderProcess(phantom, camera_config, scope_placement)
+    cam.submit(eye, rot, joint_positions)    # returns at once
+    ...                                      # the physics of the next step runs here
+    rgb = cam.collect()                      # [H, W, 3] uint8: the frame of that pose
+
+One request at a time; `collect` waits for it."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from twin.config import CameraConfig, ScopeConfig
+from twin.errors import TwinError
+from twin.processes import stop_serving
+
+
+@dataclass(frozen=True)
+class ScopePlacement:
+    """How the twin built its scope (`twin.scope.build_scope`), to build it again."""
+
+    cfg: ScopeConfig
+    base_pos: tuple[float, float, float]        # m, the carriage at rest
+    base_quat: tuple[float, float, float, float]
+    tube_length_m: float
+
+
+def _serve(conn, mesh: str, texture: str | None, camera: dict, scope: ScopePlacement, use_egl: bool,
+           threads: int) -> None:
+    cfg = CameraConfig(**camera)
+    gl = cfg.renderer == "gl"
+    # Mesa reads its rasteriser thread count when the context is made: set it first
+    os.environ.setdefault("LP_NUM_THREADS", str(threads))
+    # PyBullet and Mesa print banners from C on stdout at odd frames; this process has
+    # nothing to say there (its errors go to stderr), and the twin's stdout may be --json
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 1)
+    os.close(null)
+    from twin.camera import TipCamera
+    from twin.quiet import c_output_silenced, pybullet as pb
+    from twin.gl_renderer import GLScene
+    from twin.scope import build_scope, segment_capsules, segment_poses
+
+    with c_output_silenced():
+        c = pb.connect(pb.DIRECT)
+        cam = None if gl else TipCamera(c, cfg, use_egl=use_egl)   # the plugin before any visual shape
+        vis = pb.createVisualShape(pb.GEOM_MESH, fileName=mesh, rgbaColor=[1, 1, 1, 1], physicsClientId=c)
+        body = pb.createMultiBody(0, -1, vis, physicsClientId=c)
+        if texture is not None:
+            tex = pb.loadTexture(texture, physicsClientId=c)
+            pb.changeVisualShape(body, -1, textureUniqueId=tex, physicsClientId=c)
+        tube, layout = build_scope(c, scope.cfg, np.asarray(scope.base_pos), np.asarray(scope.base_quat),
+                                   scope.tube_length_m)
+        if gl:
+            cam = TipCamera(c, cfg, scene=GLScene(mesh, texture, segment_capsules(scope.cfg, layout)))
+        pb.resetBasePositionAndOrientation(tube, scope.base_pos, scope.base_quat, physicsClientId=c)
+        joints = range(pb.getNumJoints(tube, physicsClientId=c))
+    # No warm-up frame: Mesa's first frames come out a few grey levels apart from later
+    # ones of the same pose, so this renderer must see the same frames the twin's own
+    # camera would, from the first one on, to match it bit for bit.
+    conn.send(cam.renderer_name)
+    while (request := conn.recv()) is not None:
+        eye, rot, q = request
+        for j in joints:
+            pb.resetJointState(tube, j, q[j], physicsClientId=c)
+        rgb = cam.render(eye, rot, segment_poses(c, tube, layout) if gl else ())[0]
+        conn.send_bytes(np.ascontiguousarray(rgb).reshape(-1).data)    # flat: a byte count, not a row count
+
+
+class RenderProcess:
+    def __init__(self, phantom, camera: CameraConfig, scope: ScopePlacement, use_egl: bool = True,
+                 threads: int = 2, start_timeout_s: float = 60.0):
+        """`phantom`: a `twin.phantoms.Phantom` (its visual mesh and texture); `threads`:
+        Mesa's rasteriser threads in the render process (two: with one a frame takes
+        about 1.5 times as long, and the render process is the pipeline's slow stage)."""
+        ctx = mp.get_context("spawn")       # no fork after PyBullet and EGL have started threads
+        self._conn, child = ctx.Pipe()
+        self.busy = False
+        texture = str(phantom.texture_path) if phantom.texture_path is not None else None
+        self._proc = ctx.Process(target=_serve, name="twin-render", daemon=True,
+                                 args=(child, str(phantom.mesh_path), texture, asdict(camera), scope, use_egl,
+                                       threads))
+        self._proc.start()
+        child.close()
+        if not self._conn.poll(start_timeout_s):
+            self.close()
+            raise TwinError(f"the render process did not start in {start_timeout_s:.0f} s")
+        try:
+            self.renderer_name = self._conn.recv()
+        except EOFError:
+            self.close()
+            raise TwinError(f"the render process exited while starting (code {self._proc.exitcode})") from None
+        self._frame = np.empty((camera.height_px, camera.width_px, 3), np.uint8)
+
+    def submit(self, eye: np.ndarray, rot: np.ndarray, joints: np.ndarray) -> None:
+        """Camera position [3] m and axes [3, 3]; the scope's joint positions (Bullet order)."""
+        assert not self.busy, "one frame at a time"
+        self._conn.send((np.asarray(eye, np.float64), np.asarray(rot, np.float64), np.asarray(joints, np.float64)))
+        self.busy = True
+
+    def collect(self) -> np.ndarray:
+        """The frame of the last submitted pose (a new array)."""
+        assert self.busy, "no frame was asked for"
+        try:
+            self._conn.recv_bytes_into(self._frame.reshape(-1))
+        except EOFError:
+            raise TwinError(f"the render process died (exit code {self._proc.exitcode})") from None
+        finally:
+            self.busy = False
+        return self._frame.copy()
+
+    def close(self) -> None:
+        if self.busy and self._proc.is_alive():
+            try:
+                self.collect()
+            except TwinError:
+                pass
+        stop_serving(self._proc, self._conn)
