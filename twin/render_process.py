@@ -55,12 +55,13 @@ def _serve(conn, mesh: str, texture: str | None, camera: dict, scope: ScopePlace
 
     with c_output_silenced():
         c = pb.connect(pb.DIRECT)
-        cam = None if gl else TipCamera(c, cfg, use_egl=use_egl)   # the plugin before any visual shape
-        vis = pb.createVisualShape(pb.GEOM_MESH, fileName=mesh, rgbaColor=[1, 1, 1, 1], physicsClientId=c)
-        body = pb.createMultiBody(0, -1, vis, physicsClientId=c)
-        if texture is not None:
-            tex = pb.loadTexture(texture, physicsClientId=c)
-            pb.changeVisualShape(body, -1, textureUniqueId=tex, physicsClientId=c)
+        if not gl:          # PyBullet draws this world: the plugin first, then the textured lumen
+            cam = TipCamera(c, cfg, use_egl=use_egl)
+            vis = pb.createVisualShape(pb.GEOM_MESH, fileName=mesh, rgbaColor=[1, 1, 1, 1], physicsClientId=c)
+            body = pb.createMultiBody(0, -1, vis, physicsClientId=c)
+            if texture is not None:
+                tex = pb.loadTexture(texture, physicsClientId=c)
+                pb.changeVisualShape(body, -1, textureUniqueId=tex, physicsClientId=c)
         tube, layout = build_scope(c, scope.cfg, np.asarray(scope.base_pos), np.asarray(scope.base_quat),
                                    scope.tube_length_m)
         if gl:
