@@ -309,6 +309,8 @@ class Twin:
         if self._render_proc is not None:
             self._render_proc.close()
             self._render_proc = None
+        if self.camera is not None:
+            self.camera.close()
         if self.client is not None:
             with c_output_silenced():
                 pb.disconnect(physicsClientId=self.client)
