@@ -107,7 +107,7 @@ GL = RenderMode(renderer="gl").applied(default_config())
 def test_the_gl_renderer_draws_the_pybullet_frames_to_a_fraction_of_a_grey_level(synchronous_run):
     with Twin("colon", GL) as twin:
         gl = _drive(twin, 12)
-        assert twin.camera.renderer_name == "gl"
+        assert twin.renderer_name == "gl"
     diff = np.stack([np.abs(a.rgb.astype(int) - b.rgb) for a, b in zip(synchronous_run, gl)])
     assert all(np.array_equal(a.tip_pos_m, b.tip_pos_m) for a, b in zip(synchronous_run, gl))
     assert diff.mean() < 0.1 and np.percentile(diff, 99.9) <= 8
@@ -124,26 +124,50 @@ def test_pipelined_gl_frames_are_the_synchronous_gl_frames_one_step_late():
 
 
 def test_the_gl_renderer_draws_the_scope_where_the_shaft_is_in_view():
-    """A camera placed behind the tip looks along the shaft: PyBullet draws its capsules
-    (as debug hulls), and the gl renderer draws the scope's capsules over most of the same
-    pixels (as a dark sheath)."""
-    depth = {}
-    for name, cfg in (("pybullet", default_config()), ("gl", GL)):
-        with Twin("colon", cfg) as twin:
-            twin.reset(seed=0)
-            for _ in range(5):
-                twin.step([-40, 0, 0], render=False)
-            behind = twin.tip_pose()
-            for _ in range(25):
-                twin.step([-40, 0, 0], render=False)
-            depth[name] = twin.camera.render(*behind, twin.scope_poses())[1]
-            if name == "gl":
-                depth["lumen only"] = twin.camera.render(*behind, ())[1]
+    """A camera held where the tip was 25 steps ago looks along the shaft: PyBullet draws
+    its capsules (as debug hulls), and the gl renderer draws the scope over most of the
+    same pixels (as a dark sheath)."""
+    from twin.render_process import RenderProcess, ScopePlacement
+
+    with Twin("colon") as twin:
+        twin.reset(seed=0)
+        for _ in range(5):
+            twin.step([-40, 0, 0], render=False)
+        behind = twin.tip_pose()
+        n = (len(twin.get_state()) - 4) // 2
+        joints = {"before": twin.get_state()[:n]}
+        lumen = {"pybullet": twin.camera.render(*behind)[0]}
+        for _ in range(25):
+            twin.step([-40, 0, 0], render=False)
+        joints["after"] = twin.get_state()[:n]
+        shaft = {"pybullet": twin.camera.render(*behind)[0]}
+        placement = ScopePlacement(twin.cfg.scope, tuple(twin.base_pos), tuple(twin.base_quat), twin._tube_m)
+        gl = RenderProcess(twin.phantom, GL.camera, placement)
+        try:
+            for when, out in (("before", lumen), ("after", shaft)):
+                gl.submit(*behind, joints[when])
+                out["gl"] = gl.collect()
+        finally:
+            gl.close()
 
     def scope_pixels(name):
-        x, y = np.minimum(depth[name], 1.0), np.minimum(depth["lumen only"], 1.0)   # inf: no wall hit
-        return np.abs(x - y) > 0.02 * np.minimum(x, y)       # depth resolution falls with distance
+        return np.abs(shaft[name].astype(int) - lumen[name]).max(-1) > 12
     pb_scope, gl_scope = scope_pixels("pybullet"), scope_pixels("gl")
     assert pb_scope.mean() > 0.05 and gl_scope.mean() > 0.05
-    # PyBullet draws hulls a little fatter than the capsules (IoU 0.56 measured)
+    # PyBullet draws hulls a little fatter than the capsules
     assert (pb_scope & gl_scope).sum() / (pb_scope | gl_scope).sum() > 0.45
+
+
+def test_pybullet_and_gl_twins_live_in_one_process():
+    """Each renderer keeps its own EGL context: PyBullet's plugin makes its context current
+    once and relies on that, so a gl twin made or closed beside it must leave it current."""
+    with Twin("colon") as pb_twin:
+        before = pb_twin.render_frame()
+        gl_twin = Twin("colon", GL)
+        gl_frame = gl_twin.render_frame()
+        assert np.array_equal(pb_twin.render_frame(), before)
+        gl_twin.close()
+        with Twin("colon") as other, Twin("colon", GL) as gl_again:
+            assert np.array_equal(other.render_frame(), before)
+            assert np.array_equal(gl_again.render_frame(), gl_frame)
+        assert np.array_equal(pb_twin.render_frame(), before)

@@ -55,11 +55,6 @@ class TipCamera:
             return "gl"
         return "egl" if self.renderer == pb.ER_BULLET_HARDWARE_OPENGL else "tiny"
 
-    def close(self) -> None:
-        if self._gl is not None:
-            self._gl.close()
-            self._gl = None
-
     def _distortion_maps(self):
         """Barrel distortion r_d = r_u (1 + k1 r_u^2), inverted per output pixel."""
         w, h = self.cfg.width_px, self.cfg.height_px

@@ -171,16 +171,15 @@ def bench_twin_main(args) -> int:
     hz_pipe, twin, ages = timed(True, latency=1)
     twin.close()
     hz_render, twin, _ = timed(True)
-    pos, rot = twin.tip_pose()
     times = []
     for _ in range(args.frames):
         t0 = time.perf_counter()
-        twin.camera.render(pos, rot)
+        twin.render_frame()
         times.append((time.perf_counter() - t0) * 1e3)
     result = {"phantom": twin.phantom.name, "steps": args.steps,
               "control_hz_render480": round(hz_render, 2), "control_hz_pipelined": round(hz_pipe, 2),
               "frame_latency_steps_pipelined": max(ages), "control_hz_physics": round(hz_phys, 2),
-              "render_ms_480": round(statistics.median(times), 2), "renderer": twin.camera.renderer_name,
+              "render_ms_480": round(statistics.median(times), 2), "renderer": twin.renderer_name,
               "physics_hz": round(1.0 / twin.cfg.physics.dt, 1), "realtime": hz_render >= twin.cfg.physics.control_hz,
               "mesa_threads": os.environ.get("LP_NUM_THREADS", "all cores")}
     twin.close()

@@ -9,6 +9,10 @@ window-space depth, the two things `TipCamera.shade` needs: about 5 ms a frame. 
 rows run bottom-up and mipmaps are filtered trilinearly, as PyBullet's renderer does, so
 the albedo matches it to a mean of 0.06 grey levels and the depth to 1e-5.
 
+It runs only in the render process (`twin.render_process`): its EGL context beside
+PyBullet's EGL plugin in one process crashes PyBullet's next frame (they share the
+process's EGL display, and the plugin relies on its own context staying current).
+
 The scope is drawn as a dark sheath of capsules, one per tube segment, at the segments'
 poses; PyBullet draws its own, slightly fatter convex hulls of them in debug colours
 (their silhouettes overlap by about 0.56 IoU in a view along the shaft). The tip camera
@@ -73,27 +77,6 @@ def capsule_mesh(radius: float, length: float, sides: int = 16, rings: int = 4) 
     return np.asarray(tris, np.float32)
 
 
-class _CurrentEGL:
-    """The EGL context current on this thread, saved and put back: PyBullet's EGL plugin
-    makes its context current once and relies on it staying so, and creating a context
-    makes the new one current."""
-
-    def __init__(self):
-        import ctypes
-
-        egl = self.egl = ctypes.CDLL("libEGL.so.1")
-        for name in ("eglGetCurrentDisplay", "eglGetCurrentContext", "eglGetCurrentSurface"):
-            getattr(egl, name).restype = ctypes.c_void_p
-        egl.eglGetCurrentSurface.argtypes = [ctypes.c_int]
-        egl.eglMakeCurrent.argtypes = [ctypes.c_void_p] * 4
-        self.saved = (egl.eglGetCurrentDisplay(), egl.eglGetCurrentSurface(0x3059),     # EGL_DRAW
-                      egl.eglGetCurrentSurface(0x305A), egl.eglGetCurrentContext())     # EGL_READ
-
-    def restore(self) -> None:
-        if self.saved[3]:
-            self.egl.eglMakeCurrent(*self.saved)
-
-
 def _pose_matrix(pos, quat_xyzw) -> np.ndarray:
     """Column-major 4x4 of a pose, as OpenGL takes it."""
     x, y, z, w = quat_xyzw
@@ -117,18 +100,8 @@ class GLRenderer:
         import moderngl
 
         mesh, texture, capsules = scene.mesh, scene.texture, scene.capsules
-        current = _CurrentEGL()
-        self.ctx = moderngl.create_standalone_context(backend="egl")
-        try:
-            self._build(mesh, texture, capsules, width, height)
-        finally:
-            current.restore()       # another renderer's context (PyBullet's) stays current
-
-    def _build(self, mesh, texture, capsules, width: int, height: int) -> None:
-        import moderngl
-
+        ctx = self.ctx = moderngl.create_standalone_context(backend="egl")
         self.size = (width, height)
-        ctx = self.ctx
         self._textured = ctx.program(vertex_shader=_VS, fragment_shader=_FS_TEXTURE)
         self._flat = ctx.program(vertex_shader=_VS, fragment_shader=_FS_FLAT)
         pos, uv = read_obj(mesh)
@@ -155,12 +128,6 @@ class GLRenderer:
         window-space depth [H, W] float32 (1 where nothing was drawn), top row first."""
         import moderngl
 
-        with self.ctx:           # current for this frame only, the previous one after
-            return self._render(view, proj, poses)
-
-    def _render(self, view, proj, poses) -> tuple[np.ndarray, np.ndarray]:
-        import moderngl
-
         ctx, w, h = self.ctx, *self.size
         self._fbo.use()
         ctx.enable(moderngl.DEPTH_TEST)
@@ -181,8 +148,3 @@ class GLRenderer:
         rgb = np.frombuffer(self._fbo.read(components=3), np.uint8).reshape(h, w, 3)[::-1]
         depth = np.frombuffer(self._fbo.read(components=1, attachment=-1, dtype="f4"), np.float32).reshape(h, w)[::-1]
         return rgb, depth
-
-    def close(self) -> None:
-        current = _CurrentEGL()
-        self.ctx.release()
-        current.restore()

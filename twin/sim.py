@@ -38,12 +38,15 @@ class Twin:
         self.phantom = phantom if isinstance(phantom, Phantom) else build_phantom(phantom, phantom_seed, phantom_params)
         self.render_enabled = render
         self.client = None
-        self._render_proc = None       # the pipelined camera (`twin.render_process`)
+        self._render_proc = None       # the camera in its own process (`twin.render_process`)
         self._ahead = None             # pipelined: the frame of the current pose, when already at hand
         self._token = uuid.uuid4().hex      # tells this twin's in-process snapshots from others'
         with c_output_silenced():      # PyBullet and Mesa print banners while setting up
             self._build(use_egl)
-        if render and self.cfg.camera.frame_latency_steps:
+        # pipelined frames, and the gl renderer always, are drawn in a process of their own:
+        # gl's EGL context beside PyBullet's EGL plugin in one process crashes PyBullet's
+        # next frame (both share the process's EGL display)
+        if render and (self.cfg.camera.frame_latency_steps or self.cfg.camera.renderer == "gl"):
             from twin.render_process import RenderProcess, ScopePlacement
 
             placement = ScopePlacement(self.cfg.scope, tuple(self.base_pos), tuple(self.base_quat),
@@ -63,7 +66,7 @@ class Twin:
         pb.setPhysicsEngineParameter(numSolverIterations=ph.solver_iterations, deterministicOverlappingPairs=1,
                                      physicsClientId=c)
         # the renderer plugin must be loaded before any visual shape exists; the "gl"
-        # renderer draws a scene of its own, built below
+        # renderer draws in the render process
         gl = self.cfg.camera.renderer == "gl"
         self.camera = TipCamera(c, self.cfg.camera, use_egl=use_egl) if self.render_enabled and not gl else None
         self.wall = self._load_lumen()
@@ -96,22 +99,6 @@ class Twin:
         self.step_count = 0
         self.target = 0
         self.clip_count = 0
-        if self.render_enabled and gl:
-            self.camera = TipCamera(c, self.cfg.camera, scene=self.gl_scene())
-
-    def gl_scene(self):
-        """What the "gl" renderer draws: the lumen's visual mesh and texture, the scope's capsules."""
-        from twin.gl_renderer import GLScene
-
-        tex = self.phantom.texture_path
-        return GLScene(str(self.phantom.mesh_path), str(tex) if tex is not None else None,
-                       scope_mod.segment_capsules(self.cfg.scope, self.layout))
-
-    def scope_poses(self):
-        """The segments' poses where the "gl" renderer needs them (PyBullet's draws its own world)."""
-        if self.cfg.camera.renderer != "gl":
-            return ()
-        return scope_mod.segment_poses(self.client, self.body, self.layout)
 
     # -- set-up ----------------------------------------------------------------------------
     def _load_lumen(self) -> int:
@@ -219,7 +206,7 @@ class Twin:
     def step(self, action, render: bool | None = None) -> Observation:
         render = self.render_enabled if render is None else render
         proc = self._render_proc
-        if proc is not None:
+        if proc is not None and self.cfg.camera.frame_latency_steps:
             if not render:
                 self._drop_frame()
             elif self._ahead is None and not proc.busy:     # the last step had no frame: ask for it now
@@ -245,7 +232,7 @@ class Twin:
         self.motors = new
         self.step_count += 1
         return self._observe(executed, clipped, (force / n_sub, tip_force / n_sub, indent), render=render,
-                             pipelined=proc is not None)
+                             pipelined=self.cfg.camera.frame_latency_steps == 1)
 
     def snapshot(self) -> TwinState:
         with bullet_file() as path:
@@ -309,8 +296,7 @@ class Twin:
         if self._render_proc is not None:
             self._render_proc.close()
             self._render_proc = None
-        if self.camera is not None:
-            self.camera.close()
+
         if self.client is not None:
             with c_output_silenced():
                 pb.disconnect(physicsClientId=self.client)
@@ -334,11 +320,18 @@ class Twin:
         pos = np.array(st[4]) + rot[:, 2] * (sc.tip_length_mm * 1e-3 - sc.radius_m)
         return pos, rot
 
+    @property
+    def renderer_name(self) -> str | None:
+        """"egl" or "tiny" (PyBullet's), "gl", or None without a camera."""
+        if self._render_proc is not None:
+            return self._render_proc.renderer_name
+        return self.camera.renderer_name if self.camera is not None else None
+
     def render_frame(self) -> np.ndarray:
         """The tip-camera frame of the current pose (what `step` would have returned)."""
-        if self.camera is None:
+        if not self.render_enabled:
             raise TwinError("this twin was built with render=False: it has no camera")
-        return self.camera.render(*self.tip_pose(), self.scope_poses())[0]
+        return self._frame(*self.tip_pose(), pipelined=False)[0]
 
     def sight_lumen(self, toward: np.ndarray | None = None) -> LumenSighting:
         """Where the tip camera sees the lumen now (`twin.lumen_view`); `toward` (world
@@ -386,7 +379,7 @@ class Twin:
         before it and leaves its own pose rendering; otherwise the frame is of `pos`."""
         proc = self._render_proc
         if proc is None:
-            return (self.camera.render(pos, rot, self.scope_poses())[0] if self.camera is not None else None), 0
+            return (self.camera.render(pos, rot)[0] if self.camera is not None else None), 0
         if pipelined:
             rgb = self._ahead if self._ahead is not None else proc.collect()
             proc.submit(pos, rot, self._joint_positions())
