@@ -25,6 +25,7 @@ from endolift.training.data import LoaderConfig, SessionDataset
 from endolift.training.relabel import relabel_file, retraction_labels
 from teleop.errors import SessionError
 from sessions import TRIGGERED, plan, record_short
+from teleop.sessions import schema
 from teleop.sessions.reader import SessionReader
 from twin.demonstrator import DemonstratorConfig, demonstrator_label
 from twin.tasks import Mode
@@ -104,7 +105,8 @@ def test_relabel_replays_a_session_into_the_same_counterfactual_labels(run, tmp_
     assert relabel_file(copy, cfg.demonstrator)["labelled"]
     with h5py.File(src, "r") as a, h5py.File(copy, "r") as b:
         assert np.array_equal(a["steps/label_other"][:], b["steps/label_other"][:])
-        assert b.attrs["format_version"] == "1.2"
+        # relabelling declares label_other (1.2) and never lowers a newer file's version
+        assert b.attrs["format_version"] == a.attrs["format_version"] == schema.FORMAT_VERSION
     assert relabel_file(copy, cfg.demonstrator) == {"file": str(copy), "steps": 0, "labelled": False}
 
 

@@ -11,7 +11,7 @@ import h5py
 import numpy as np
 import pytest
 
-from tests.sessions import plan, record_short
+from sessions import plan, record_short
 from teleop.sessions.replay import replay_session
 from twin.calibration import default_config
 from twin.config import RenderMode
