@@ -35,7 +35,9 @@ class Policy:
         self.model = model.eval()
         # inference only: fold the LoRA adapters into their base weights (one matmul per
         # projection instead of three; the same prefix to float rounding)
-        self.model.backbone.vlm.merge_adapter()
+        vlm = self.model.backbone.vlm
+        if not any(getattr(m, "merged", False) for m in vlm.modules()):     # one model, several Policy objects
+            vlm.merge_adapter()
         self.cfg = model.cfg
         self.metadata = metadata or {}
         self.scale = np.asarray(self.cfg.action_scale, dtype=np.float64)
