@@ -49,8 +49,14 @@ def _shows(panel, text, color, font_px=22) -> bool:
     pygame.font.init()
     label = pygame.font.Font(None, font_px).render(text, True, color, BG)
     template = np.ascontiguousarray(pygame.surfarray.array3d(label).swapaxes(0, 1))
-    score = cv2.matchTemplate(panel, template, cv2.TM_SQDIFF_NORMED).min()
-    return score < 1e-3
+    return cv2.matchTemplate(panel, template, cv2.TM_SQDIFF_NORMED).min() < 1e-3
+
+
+def _rate_shown(header) -> float | None:
+    """The loop rate the header shows, read back by matching every value its `4.1f` field
+    can take (a leading space below 10 Hz keeps " 0.0 Hz" from matching inside "20.0 Hz")."""
+    shown = [r / 10 for r in range(0, 1000) if _shows(header, f"{r / 10:4.1f} Hz", DIM)]
+    return shown[0] if len(shown) == 1 else None
 
 
 def test_keyboard_drives_the_scope_in_a_real_window_and_the_session_replays(x_display, tmp_path):
@@ -103,7 +109,8 @@ def test_handoff_demo_runs_live_in_a_real_window(x_display, tmp_path):
     _looks_like_the_window(img)
     header = img[:40, 960:]
     assert _shows(header, "colon", DIM)             # the matcher reads the panel's header ...
-    assert not _shows(header, "0.0 Hz", DIM)        # ... which shows the measured rate, not a literal 0
+    rate = _rate_shown(header)                      # ... which shows the measured rate, not a literal 0
+    assert rate is not None and rate > 5.0, rate
     report = json.loads(out)
     with SessionReader(out_dir / "handoff.h5") as s:
         assert s.complete and {"teleop", "policy"} <= set(s.column("source"))
