@@ -162,7 +162,7 @@ def test_sampling_with_the_norms_modulation_batched_over_euler_steps_is_the_step
     integrating the plain velocity(tau, z) step by step gives the same chunk."""
     import torch.nn.functional as F
 
-    from endolift.policy.action_expert import TanhGELU
+    from endolift.policy.action_expert import tanh_gelu
 
     torch.manual_seed(0)
     m = EndoLIFT(preset("dummy")).eval()
@@ -178,4 +178,4 @@ def test_sampling_with_the_norms_modulation_batched_over_euler_steps_is_the_step
                           m.cfg.flow.euler_steps)
     assert torch.allclose(fast, plain, atol=1e-6) and fast.abs().max() > 0.1
     x = torch.linspace(-8, 8, 4001)
-    assert torch.allclose(TanhGELU()(x), F.gelu(x, approximate="tanh"), atol=1e-6)
+    assert torch.allclose(tanh_gelu(x), F.gelu(x, approximate="tanh"), atol=1e-6)

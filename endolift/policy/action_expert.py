@@ -1,19 +1,21 @@
 """The latent-conditioned rectified-flow (LCRF) action expert, read top to bottom in
 the order the data flows (openpi's pi0.py layout):
 
-    helpers (AdaRMSNorm, attention, blocks) -> embed_suffix -> velocity -> posterior
+    helpers (AdaRMSNorm, attention, blocks) -> suffix tokens -> velocity -> posterior
 
 Tokens: one previous-action state token s_t and H noisy action tokens x_tau, plus
 learned chunk positions. Each block: self-attention over state/action tokens,
 cross-attention to the prefix P_t, FFN, each behind an adaptive RMSNorm conditioned
 on c = time_embed(tau) + W_z z (+ the ModeFlag embedding). The cross-attention keys
 and values depend on the prefix only, so `prefix_kv` computes them once per chunk and
-every Euler step reuses them; the norms' scales and shifts depend on tau and z only, so
-`modulations` computes them for all Euler steps of a chunk in one batch."""
+every Euler step reuses them; the norms' scales and shifts depend on tau and z only, and
+the state token on the state only, so `euler_velocity` computes them for all Euler steps
+of a chunk at once (on a CPU, a small expert's time goes mostly to per-call overhead)."""
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -36,21 +38,35 @@ class AdaRMSNorm(nn.Module):
         g, b = self.mod(c).unsqueeze(1).chunk(2, dim=-1)
         return 1 + g, b
 
-    def modulate(self, x: torch.Tensor, gb: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
-        return torch.addcmul(gb[1], F.rms_norm(x, (x.shape[-1],)), gb[0])
+    def step_modulations(self, c: torch.Tensor, steps: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """`modulation` of c [steps * B, cond] (step-major), one pair per step."""
+        g, b = self.mod(c).view(steps, c.shape[0] // steps, 1, -1).chunk(2, dim=-1)
+        return list(zip((1 + g).unbind(0), b.unbind(0)))
 
     def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        return self.modulate(x, self.modulation(c))
+        return modulate(x, self.modulation(c))
 
 
-class TanhGELU(nn.Module):
+def modulate(x: torch.Tensor, gb: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+    """RMS-normalise x [B, T, W], then scale and shift it by an `AdaRMSNorm.modulation`."""
+    return torch.addcmul(gb[1], F.rms_norm(x, (x.shape[-1],)), gb[0])
+
+
+_GELU_C = 2.0 * math.sqrt(2.0 / math.pi)
+
+
+def tanh_gelu(x: torch.Tensor) -> torch.Tensor:
     """GELU, tanh approximation, as x * sigmoid(2u) with u = sqrt(2/pi) (x + 0.044715 x^3):
     0.5 (1 + tanh(u)) = sigmoid(2u) exactly, and PyTorch's CPU sigmoid is vectorised where
     its tanh is not (half the time; equal to F.gelu(approximate="tanh") to float rounding)."""
+    return x * torch.sigmoid(_GELU_C * x + (0.044715 * _GELU_C) * (x * x * x))
+
+
+class TanhGELU(nn.Module):
+    """`tanh_gelu` as a module: the FFN's place between its two projections."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        c = 2.0 * math.sqrt(2.0 / math.pi)
-        return x * torch.sigmoid(c * x + (0.044715 * c) * (x * x * x))
+        return tanh_gelu(x)
 
 
 def time_embedding(tau: torch.Tensor, dim: int) -> torch.Tensor:
@@ -61,9 +77,35 @@ def time_embedding(tau: torch.Tensor, dim: int) -> torch.Tensor:
     return torch.cat([ang.sin(), ang.cos()], dim=-1)
 
 
-def _rows(tree, rows: slice):
-    """The same rows of every tensor in nested tuples."""
-    return tuple(_rows(t, rows) for t in tree) if isinstance(tree, tuple) else tree[rows]
+class BlockWeights(NamedTuple):
+    """A block's tensors, read out of its modules once: at a few microseconds per module
+    call, the calls cost a small expert a fifth of its chunk on a CPU."""
+    heads: int
+    qkv: torch.Tensor
+    self_out: torch.Tensor
+    cross_q: torch.Tensor
+    cross_out: torch.Tensor
+    ffn_in: torch.Tensor
+    ffn_in_bias: torch.Tensor
+    ffn_out: torch.Tensor
+    ffn_out_bias: torch.Tensor
+
+
+def _merge(x: torch.Tensor) -> torch.Tensor:                  # [B, h, T, W/h] -> [B, T, W]
+    b, h, t, d = x.shape
+    return x.transpose(1, 2).reshape(b, t, h * d)
+
+
+def block(x: torch.Tensor, w: BlockWeights, mods, kv, prefix_mask) -> torch.Tensor:
+    """One block on tokens x [B, T, W]: self-attention, cross-attention to the prefix's
+    cached K/V, FFN, each behind its norm's modulation (`mods`: `Block.modulations`)."""
+    b, t, width = x.shape
+    h = w.heads
+    q, k, v = F.linear(modulate(x, mods[0]), w.qkv).view(b, t, 3, h, width // h).permute(2, 0, 3, 1, 4).unbind(0)
+    x = x + F.linear(_merge(F.scaled_dot_product_attention(q, k, v)), w.self_out)
+    q = F.linear(modulate(x, mods[1]), w.cross_q).view(b, t, h, width // h).transpose(1, 2)
+    x = x + F.linear(_merge(F.scaled_dot_product_attention(q, kv[0], kv[1], attn_mask=prefix_mask)), w.cross_out)
+    return x + F.linear(tanh_gelu(F.linear(modulate(x, mods[2]), w.ffn_in, w.ffn_in_bias)), w.ffn_out, w.ffn_out_bias)
 
 
 class Block(nn.Module):
@@ -83,10 +125,6 @@ class Block(nn.Module):
         b, t, w = x.shape
         return x.view(b, t, self.heads, w // self.heads).transpose(1, 2)
 
-    def _merge(self, x: torch.Tensor) -> torch.Tensor:
-        b, h, t, d = x.shape
-        return x.transpose(1, 2).reshape(b, t, h * d)
-
     def prefix_kv(self, prefix: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         k, v = self.cross_kv(prefix).chunk(2, dim=-1)
         return self._split(k), self._split(v)
@@ -94,14 +132,16 @@ class Block(nn.Module):
     def modulations(self, c: torch.Tensor) -> tuple:
         return self.n1.modulation(c), self.n2.modulation(c), self.n3.modulation(c)
 
+    def step_modulations(self, c: torch.Tensor, steps: int) -> list[tuple]:
+        return list(zip(*(n.step_modulations(c, steps) for n in (self.n1, self.n2, self.n3))))
+
+    def weights(self) -> BlockWeights:
+        ffn_in, ffn_out = self.ffn[0], self.ffn[2]
+        return BlockWeights(self.heads, self.qkv.weight, self.self_out.weight, self.cross_q.weight,
+                            self.cross_out.weight, ffn_in.weight, ffn_in.bias, ffn_out.weight, ffn_out.bias)
+
     def forward(self, x, mods, kv, prefix_mask):
-        """`mods`: this block's `modulations(c)`."""
-        q, k, v = self.qkv(self.n1.modulate(x, mods[0])).chunk(3, dim=-1)
-        x = x + self.self_out(self._merge(F.scaled_dot_product_attention(self._split(q), self._split(k),
-                                                                         self._split(v))))
-        q = self._split(self.cross_q(self.n2.modulate(x, mods[1])))
-        x = x + self.cross_out(self._merge(F.scaled_dot_product_attention(q, kv[0], kv[1], attn_mask=prefix_mask)))
-        return x + self.ffn(self.n3.modulate(x, mods[2]))
+        return block(x, self.weights(), mods, kv, prefix_mask)
 
 
 class ActionExpert(nn.Module):
@@ -148,35 +188,43 @@ class ActionExpert(nn.Module):
             c = c + mode_cond
         return c
 
-    def embed_suffix(self, state: torch.Tensor, x_tau: torch.Tensor) -> torch.Tensor:
-        """[B, S] state (previous action, + proprioception) and [B, H, 3] noisy chunk ->
-        [B, 1 + H, W] tokens."""
-        tokens = torch.cat([self.state_in(state)[:, None], self.action_in(x_tau)], dim=1)
-        return tokens + self.positions
+    def state_token(self, state: torch.Tensor) -> torch.Tensor:
+        """[B, S] state (previous action, + proprioception, + route cue) -> [B, 1, W]."""
+        return self.state_in(state)[:, None] + self.positions[:1]
 
-    def modulations(self, tau: torch.Tensor, z: torch.Tensor | None, mode_cond: torch.Tensor | None) -> tuple:
-        """Every norm's (1 + g, b) for condition c(tau, z, mode): per block, then the output norm."""
-        c = self.condition(tau, z, mode_cond)
-        return tuple(blk.modulations(c) for blk in self.blocks), self.out_norm.modulation(c)
+    def _weights(self) -> tuple:
+        """What `_velocity` reads, out of the modules once (see `BlockWeights`)."""
+        return (self.action_in.weight, self.action_in.bias, self.positions[1:], [blk.weights() for blk in self.blocks],
+                self.out.weight, self.out.bias)
 
-    def euler_modulations(self, encoded, z: torch.Tensor | None, steps: int) -> list:
-        """`modulations` for each Euler step k (tau = 1 - k / steps) of a batch, computed as
-        one batch of steps * B conditions."""
-        mode_cond = encoded[3]
-        b = encoded[2].shape[0]
+    @staticmethod
+    def _velocity(weights, encoded, state_token, x_tau, mods) -> torch.Tensor:
+        """[B, H, 3] noisy chunk -> its velocity, the tokens being the state token then
+        the H action tokens; `mods` = (per block `Block.modulations`, the output norm's)."""
+        action_w, action_b, positions, blocks, out_w, out_b = weights
+        kv, mask = encoded[:2]
+        x = torch.cat([state_token, F.linear(x_tau, action_w, action_b) + positions], dim=1)
+        for blk_w, blk_kv, blk_mods in zip(blocks, kv, mods[0]):
+            x = block(x, blk_w, blk_mods, blk_kv, mask)
+        return F.linear(modulate(x[:, 1:], mods[1]), out_w, out_b)
+
+    def velocity(self, encoded, state, x_tau, tau, z) -> torch.Tensor:
+        c = self.condition(tau, z, encoded[3])
+        mods = tuple(blk.modulations(c) for blk in self.blocks), self.out_norm.modulation(c)
+        return self._velocity(self._weights(), encoded, self.state_token(state), x_tau, mods)
+
+    def euler_velocity(self, encoded, state, z: torch.Tensor | None, steps: int):
+        """v(x, tau) for Euler steps k = 0 .. steps - 1 (tau = 1 - k / steps), called in
+        that order: `velocity` with the conditions of all steps computed as one batch of
+        steps * B and the state token once."""
+        b = state.shape[0]
         tau = torch.tensor([1.0 - k * (1.0 / steps) for k in range(steps)]).repeat_interleave(b)
         rep = (lambda t: None if t is None else t.repeat(steps, 1))
-        mods = self.modulations(tau, rep(z), rep(mode_cond))
-        return [_rows(mods, slice(k * b, (k + 1) * b)) for k in range(steps)]
-
-    def velocity(self, encoded, state, x_tau, tau, z, mods=None) -> torch.Tensor:
-        """`mods` (from `modulations`) stands in for tau and z when given."""
-        kv, mask, _, mode_cond = encoded
-        blocks_mods, out_mods = mods if mods is not None else self.modulations(tau, z, mode_cond)
-        x = self.embed_suffix(state, x_tau)
-        for blk, blk_kv, blk_mods in zip(self.blocks, kv, blocks_mods):
-            x = blk(x, blk_mods, blk_kv, mask)
-        return self.out(self.out_norm.modulate(x[:, 1:], out_mods))
+        c = self.condition(tau, rep(z), rep(encoded[3]))
+        per_block = [blk.step_modulations(c, steps) for blk in self.blocks]
+        mods = iter(zip(zip(*per_block), self.out_norm.step_modulations(c, steps)))
+        weights, token = self._weights(), self.state_token(state)
+        return lambda x_tau, tau: self._velocity(weights, encoded, token, x_tau, next(mods))
 
 
 class Posterior(nn.Module):

@@ -91,7 +91,7 @@ class EndoLIFT(nn.Module):
         return {"loss": flow + beta * kl, "flow": flow.detach(), "kl": kl.detach(), "beta": beta}
 
     # -- inference ---------------------------------------------------------------------------------------
-    @torch.no_grad()
+    @torch.inference_mode()         # a little less per-op bookkeeping than no_grad
     def sample_actions(self, images: torch.Tensor, instructions: list[str], state: torch.Tensor,
                        mode_bits: torch.Tensor | None = None, generator: torch.Generator | None = None,
                        noise: tuple[torch.Tensor, torch.Tensor | None] | None = None) -> torch.Tensor:
@@ -106,9 +106,7 @@ class EndoLIFT(nn.Module):
                      torch.randn((b, ec.latent_dim), generator=generator) if ec.latent_dim > 0 else None)
         x1, z = noise
         steps = self.cfg.flow.euler_steps
-        mods = iter(self.expert.euler_modulations(encoded, z, steps))    # in the order integrate takes the steps
-        return integrate(lambda x_, tau: self.expert.velocity(encoded, state, x_, tau, z, mods=next(mods)), x1,
-                         steps)
+        return integrate(self.expert.euler_velocity(encoded, state, z, steps), x1, steps)
 
     def frame_noise(self, seed: int) -> tuple[torch.Tensor, torch.Tensor | None]:
         """One sample's (x_1 [H, 3], z [latent] or None) from its own seed."""
