@@ -41,10 +41,22 @@ def train_main(args) -> int:
     return 0
 
 
-def _policy(path, variant=None):
+def distill_main(args) -> int:
+    from endolift.training.distill import DistillConfig, distill
+
+    cfg = DistillConfig(teacher=args.teacher, data=tuple(args.data), out=args.out, width=args.width, depth=args.depth,
+                        heads=args.heads, frames=args.frames, steps=args.steps, batch_size=args.batch_size,
+                        lr=args.lr, seed=args.seed, paraphrase_fraction=args.paraphrase_fraction)
+    report = distill(cfg, progress=not args.quiet, command="endolift-twin " + shlex.join(args.argv))
+    print(json.dumps(report))
+    return 0
+
+
+def _policy(path, variant=None, realtime=False):
+    """`path`, else the shipped policy (`realtime`: its distilled student)."""
     from endolift.policy import Policy
 
-    return Policy.load(path, variant) if path else Policy.shipped(variant)
+    return Policy.load(path, variant) if path else Policy.shipped(variant, realtime)
 
 
 def handoff_main(args) -> int:
@@ -56,7 +68,7 @@ def handoff_main(args) -> int:
     from endolift.runtime.trigger_report import format_table
     from twin.cli import render_mode
 
-    policy = _policy(args.checkpoint, args.variant)
+    policy = _policy(args.checkpoint, args.variant, realtime=True)
     cfg = HandoffConfig(phantom=args.phantom, phantom_seed=args.phantom_seed, seed=args.seed,
                         realtime=not args.lockstep, max_s=args.max_s, render_mode=render_mode(args))
     bar = tqdm(total=int(cfg.max_s * 20), desc=f"hand-off {args.phantom}", unit="step", disable=args.quiet,
@@ -213,7 +225,7 @@ def _policy_autopilot(options: dict):
     from endolift.runtime.policy_runtime import PolicyRuntime
     from endolift.supervisor.trigger_supervisor import TriggerSupervisor
 
-    return PolicyRuntime(_policy(options.get("checkpoint"))), TriggerSupervisor()
+    return PolicyRuntime(_policy(options.get("checkpoint"), realtime=True)), TriggerSupervisor()
 
 
 def _register_policy_commands(sub, bench_sub) -> None:
@@ -225,7 +237,8 @@ def _register_policy_commands(sub, bench_sub) -> None:
     from twin.cli import retraction_args
 
     AUTOPILOTS["policy"] = _policy_autopilot
-    sub.choices["teleop"].add_argument("--checkpoint", help="--autopilot policy: policy folder (default: shipped)")
+    sub.choices["teleop"].add_argument("--checkpoint", help="--autopilot policy: policy folder (default: the "
+                                                            "shipped policy's distilled student)")
 
     p = sub.add_parser("train", help="train the EndoLIFT policy on recorded sessions (base or conditioning stage)")
     p.add_argument("--data", required=True, action="append",
@@ -269,6 +282,25 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=train_main)
 
+    p = sub.add_parser("distill", help="a smaller action expert trained to reproduce a policy's chunks (the "
+                                       "teacher's backbone kept), so a chunk fits in one control step on a CPU")
+    p.add_argument("--teacher", required=True, help="policy folder to distil (a cpu-preset policy)")
+    p.add_argument("--data", required=True, action="append",
+                   help="folder of session files whose frames the teacher labels; repeat it for several")
+    p.add_argument("--out", required=True, help="run folder: metrics.csv, metrics.png, policy/")
+    p.add_argument("--width", type=int, default=64, help="the student expert's width (default 64)")
+    p.add_argument("--depth", type=int, default=2, help="its blocks (default 2)")
+    p.add_argument("--heads", type=int, default=2, help="its attention heads (default 2)")
+    p.add_argument("--frames", type=int, default=8000, help="frames labelled, each under both instructions")
+    p.add_argument("--steps", type=int, default=4000, help="optimizer steps")
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--paraphrase-fraction", type=float, default=0.5,
+                   help="share of labels under a training paraphrase instead of the canonical instruction")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=distill_main)
+
     p = sub.add_parser("relabel", help="counterfactual labels: replay sessions and store the demonstrator's action "
                                        "under the other axial mode at every state (steps/label_other)")
     p.add_argument("data", nargs="+", help="session files or folders")
@@ -286,7 +318,8 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--phantom-seed", type=int, default=0, help="seed of the procedural phantom")
     p.add_argument("--seed", type=int, default=0, help="reset seed (target, start pose) and supervisor noise")
     p.add_argument("--out", required=True, help="folder for handoff.h5, handoff.mp4, handoff_timeline.png, ...")
-    p.add_argument("--checkpoint", help="policy folder (default: the shipped checkpoint)")
+    p.add_argument("--checkpoint", help="policy folder (default: the shipped policy's distilled student, "
+                                        "endolift/checkpoints/endolift-cpu-distilled)")
     p.add_argument("--variant", choices=VARIANTS, help="refuse a checkpoint of another variant")
     p.add_argument("--headless", action="store_true", help="no window (without it, the teleop window shows it live)")
     p.add_argument("--lockstep", action="store_true",
@@ -365,7 +398,8 @@ def _register_policy_commands(sub, bench_sub) -> None:
 
     p = bench_sub.add_parser("policy", help="chunk latency (prefix + 20 Euler steps) alone and beside the twin, "
                                             "and parameter counts")
-    p.add_argument("--checkpoint", help="policy folder to time (default: the shipped checkpoint, else a fresh cpu preset)")
+    p.add_argument("--checkpoint", help="policy folder to time (default: the real-time loops' policy, the shipped "
+                                        "one's distilled student)")
     p.add_argument("--runs", type=int, default=50)
     p.add_argument("--batch", type=int, default=2, choices=[1, 2],
                    help="instructions per chunk (the runtime plans 2: the active one and the standby)")

@@ -1,6 +1,6 @@
-"""The hand-off demo end to end with the shipped policy (lockstep, so it is
-reproducible): operator drive, hand-off, a speech trigger through the supervisor,
-retraction; the session, the ex-vivo table computed from it, the video and the
+"""The hand-off demo end to end with its policy, the shipped one's distilled student
+(lockstep, so it is reproducible): operator drive, hand-off, a speech trigger through
+the supervisor, retraction; the session, the ex-vivo table computed from it, the video and the
 timeline. And the checkpoint errors of the demo's command line."""
 
 import json
@@ -12,7 +12,7 @@ import pytest
 
 from endolift.cli import main
 from endolift.runtime.handoff import HandoffConfig, TriggerPlan, handoff_rows, run_handoff
-from endolift.policy import SHIPPED, Policy
+from endolift.policy import REALTIME, SHIPPED, Policy
 from endolift.runtime.timeline import timeline_figure
 from endolift.runtime.trigger_report import format_table, trigger_report
 from teleop.sessions.contact_sheet import steps_sheet
@@ -26,7 +26,7 @@ def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("handoff")
     cfg = HandoffConfig(operator_s=1.0, triggers=(TriggerPlan(SPEECH, 1.5, utterance="stop, pull back"),),
                         retract_timeout_s=20.0, max_s=40.0, realtime=False)
-    report = run_handoff(cfg, Policy.shipped(), out)
+    report = run_handoff(cfg, Policy.shipped(realtime=True), out)        # the policy the demo plans with
     return out, report
 
 
@@ -95,8 +95,8 @@ def test_bad_checkpoints_are_one_line_errors(tmp_path, capsys):
     (bad / "config.json").write_text("{")
     rc, err = _err(capsys, *base, "--checkpoint", str(bad))
     assert rc == 2 and len(err) == 1 and "config.json is not a policy config" in err[0]
-    rc, err = _err(capsys, *base, "--variant", "no-vtl")
-    assert rc == 2 and err == [f"error: checkpoint {SHIPPED} is a 'endolift' policy, expected 'no-vtl'"]
+    rc, err = _err(capsys, *base, "--variant", "no-vtl")          # the demo plans with the distilled student
+    assert rc == 2 and err == [f"error: checkpoint {REALTIME} is a 'endolift' policy, expected 'no-vtl'"]
     assert not (tmp_path / "o").exists()          # nothing was started
 
 

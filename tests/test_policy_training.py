@@ -6,6 +6,7 @@ import json
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -143,10 +144,16 @@ def test_policy_predict_motor_units_batch_and_seed(data, tmp_path):
 
 
 @pytest.mark.skipif(not SHIPPED.is_dir(), reason="the shipped checkpoint is not in this checkout")
-def test_shipped_checkpoint_follows_the_instruction_in_a_straight_lumen(colon_twin):
-    policy = Policy.shipped()
+@pytest.mark.parametrize("realtime", [False, True], ids=["shipped", "distilled"])
+def test_shipped_checkpoint_follows_the_instruction_in_a_straight_lumen(colon_twin, realtime):
+    policy = Policy.shipped(realtime=realtime)
     assert policy.cfg.preset == "cpu"
-    assert policy.metadata["command"].startswith(("endolift-twin train", "endolift-twin dagger"))
+    if realtime:        # the student of the shipped policy, with its backbone and a smaller expert
+        assert policy.metadata["command"].startswith("endolift-twin distill")
+        assert Path(policy.metadata["distilled_from"]).name == SHIPPED.name
+        assert policy.cfg.expert.width < Policy.shipped().cfg.expert.width
+    else:
+        assert policy.metadata["command"].startswith(("endolift-twin train", "endolift-twin dagger"))
     obs = colon_twin.reset(seed=0, options={"bend_deg": (0.0, 0.0), "depth_mm": 0.0})   # the straight rectum
     proprio = proprio_vector(obs.depth_mm, obs.bend_deg, obs.motors) if policy.cfg.proprio else None
     route = route_cue(colon_twin.paths[obs.target], obs.tip_pos_m, obs.tip_quat_xyzw) if policy.cfg.route else None
@@ -165,6 +172,7 @@ def test_cli_bench_policy_prints_latency_and_parameters():
     d = json.loads(r.stdout)
     assert d["chunk_ms_p50"] > 0 and d["chunk_ms_p95"] >= d["chunk_ms_p50"] and d["euler_steps"] == 20
     assert d["batch"] == 2 and d["threads"] == 1      # the runtime's plan: active + standby, one thread
+    assert d["policy"].startswith("shipped, distilled") and d["expert"] == {"width": 64, "depth": 2}    # the loops' policy
     assert d["chunk_ms_p95_beside_twin"] >= d["chunk_ms_p50_beside_twin"] > 0
     assert d["parameters"]["paper"]["backbone"] > 2.9e9 and d["parameters"]["cpu"]["total"] < 2e7
 
@@ -179,6 +187,19 @@ def test_bench_policy_times_a_policy_with_proprioception(tmp_path):
     folder = save_policy(EndoLIFT(replace(preset("dummy"), proprio=True)), tmp_path / "p", {"steps": 0})
     d = bench_policy(str(folder), runs=2, beside_twin=False)
     assert d["runs"] == 2 and d["chunk_ms_p50"] > 0 and "chunk_ms_p50_beside_twin" not in d
+
+
+def test_bench_policy_times_beside_a_gl_twin(tmp_path):
+    """The gl twin starts a render process of its own: the twin beside the policy must be
+    able to (a daemonic process may not), or the chunks would be timed beside nothing."""
+    from endolift.policy.bench import bench_policy
+    from endolift.policy.checkpoint import save_policy
+    from endolift.policy.model import EndoLIFT
+    from twin.config import RenderMode
+
+    folder = save_policy(EndoLIFT(preset("dummy")), tmp_path / "p", {"steps": 0})
+    d = bench_policy(str(folder), runs=3, render_mode=RenderMode(renderer="gl"))
+    assert d["twin_beside"]["renderer"] == "gl" and d["chunk_ms_p95_beside_twin"] >= d["chunk_ms_p50_beside_twin"] > 0
 
 
 def test_modeflag_refuses_either_way_of_training_the_language_interface(data, tmp_path):

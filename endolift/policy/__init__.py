@@ -8,10 +8,10 @@ conditioned and evaluated on (also the tokenizer's corpus); `bench` times a chun
 
 Imports nothing of `teleop` or `twin` but their plain definitions (instruction strings
 and the axial mode), and no other part of `endolift`: the network runs on a machine
-without the simulator. `Policy`, `Chunk` and `SHIPPED` are importable from here; they
+without the simulator. `Policy`, `Chunk`, `SHIPPED` and `REALTIME` are importable from here; they
 load lazily, so the light modules (config) do not pull in torch and transformers."""
 
-_LAZY = ("Policy", "Chunk", "SHIPPED")
+_LAZY = ("Policy", "Chunk", "SHIPPED", "REALTIME")
 
 
 def __getattr__(name: str):

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from endolift.policy.proprio import PROPRIO_DIM
+from twin.errors import TwinError
 
 
 def preset_parameters(name: str) -> dict:
@@ -91,18 +92,10 @@ def bench_policy(checkpoint: str | None = None, runs: int = 50, batch: int = 2, 
     from twin.config import RenderMode
 
     render_mode = render_mode or RenderMode()
-    from endolift.policy import SHIPPED, Policy
+    from endolift.policy import Policy
 
-    if checkpoint:
-        policy, name = Policy.load(checkpoint), checkpoint
-    elif SHIPPED.is_dir():
-        policy, name = Policy.shipped(), "shipped"
-    else:
-        from endolift.policy.config import preset
-        from endolift.policy.model import EndoLIFT
-
-        torch.manual_seed(0)
-        policy, name = Policy(EndoLIFT(preset("cpu"))), "fresh cpu preset"
+    policy, name = (Policy.load(checkpoint), checkpoint) if checkpoint else (Policy.shipped(realtime=True),
+                                                                             "shipped, distilled (real-time)")
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
@@ -111,15 +104,24 @@ def bench_policy(checkpoint: str | None = None, runs: int = 50, batch: int = 2, 
         if beside_twin:
             ctx = mp.get_context("spawn")
             ready, stop = ctx.Event(), ctx.Event()
-            proc = ctx.Process(target=_twin_beside, args=(ready, stop, render_mode), daemon=True)
+            # not daemonic: the gl twin starts its own render process
+            proc = ctx.Process(target=_twin_beside, args=(ready, stop, render_mode))
             proc.start()
             try:
-                ready.wait(120)
+                while not ready.wait(0.5):
+                    if not proc.is_alive():
+                        raise TwinError(f"bench policy: the twin beside the policy exited (code {proc.exitcode}) "
+                                        "before its first step")
                 time.sleep(1.0)                 # past the first frames' set-up
                 b50, b95 = _p50_p95(_chunk_times(policy, runs, batch))
+                if not proc.is_alive():
+                    raise TwinError(f"bench policy: the twin beside the policy exited (code {proc.exitcode}) while "
+                                    "the chunks were timed")
             finally:
                 stop.set()
                 proc.join(30)
+                if proc.is_alive():
+                    proc.terminate()
             beside = {"chunk_ms_p50_beside_twin": b50, "chunk_ms_p95_beside_twin": b95,
                       "twin_beside": {"frame_latency_steps": render_mode.frame_latency_steps,
                                       "renderer": render_mode.renderer}}
@@ -128,5 +130,6 @@ def bench_policy(checkpoint: str | None = None, runs: int = 50, batch: int = 2, 
     return {"policy": name, "preset": policy.cfg.preset, "variant": policy.cfg.variant, "runs": runs,
             "batch": batch, "chunk_ms_p50": p50, "chunk_ms_p95": p95, **beside,
             "euler_steps": policy.cfg.flow.euler_steps, "image_px": policy.cfg.backbone.image_size,
+            "expert": {"width": policy.cfg.expert.width, "depth": policy.cfg.expert.depth},
             "threads": threads,
             "parameters": {name_: preset_parameters(name_) for name_ in ("cpu", "paper")}}

@@ -1,6 +1,7 @@
 """`Policy`: a trained EndoLIFT for inference.
 
     policy = Policy.load("endolift/checkpoints/endolift-cpu-dagger")      # or Policy.shipped()
+    policy = Policy.shipped(realtime=True)     # its distilled student: a chunk within a control step
     chunk = policy.predict(rgb, "urgent retraction", prev_action, seed=0)
     chunk.motor        # [32, 3] motor units per step (a_fwd < 0 advances)
     chunk.normalized   # [32, 3] in [-1, 1] scale units
@@ -22,6 +23,9 @@ from teleop.instructions import mode_of
 from twin.tasks import Mode
 
 SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints" / "endolift-cpu-dagger"
+# the shipped policy's expert distilled to a smaller one (`endolift-twin distill`, README):
+# what the real-time loops (hand-off demo, teleop autopilot) plan with by default
+REALTIME = SHIPPED.with_name("endolift-cpu-distilled")
 
 
 @dataclass
@@ -56,10 +60,12 @@ class Policy:
         return policy
 
     @classmethod
-    def shipped(cls, variant: str | None = None) -> "Policy":
-        if not SHIPPED.is_dir():
-            raise PolicyError(f"the shipped checkpoint is missing from {SHIPPED}; reinstall endolift-twin")
-        return cls.load(SHIPPED, variant)
+    def shipped(cls, variant: str | None = None, realtime: bool = False) -> "Policy":
+        """The shipped policy, or with `realtime` its distilled student (`REALTIME`)."""
+        folder = REALTIME if realtime else SHIPPED
+        if not folder.is_dir():
+            raise PolicyError(f"the shipped checkpoint is missing from {folder}; reinstall endolift-twin")
+        return cls.load(folder, variant)
 
     def _images(self, rgb) -> torch.Tensor:
         arr = np.asarray(rgb)
