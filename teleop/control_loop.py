@@ -178,6 +178,8 @@ class ControlLoop:
         source = out.source or source
         action = out.action
         wall = time.time()                     # when the action goes to the motors
+        if self.autopilot_in_control:
+            self.autopilot.after_action()
         after = self.twin.step(action, render=self.render)
         if self.writer is not None and self.recording:
             row = StepRow.from_step(before, after, action=action, state=self.twin.get_state(),

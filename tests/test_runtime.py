@@ -224,3 +224,37 @@ def test_the_clamp_holds_the_bend_at_its_limit_and_logs_it():
     ctx.obs.bend_deg = np.array([60.0, 40.0])                # within it: nothing changes
     assert not [d for k, d in rt.get_action(ctx).log if k == LogKind.INTERVENTION]
     rt.disconnect()
+
+
+def test_an_asynchronous_request_goes_out_after_the_action():
+    """With a chunk running, the next plan's request waits for `after_action` (the
+    action goes to the motors first); it carries its own step, and a caller that never
+    calls `after_action` still gets it sent at the next step."""
+    rt = PolicyRuntime(ScriptedPolicy(), RuntimeConfig(inference=THREAD, torch_threads=None))
+    with rt:
+        rt.start_episode(None)
+        rt.get_action(_ctx(0))                   # no chunk yet: the first request goes at once
+        assert rt.executor.busy
+        deadline = time.monotonic() + 10
+        s = 1
+        while rt.active is None and time.monotonic() < deadline:
+            rt.get_action(_ctx(s))
+            s += 1
+            time.sleep(0.01)
+        while not rt._needs_plan(s):             # run the chunk until the next plan is due
+            rt.get_action(_ctx(s))
+            s += 1
+        plans = rt.stats["plans"]
+        rt.get_action(_ctx(s))
+        assert not rt.executor.busy and rt._deferred is not None       # the action went out, no request yet
+        rt.after_action()
+        assert rt.executor.busy and rt._deferred is None
+        while rt.stats["plans"] == plans and time.monotonic() < deadline:
+            rt.get_action(_ctx(s + 1))
+            time.sleep(0.01)
+        assert rt.active.frame_step == s                             # planned from the step that asked
+        while not rt._needs_plan(s + 2):
+            s += 1
+        rt.get_action(_ctx(s + 2))                # deferred, and this caller skips after_action ...
+        rt.get_action(_ctx(s + 3))                # ... so the next step sends it
+        assert rt.executor.busy and rt._deferred is None

@@ -113,6 +113,7 @@ class PolicyRuntime(Device):
                 time.sleep(0.005)
 
     def get_action(self, ctx: ControlContext) -> DeviceOutput:
+        self.after_action()                  # a caller that does not call it: the request goes now
         step, log = ctx.obs.step, []
         if ctx.instruction != self.instruction:
             self._switch(ctx.instruction, step, log)
@@ -120,15 +121,28 @@ class PolicyRuntime(Device):
         if res is not None and (fault := self._accept(res, step)):
             return self._fault(fault, log)
         if self._needs_plan(step) and not self.executor.busy:
-            self._request(ctx, step)
-            res = self.executor.poll(step)
-            if res is not None and (fault := self._accept(res, step)):
-                return self._fault(fault, log)
+            if self.config.inference != LOCKSTEP and self.active is not None and ctx.obs.rgb is not None:
+                # asynchronous, and this step's action comes from the active chunk: the request
+                # (route cue, proprioception, the frame to the planner: about 1 ms) waits until
+                # the action has gone out, the same request a millisecond later
+                self._deferred = (ctx, step)
+            else:
+                self._request(ctx, step)
+                res = self.executor.poll(step)
+                if res is not None and (fault := self._accept(res, step)):
+                    return self._fault(fault, log)
         action = self._next_action(step, log)
         return DeviceOutput(self._safe(action, ctx.mode, np.asarray(ctx.obs.bend_deg, float), step, log), log=log)
 
+    def after_action(self) -> None:
+        if self._deferred is not None:
+            ctx, step = self._deferred
+            self._deferred = None
+            self._request(ctx, step)
+
     # -- planning -----------------------------------------------------------------------------------
     def _clear(self, instruction: str | None) -> None:
+        self._deferred: tuple[ControlContext, int] | None = None
         self.instruction = instruction
         self.plans: dict[str, _Plan] = {}
         self.active: _Plan | None = None

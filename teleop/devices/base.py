@@ -73,6 +73,10 @@ class Device(ABC):
     def get_action(self, ctx: ControlContext) -> DeviceOutput:
         ...
 
+    def after_action(self) -> None:
+        """Called once this step's action has gone to the motors, before the twin steps:
+        work that need not delay the action (a planner's next request)."""
+
     def __enter__(self):
         self.connect()
         return self
