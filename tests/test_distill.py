@@ -99,3 +99,12 @@ def test_cli_refuses_bad_settings_in_one_line(teacher, data, tmp_path, flags, me
                        capture_output=True, text=True)
     assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_a_modeflag_teacher_is_refused_in_one_line(data, tmp_path):
+    from endolift.errors import PolicyError
+
+    folder = save_policy(EndoLIFT(preset("dummy", "modeflag")), tmp_path / "mf", {"command": "test"})
+    with pytest.raises(PolicyError, match="^distill: a modeflag teacher takes its mode as a bit"):
+        distill(_cfg(folder, data, tmp_path / "o"), progress=False)
+    assert not (tmp_path / "o").exists()

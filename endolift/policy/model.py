@@ -104,7 +104,11 @@ class EndoLIFT(nn.Module):
             b = state.shape[0]
             noise = (torch.randn((b, ec.horizon, ec.action_dim), generator=generator),       # x at tau = 1
                      torch.randn((b, ec.latent_dim), generator=generator) if ec.latent_dim > 0 else None)
-        x1, z = noise
+        return self.chunk_from(encoded, state, *noise)
+
+    def chunk_from(self, encoded, state: torch.Tensor, x1: torch.Tensor, z: torch.Tensor | None) -> torch.Tensor:
+        """The chunk the Euler steps integrate from the draw (x_1, z), for an encoded prefix
+        (`ActionExpert.encode_prefix`)."""
         steps = self.cfg.flow.euler_steps
         return integrate(self.expert.euler_velocity(encoded, state, z, steps), x1, steps)
 

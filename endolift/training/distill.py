@@ -30,7 +30,7 @@ from tqdm import tqdm
 from endolift.errors import PolicyError
 from endolift.policy import losses
 from endolift.policy.checkpoint import load_policy_model, save_policy
-from endolift.policy.model import EndoLIFT, integrate
+from endolift.policy.model import EndoLIFT
 from endolift.policy.paraphrases import instruction_variant
 from endolift.training.data import LoaderConfig, SessionDataset, find_sessions, sample_at
 from endolift.training.mirror import MirrorView
@@ -109,7 +109,7 @@ def label_frames(teacher: EndoLIFT, data, cfg: DistillConfig, frames: int, seed:
     picked = rng.choice(len(data), size=min(frames, len(data)), replace=False)
     requests = [(int(i), retract, text) for i in picked for retract, text in _instructions(cfg, rng)]
     gen = torch.Generator().manual_seed(seed)
-    ec, steps = teacher.cfg.expert, teacher.cfg.flow.euler_steps
+    ec = teacher.cfg.expert
     items = []
     bar = tqdm(total=len(requests), desc="teacher labels", unit="item", disable=not progress)
     for start in range(0, len(requests), cfg.label_batch):
@@ -124,7 +124,7 @@ def label_frames(teacher: EndoLIFT, data, cfg: DistillConfig, frames: int, seed:
         b = len(part)
         x1 = torch.randn((b, ec.horizon, ec.action_dim), generator=gen)
         z = torch.randn((b, ec.latent_dim), generator=gen) if ec.latent_dim > 0 else None
-        chunk = integrate(teacher.expert.euler_velocity(encoded, state, z, steps), x1, steps)
+        chunk = teacher.chunk_from(encoded, state, x1, z)
         for k in range(b):
             n = int(mask[k].sum())
             items.append({"frame": part[k][0], "prefix": prefix[k, :n].clone(), "state": state[k], "x1": x1[k],
@@ -169,9 +169,7 @@ def chunk_error(student: EndoLIFT, items: list[dict], execute_steps: int = 8) ->
     for start in range(0, len(items), 128):
         batch = _collate(items[start:start + 128])
         encoded = student.expert.encode_prefix(batch["prefix"], batch["mask"])
-        steps = student.cfg.flow.euler_steps
-        chunk = integrate(student.expert.euler_velocity(encoded, batch["state"], batch["z"], steps), batch["x1"],
-                          steps)
+        chunk = student.chunk_from(encoded, batch["state"], batch["x1"], batch["z"])
         errs.append((chunk.clamp(-1, 1) - batch["chunk"].clamp(-1, 1)).numpy())
     e = np.concatenate(errs)
     rms = lambda a: [round(float(v), 4) for v in np.sqrt((a ** 2).mean(axis=(0, 1)))]      # noqa: E731
@@ -208,6 +206,9 @@ def distill(cfg: DistillConfig, progress: bool = True, command: str = "") -> dic
     if teacher.cfg.backbone.weights is not None:
         raise PolicyError("distill: the paper preset's teacher keeps its backbone in its weights folder; distil a "
                           "CPU-preset policy")
+    if teacher.expert.mode is not None:
+        raise PolicyError("distill: a modeflag teacher takes its mode as a bit, not as text; distil an endolift or "
+                          "no-vtl policy")
     views = [labelled_view(cfg, teacher.cfg, split) for split in ("train", "valid")]    # bad data fails here,
     out = Path(cfg.out)                                                                 # before anything is written
     out.mkdir(parents=True, exist_ok=True)
