@@ -52,10 +52,16 @@ def _shows(panel, text, color, font_px=22) -> bool:
     return cv2.matchTemplate(panel, template, cv2.TM_SQDIFF_NORMED).min() < 1e-3
 
 
-def _rate_shown(header) -> float | None:
-    """The loop rate the header shows, read back by matching every value its `4.1f` field
-    can take (a leading space below 10 Hz keeps " 0.0 Hz" from matching inside "20.0 Hz")."""
-    shown = [r / 10 for r in range(0, 1000) if _shows(header, f"{r / 10:4.1f} Hz", DIM)]
+def _rate_shown(header, phantom: str) -> float | None:
+    """The loop rate the header shows, read back by drawing the header's whole line as the
+    window does (`{phantom}   t {time:6.2f} s   {rate:4.1f} Hz`): the glyphs of a string sit
+    at fractional advances, so "20.1 Hz" drawn alone need not match it drawn after the
+    time. The time is found first (every value up to 60 s), then the rate with it."""
+    times = [t / 100 for t in range(6000) if _shows(header, f"{phantom}   t {t / 100:6.2f} s", DIM)]
+    if len(times) != 1:
+        return None
+    line = f"{phantom}   t {times[0]:6.2f} s   "
+    shown = [r / 10 for r in range(1000) if _shows(header, f"{line}{r / 10:4.1f} Hz", DIM)]
     return shown[0] if len(shown) == 1 else None
 
 
@@ -109,7 +115,7 @@ def test_handoff_demo_runs_live_in_a_real_window(x_display, tmp_path):
     _looks_like_the_window(img)
     header = img[:40, 960:]
     assert _shows(header, "colon", DIM)             # the matcher reads the panel's header ...
-    rate = _rate_shown(header)                      # ... which shows the measured rate, not a literal 0
+    rate = _rate_shown(header, "colon")             # ... which shows the measured rate, not a literal 0
     assert rate is not None and rate > 5.0, rate
     report = json.loads(out)
     with SessionReader(out_dir / "handoff.h5") as s:
