@@ -137,6 +137,8 @@ def eval_closed_loop_main(args) -> int:
     cfg = ClosedLoopConfig(phantoms=phantoms, trials=args.trials, seed=args.seed, workers=args.workers,
                            render_px=args.render_px)
     cfg = replace(cfg, runtime=replace(cfg.runtime, route_error_mm=args.route_error_mm))
+    from teleop.pacing import lower_priority
+    lower_priority(args.nice)
     report = run_closed_loop(cfg, policies, args.out, progress=not args.quiet)
     (Path(args.out) / "closed_loop_report.json").write_text(json.dumps(report, indent=2))
     if args.json:
@@ -230,6 +232,7 @@ def _policy_autopilot(options: dict):
 
 def _register_policy_commands(sub, bench_sub) -> None:
     """The policy layer's subcommands: train, handoff, eval offline / closed-loop, bench policy."""
+    from teleop.cli import nice_args
     from twin.cli import render_mode_args
 
     from endolift.policy.config import VARIANTS
@@ -325,7 +328,7 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--lockstep", action="store_true",
                    help="reproducible: inference inline with a fixed 2-step delay, no wall-clock pacing")
     p.add_argument("--max-s", type=float, default=100.0, help="scenario time limit (session seconds)")
-    render_mode_args(p, renderer="gl")
+    render_mode_args(p, realtime=True)
     p.add_argument("--no-video", action="store_true")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -392,6 +395,7 @@ def _register_policy_commands(sub, bench_sub) -> None:
                    help="tip-camera render size for the policy's frames (default 128; 480: the full frame)")
     p.add_argument("--route-error-mm", type=float, default=0.0,
                    help="a route-cue policy's planned route misregistered by this much, in a direction drawn per trial")
+    nice_args(p)
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=eval_closed_loop_main)

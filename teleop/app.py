@@ -12,8 +12,8 @@ from teleop.devices import make_device
 from teleop.devices.config import DeviceConfig, DemonstratorDeviceConfig, KeyboardConfig
 from teleop.sessions.events import ControlEvent
 from teleop.sessions.repair import repair_folder
-from teleop.pacing import RateKeeper, RateMeter, StepRates
-from twin.config import RenderMode
+from teleop.pacing import RateKeeper, RateMeter, step_rate
+from twin.config import REALTIME_RENDER, RenderMode
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.window import PanelState, TeleopWindow
 
@@ -43,7 +43,7 @@ class TeleopConfig:
     steps: int | None = None            # stop after this many control steps
     screenshot: str | None = None       # PNG of the window at the end
     recorder: RecorderConfig = RecorderConfig()
-    render_mode: RenderMode = RenderMode()   # pipelined frames, the rasteriser
+    render_mode: RenderMode = REALTIME_RENDER   # pipelined frames, the rasteriser
 
 
 def _speed(device) -> str:
@@ -85,7 +85,7 @@ def run_teleop(cfg: TeleopConfig) -> dict:
         seed = cfg.seed
         loop.start_episode(seed)
         pace = RateKeeper(twin.cfg.physics.control_hz)
-        rate, rates = RateMeter(), StepRates()
+        rate, walls = RateMeter(), []      # walls: when each step's action went out
         running = True
         while running:
             for ev in pygame.event.get():
@@ -93,7 +93,7 @@ def run_teleop(cfg: TeleopConfig) -> dict:
                 if ev.type == pygame.QUIT:
                     running = False
             info = loop.step()
-            rates.tick()
+            walls.append(info.wall_time)
             steps += 1
             for ev in info.caller_events:
                 if ev == ControlEvent.QUIT:
@@ -128,4 +128,4 @@ def run_teleop(cfg: TeleopConfig) -> dict:
         pygame.display.quit()
     return {"steps": steps, "recorded_steps": writer.num_steps if writer else 0,
             "episodes": writer.num_episodes if writer else 0, "record": cfg.record, "screenshot": cfg.screenshot,
-            **rates.summary()}
+            **step_rate(walls)}

@@ -4,6 +4,7 @@ Each is a `main(args)`; the loops live in library modules."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -39,6 +40,7 @@ def teleop_main(args) -> int:
 
 
 def record_main(args) -> int:
+    from teleop.pacing import lower_priority
     from teleop.recording import RecordConfig, record
     from twin.cli import render_mode, retraction_config
     from twin.phantoms.custom import LumenFiles
@@ -51,6 +53,7 @@ def record_main(args) -> int:
                        retract_fraction=args.retract_fraction, max_steps=args.max_steps, workers=args.workers,
                        recorder=_recorder(args), render_mode=render_mode(args),
                        demonstrator=retraction_config(args, steering=args.steering))
+    lower_priority(args.nice)
     summary = record(cfg, args.out, progress=not args.quiet)
     short = {k: summary[k] for k in ("phantom", "files", "steps", "success_rate", "bend_limit_fraction", "sheet")
              if k in summary}
@@ -191,6 +194,14 @@ def add_phantom_args(p) -> None:
     p.add_argument("--phantom-seed", type=int, default=0, help="seed of the procedural phantom")
 
 
+def nice_args(p: argparse.ArgumentParser) -> None:
+    from teleop.pacing import BATCH_NICE
+
+    p.add_argument("--nice", type=int, default=BATCH_NICE,
+                   help="run this batch job this many Unix nice levels lower, so a teleop window or the hand-off "
+                        "demo beside it keeps 20 Hz; alone it runs as fast (0: normal priority; default %(default)s)")
+
+
 def register(sub, bench_sub) -> None:
     from teleop.recording import default_workers
     from teleop.sessions.writer import COMPRESSORS
@@ -212,7 +223,7 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--steps", type=int, help="stop after this many control steps")
     p.add_argument("--screenshot", help="save the window as PNG at the end")
     recorder_args(p)
-    render_mode_args(p, renderer="gl")
+    render_mode_args(p, realtime=True)
     p.set_defaults(func=teleop_main)
 
     p = sub.add_parser("record", help="headless demonstrations by the demonstrator (the scripted driver), "
@@ -235,6 +246,7 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     recorder_args(p)
     render_mode_args(p)
+    nice_args(p)
     p.set_defaults(func=record_main)
 
     p = sub.add_parser("replay", help="re-drive the twin with a session's actions and report the deviation; a "

@@ -29,6 +29,7 @@ class StepInfo:
     obs: object                                   # observation after the step
     source: Source
     human_takeover: bool
+    wall_time: float                              # s (Unix time): when the action went to the motors
     caller_events: list[ControlEvent] = field(default_factory=list)
 
 
@@ -188,7 +189,7 @@ class ControlLoop:
             row.label, row.label_other = out.label, out.label_other
             self.writer.append(row)
         self.obs = after
-        return StepInfo(after, source, takeover, caller)
+        return StepInfo(after, source, takeover, wall, caller)
 
     def _log(self, kind: LogKind, data: dict) -> None:
         if self.writer is not None and self.recording:

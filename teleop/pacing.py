@@ -1,10 +1,13 @@
-"""Holding the control rate on the wall clock."""
+"""Holding the control rate on the wall clock, and batch work that yields to it."""
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
+
+from teleop.errors import SessionError
 
 
 class RateKeeper:
@@ -53,14 +56,15 @@ def step_rate(wall_times) -> dict:
     return {"step_hz_median": float(1.0 / np.median(dt)), "step_hz_p5": float(1.0 / np.percentile(dt, 95))}
 
 
-class StepRates:
-    """`tick()` once per step; `summary()` is `step_rate` of those ticks."""
+# nice increment of batch work (`record`, `eval closed-loop`): on two cores, a recording at
+# the same priority takes the CPU a teleop window or the hand-off demo needs for 20 Hz
+BATCH_NICE = 10
 
-    def __init__(self):
-        self._times: list[float] = []
 
-    def tick(self) -> None:
-        self._times.append(time.perf_counter())
-
-    def summary(self) -> dict:
-        return step_rate(self._times)
+def lower_priority(increment: int) -> None:
+    """Run this process, and the processes it starts (they inherit it), `increment` nice
+    levels lower. Alone it runs as fast; beside a real-time loop it gives way."""
+    if increment < 0:
+        raise SessionError(f"--nice must be 0 or more (a higher priority needs privileges), got {increment}")
+    if increment and hasattr(os, "nice"):
+        os.nice(increment)

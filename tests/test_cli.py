@@ -69,3 +69,16 @@ def test_paraphrase_cotraining_outside_the_base_stage_is_one_line(tmp_path):
     assert r.returncode == 2 and not (tmp_path / "run").exists()
     assert r.stderr.strip() == ("error: --paraphrase-fraction is for the base stage; conditioning shows "
                                 "paraphrases with --anchor-fraction")
+
+
+def test_batch_jobs_lower_their_priority_and_refuse_to_raise_it(tmp_path):
+    code = ("import os; from teleop.pacing import BATCH_NICE, lower_priority; "
+            "before = os.nice(0); lower_priority(BATCH_NICE); print(os.nice(0) - before)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == "10", r.stderr
+    for cmd in (["record", "--episodes", "1", "--out", str(tmp_path / "rec")],
+                ["eval", "closed-loop", "--trials", "1", "--out", str(tmp_path / "cl")]):
+        r = _cli(*cmd, "--nice", "-5")
+        assert r.returncode == 2
+        assert r.stderr.strip() == "error: --nice must be 0 or more (a higher priority needs privileges), got -5"
+    assert not any(tmp_path.iterdir())                 # refused before anything was made

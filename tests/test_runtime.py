@@ -50,8 +50,9 @@ class ScriptedPolicy:
         return SimpleNamespace(motor=out)
 
 
-def _ctx(step, instruction=FORWARD_NAVIGATION):
-    obs = SimpleNamespace(step=step, rgb=np.zeros((8, 8, 3), np.uint8), action=np.zeros(3), bend_deg=np.zeros(2))
+def _ctx(step, instruction=FORWARD_NAVIGATION, frame_age=0):
+    obs = SimpleNamespace(step=step, rgb=np.zeros((8, 8, 3), np.uint8), action=np.zeros(3), bend_deg=np.zeros(2),
+                          frame_latency_steps=frame_age)
     return ControlContext(obs, mode_of(instruction), instruction)
 
 
@@ -81,6 +82,18 @@ def test_each_chunk_runs_at_most_8_actions_aligned_to_its_frame():
         first = int(np.flatnonzero(plan == 2)[0]) + delay
         assert a[first, 1] == delay
         assert np.all(a[:delay] == 0)                             # nothing to execute before the first plan
+        rt.disconnect()
+
+
+def test_a_pipelined_frame_aligns_the_chunk_to_the_step_it_shows():
+    """A frame one step old (the pipelined twin) shows the pose of step s - 1: its plan is
+    that step's, so it lands 2 steps after it, one step sooner, and supplies index s - f."""
+    for age in (0, 1):
+        rt = _runtime(ScriptedPolicy(), lockstep_delay_steps=2)
+        first = 2 - age                                            # steps after step 10
+        a = np.array([rt.get_action(_ctx(s, frame_age=age)).action for s in range(10, 11 + first)])
+        assert np.all(a[:first] == 0) and a[first, 2] == 1 and a[first, 1] == 2
+        assert rt.active.frame_step == 10 - age
         rt.disconnect()
 
 

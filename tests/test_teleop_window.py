@@ -8,7 +8,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
+from teleop.pacing import step_rate
 from teleop.sessions.reader import SessionReader
 from teleop.sessions.repair import needs_repair
 
@@ -24,7 +26,8 @@ def test_teleop_window_screenshot_and_recording(tmp_path, crash_left_h5):
     assert r.returncode == 0, r.stderr
     assert f"repaired {crash_left_h5} (left open for write by a run that was killed)" in r.stderr
     assert not needs_repair(crash_left_h5)
-    assert json.loads(r.stdout.strip().splitlines()[-1])["recorded_steps"] == 40
+    line = json.loads(r.stdout.strip().splitlines()[-1])
+    assert line["recorded_steps"] == 40
     img = cv2.imread(str(shot))
     assert img.shape == (480, 2 * 480 + 340, 3)
     tip, outside, panel = img[:, :480], img[:, 480:960], img[:, 960:]
@@ -44,6 +47,11 @@ def test_teleop_window_screenshot_and_recording(tmp_path, crash_left_h5):
         a = s.column("action")
         assert np.all(a[:20, 0] < 0) and np.all(a[26:36, 0] > 0)      # W held, then S
         assert np.any(a[10:20, 2] > 0)                                  # the stick nudged right
+        # the real-time default: gl frames, pipelined (one step old after the reset's frame)
+        assert s.attrs["twin_config"]["camera"]["renderer"] == "gl"
+        assert s.column("frame_latency_steps").tolist() == [0] + [1] * 39
+        # the printed rate is that of the recorded action times
+        assert line["step_hz_p5"] == pytest.approx(step_rate(s.column("wall_time"))["step_hz_p5"])
 
 
 def test_record_key_pauses_and_resumes_into_a_new_episode_that_replays(tmp_path):

@@ -15,7 +15,7 @@ import numpy as np
 from tqdm import tqdm
 
 from twin.calibration import default_config
-from twin.config import RenderMode
+from twin.config import REALTIME_RENDER, RenderMode
 from twin.demonstrator import DemonstratorConfig
 from twin.episode import run_demonstrator_episode
 from twin.errors import TwinError
@@ -32,14 +32,16 @@ def add_phantom_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--units", default="mm", choices=["mm", "m"], help="units of --mesh and --centerline")
 
 
-def render_mode_args(p: argparse.ArgumentParser, renderer: str = "pybullet") -> None:
-    """`renderer`: the default. The real-time commands (handoff, teleop) take "gl", where
-    the twin keeps 20 Hz; record, replay and evaluation keep PyBullet's, which every
-    recording and the shipped checkpoint's training data were made with."""
-    p.add_argument("--pipelined", action="store_true",
+def render_mode_args(p: argparse.ArgumentParser, realtime: bool = False) -> None:
+    """`realtime`: the commands that run on the wall clock (handoff, teleop) default to
+    `REALTIME_RENDER`; record, replay and evaluation keep PyBullet's synchronous frames,
+    which every recording and the shipped checkpoint's training data were made with."""
+    default = REALTIME_RENDER if realtime else RenderMode()
+    p.add_argument("--pipelined", action=argparse.BooleanOptionalAction, default=bool(default.frame_latency_steps),
                    help="render each frame in a process of its own while the physics computes the next step: "
-                        "frames one control step late (recorded per step as frame_latency_steps), replay still exact")
-    p.add_argument("--renderer", default=renderer, choices=["pybullet", "gl"],
+                        "frames one control step late (recorded per step as frame_latency_steps), replay still "
+                        "exact; default %(default)s")
+    p.add_argument("--renderer", default=default.renderer, choices=["pybullet", "gl"],
                    help="the tip camera's rasteriser: PyBullet's EGL plugin (every recording so far) or OpenGL "
                         "directly (the same frames to a few hundredths of a grey level, 3-4 times faster; see "
                         "docs/twin.md); default %(default)s")

@@ -171,6 +171,12 @@ class RenderMode:
         return dataclasses.replace(cfg, camera=camera)
 
 
+# the frames of the loops that run on the wall clock (teleop, the hand-off demo): the
+# physics of a step overlaps the previous frame's rasterisation, which a recording or a
+# planner beside them would otherwise push past the 50 ms step
+REALTIME_RENDER = RenderMode(frame_latency_steps=1, renderer="gl")
+
+
 def from_locked_dict(klass, values: dict[str, Any]):
     """A (nested) frozen dataclass from its `asdict` form. Keys are locked: a misspelled
     one is an error, not a silently ignored option; lists become tuples again."""

@@ -24,7 +24,7 @@ from teleop.errors import SessionError
 from teleop.pacing import RateKeeper, RateMeter
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.supervision import MONITOR, RESUME, SPEECH
-from twin.config import RenderMode
+from twin.config import REALTIME_RENDER, RenderMode
 from twin.tasks import Mode, TaskMonitor
 
 
@@ -58,7 +58,7 @@ class HandoffConfig:
     retract_timeout_s: float = 30.0        # a retraction not back at start by then fails
     max_s: float = 100.0                   # the whole scenario, session seconds
     realtime: bool = True                  # hold 20 Hz on the wall clock (inference in its own process)
-    render_mode: RenderMode = RenderMode()   # pipelined frames, the rasteriser
+    render_mode: RenderMode = REALTIME_RENDER   # pipelined frames, the rasteriser
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     recorder: RecorderConfig = RecorderConfig()

@@ -191,7 +191,9 @@ class PolicyRuntime(Device):
             rgb = ctx.frame()
         except TwinError as e:
             raise PolicyError(f"the policy needs the tip camera: {e}") from None
-        self.executor.submit(PlanRequest(step, rgb, tuple(names), np.asarray(obs.action, float),
+        # the chunk is aligned to the frame's step: a pipelined frame shows the pose of the step before
+        frame_step = step - obs.frame_latency_steps
+        self.executor.submit(PlanRequest(frame_step, rgb, tuple(names), np.asarray(obs.action, float),
                                          self.config.seed + step, proprio, route))
         self.replan_now = False
 

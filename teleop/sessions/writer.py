@@ -160,6 +160,11 @@ class SessionWriter:
         self._last_flush = time.monotonic()
         self._finalized = False
         self.flushes = 0
+        # each group's columns looked up once: at a flush h5py's lookups of 25 datasets,
+        # their shapes and dtypes cost as much as the writes (a 20-step flush 12.3 -> 6.5 ms)
+        self._columns = {g: [(name, d, d.dtype) for name, d in file[g].items() if name != "rgb"]
+                         for g in ("episodes", "events", "steps")}
+        self._rows = dict.fromkeys(self._columns, 0)       # rows written to each group
 
     @classmethod
     def create(cls, path: str | Path, meta: SessionMeta, cfg: RecorderConfig | None = None,
@@ -244,6 +249,8 @@ class SessionWriter:
         self._check_open()
         self._validate(row)
         if self.cfg.frames:
+            # looked up at each step: a dataset held open keeps its frame in the chunk cache,
+            # to be compressed and written at the flush instead of now
             d = self._f["steps/rgb"]
             d.resize(self.num_steps + 1, axis=0)
             d[self.num_steps] = row.rgb
@@ -298,18 +305,15 @@ class SessionWriter:
     def _write_rows(self, group: str, rows: list[dict]) -> None:
         if not rows:
             return
-        g = self._f[group]
+        n = self._rows[group]
         if group == "steps":
-            start = g["index"].shape[0]
             for i, r in enumerate(rows):
-                r["index"] = start + i
-        for name, d in g.items():
-            if name == "rgb":
-                continue
-            n = d.shape[0]
+                r["index"] = n + i
+        for name, d, dtype in self._columns[group]:
             values = [r[name] for r in rows]
             d.resize(n + len(rows), axis=0)
-            d[n:] = values if d.dtype.kind == "O" else np.asarray(values, dtype=d.dtype)
+            d[n:] = values if dtype.kind == "O" else np.asarray(values, dtype=dtype)
+        self._rows[group] = n + len(rows)
 
     def finalize(self) -> None:
         """Flush, leave SWMR mode, write the split masks and counts. Safe to call twice."""
