@@ -35,6 +35,13 @@ def test_stuck_is_flagged_when_pushing_without_progress():
     mon2 = TaskMonitor(ph, 0, cfg)
     moving = [mon2.update(path.point_at(0.1 + 0.002 * k), -50.0, Mode.ADVANCE) for k in range(10)]
     assert not any(s.stuck for s in moving)
+    # there and back within one window is no progress, but a switch of direction restarts it
+    mon3 = TaskMonitor(ph, 0, cfg)
+    there = [mon3.update(path.point_at(0.1 + 0.002 * k), -50.0, Mode.ADVANCE) for k in range(5)]
+    back = [mon3.update(path.point_at(0.108 - 0.002 * k), 50.0, Mode.RETRACT) for k in range(5)]
+    assert not any(s.stuck for s in there + back)
+    back += [mon3.update(path.point_at(0.1), 50.0, Mode.RETRACT) for _ in range(10)]
+    assert back[-1].stuck
 
 
 def test_success_regions():

@@ -13,14 +13,17 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import os
 
 import cv2
 import numpy as np
 from twin.quiet import pybullet as pb
 
 from twin.config import CameraConfig
+from twin.errors import TwinError
 
 REFERENCE_WIDTH_PX = 480      # pixel-sized settings (the depth smoothing) are given at this width
+_egl_pid: int | None = None   # the process that loaded the EGL plugin (a forked child inherits it)
 
 
 class TipCamera:
@@ -36,6 +39,12 @@ class TipCamera:
 
             self._gl = GLRenderer(scene, cfg.width_px, cfg.height_px)
         elif use_egl:
+            global _egl_pid
+            if _egl_pid is not None and _egl_pid != os.getpid():
+                # Mesa's EGL does not survive a fork: the child's first frame would wait forever
+                raise TwinError("the tip camera's EGL renderer was started in the parent of this forked process; "
+                                "start worker processes with 'spawn' (e.g. AsyncVectorEnv(..., context='spawn'))")
+            _egl_pid = os.getpid()
             spec = importlib.util.find_spec("eglRenderer")
             plugin = -1 if spec is None else pb.loadPlugin(spec.origin, "_eglRendererPlugin", physicsClientId=client)
             if plugin >= 0:

@@ -65,12 +65,16 @@ class TaskMonitor:
         self._went_in = False
         self.wrong_direction_steps = 0
         self._window: deque[tuple[float, float]] = deque(maxlen=self.cfg.stuck_window_steps)
+        self._mode: Mode | None = None
 
     def update(self, tip_pos_m: np.ndarray, a_fwd: float, mode: Mode) -> TaskStatus:
         s, off = min((p.project(np.asarray(tip_pos_m)) for p in self.paths), key=lambda so: so[1])
         cls = axial_class(a_fwd, self.cfg.axial_deadband_units)
         if (mode == Mode.ADVANCE and cls == "retract") or (mode == Mode.RETRACT and cls == "advance"):
             self.wrong_direction_steps += 1
+        if mode != self._mode:           # a switch of direction: progress counts from here
+            self._window.clear()
+            self._mode = mode
         self._window.append((s, abs(a_fwd)))
         stuck = False
         if len(self._window) == self._window.maxlen:
