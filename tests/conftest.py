@@ -20,6 +20,17 @@ def colon_twin():
 
 
 @pytest.fixture(scope="session")
+def train_data(colon_twin, tmp_path_factory):
+    """Four short colon episodes, two with a triggered retraction: a folder to train on."""
+    from sessions import TRIGGERED, plan, record_short
+
+    d = tmp_path_factory.mktemp("train_data")
+    record_short(colon_twin, d / "s.h5", [plan(0, 1), plan(1, 2, TRIGGERED, trigger_fraction=0.02),
+                                         plan(2, 3), plan(3, 4, TRIGGERED, trigger_fraction=0.02)], max_steps=24)
+    return d
+
+
+@pytest.fixture(scope="session")
 def x_display():
     """A real X server (Xvfb); the test is skipped, with the reason, where none starts."""
     from xdisplay import XDisplay

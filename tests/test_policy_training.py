@@ -16,20 +16,11 @@ from endolift.policy.config import preset
 from endolift.policy import SHIPPED, Policy
 from endolift.policy.proprio import proprio_vector
 from endolift.training.trainer import TrainConfig, train
-from sessions import TRIGGERED, plan, record_short
 from twin.route import route_cue
 
 
-@pytest.fixture(scope="module")
-def data(colon_twin, tmp_path_factory):
-    d = tmp_path_factory.mktemp("train_data")
-    record_short(colon_twin, d / "s.h5", [plan(0, 1), plan(1, 2, TRIGGERED, trigger_fraction=0.02),
-                                         plan(2, 3), plan(3, 4, TRIGGERED, trigger_fraction=0.02)], max_steps=24)
-    return d
-
-
-def _cfg(data, out, **kw):
-    base = dict(data=str(data), out=str(out), steps=40, batch_size=8, lr=1e-3, warmup_steps=5, val_every=20,
+def _cfg(train_data, out, **kw):
+    base = dict(data=str(train_data), out=str(out), steps=40, batch_size=8, lr=1e-3, warmup_steps=5, val_every=20,
                 ckpt_every=20, loader_workers=0, val_batches=2)
     return TrainConfig(**{**base, **kw})
 
@@ -40,9 +31,9 @@ def _column(run, name):
     return [float(r[name]) for r in csv.DictReader((run / "metrics.csv").open()) if r[name]]
 
 
-def test_loss_decreases_and_resume_is_exact(data, tmp_path):
+def test_loss_decreases_and_resume_is_exact(train_data, tmp_path):
     a = tmp_path / "a"
-    train(preset("dummy"), _cfg(data, a, steps=100, lr=2e-3, val_every=20, ckpt_every=50), progress=False)
+    train(preset("dummy"), _cfg(train_data, a, steps=100, lr=2e-3, val_every=20, ckpt_every=50), progress=False)
     flow = _column(a, "flow")
     assert len(flow) == 100 and np.mean(flow[-20:]) < 0.8 * np.mean(flow[:20])
     assert len(_column(a, "val_flow")) == 5
@@ -51,7 +42,7 @@ def test_loss_decreases_and_resume_is_exact(data, tmp_path):
     shutil.copytree(a, b)
     (b / "checkpoints" / "step_000100.pt").unlink()
     shutil.rmtree(b / "policy")
-    train(preset("dummy"), _cfg(data, b, steps=100, lr=2e-3, val_every=20, ckpt_every=50), progress=False)
+    train(preset("dummy"), _cfg(train_data, b, steps=100, lr=2e-3, val_every=20, ckpt_every=50), progress=False)
     wa = torch.load(a / "policy" / "model.pt", weights_only=True)
     wb = torch.load(b / "policy" / "model.pt", weights_only=True)
     assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
@@ -62,24 +53,24 @@ def test_loss_decreases_and_resume_is_exact(data, tmp_path):
     assert meta["steps"] == 100 and meta["stage"] == "base"
 
 
-def test_resume_refuses_other_settings(data, tmp_path):
+def test_resume_refuses_other_settings(train_data, tmp_path):
     from endolift.errors import PolicyError
 
-    train(preset("dummy"), _cfg(data, tmp_path, steps=20), progress=False)
+    train(preset("dummy"), _cfg(train_data, tmp_path, steps=20), progress=False)
     with pytest.raises(PolicyError, match="other settings"):
-        train(preset("dummy"), _cfg(data, tmp_path, steps=20, lr=5e-4), progress=False)
+        train(preset("dummy"), _cfg(train_data, tmp_path, steps=20, lr=5e-4), progress=False)
     with pytest.raises(PolicyError, match="other settings"):
-        train(preset("dummy"), _cfg(data, tmp_path, steps=20, paraphrase_fraction=0.5), progress=False)
+        train(preset("dummy"), _cfg(train_data, tmp_path, steps=20, paraphrase_fraction=0.5), progress=False)
     # a run saved before a setting existed resumes while that setting keeps its default
     ckpt = sorted((tmp_path / "checkpoints").glob("step_*.pt"))[-1]
     state = torch.load(ckpt, weights_only=False)
     for key in ("paraphrase_fraction", "distractors"):
         del state["train_config"][key]
     torch.save(state, ckpt)
-    assert (train(preset("dummy"), _cfg(data, tmp_path, steps=20), progress=False) / "model.pt").exists()
+    assert (train(preset("dummy"), _cfg(train_data, tmp_path, steps=20), progress=False) / "model.pt").exists()
 
 
-def test_train_language_lets_the_random_language_model_learn(data, tmp_path):
+def test_train_language_lets_the_random_language_model_learn(train_data, tmp_path):
     from endolift.policy.checkpoint import load_policy_model
     from endolift.policy.model import EndoLIFT
 
@@ -87,16 +78,16 @@ def test_train_language_lets_the_random_language_model_learn(data, tmp_path):
     init = EndoLIFT(preset("dummy"))
     embed = "backbone.vlm.base_model.model.model.language_model.embed_tokens.weight"
     before = init.state_dict()[embed].clone()
-    frozen = load_policy_model(train(preset("dummy"), _cfg(data, tmp_path / "a", steps=5), progress=False))[0]
-    free = load_policy_model(train(preset("dummy"), _cfg(data, tmp_path / "b", steps=5, train_language=True),
+    frozen = load_policy_model(train(preset("dummy"), _cfg(train_data, tmp_path / "a", steps=5), progress=False))[0]
+    free = load_policy_model(train(preset("dummy"), _cfg(train_data, tmp_path / "b", steps=5, train_language=True),
                                    progress=False))[0]
     assert torch.equal(frozen.state_dict()[embed], before)          # only LoRA on a frozen language model
     assert not torch.equal(free.state_dict()[embed], before)
 
 
-def test_conditioning_stage_and_offline_evaluation(data, tmp_path):
-    base = train(preset("dummy"), _cfg(data, tmp_path / "base", steps=20), progress=False)
-    cond = train(preset("dummy"), _cfg(data, tmp_path / "cond", steps=10, stage="condition", condition_frames=40),
+def test_conditioning_stage_and_offline_evaluation(train_data, tmp_path):
+    base = train(preset("dummy"), _cfg(train_data, tmp_path / "base", steps=20), progress=False)
+    cond = train(preset("dummy"), _cfg(train_data, tmp_path / "cond", steps=10, stage="condition", condition_frames=40),
                  init=str(base), progress=False, command="endolift-twin train --stage condition")
     meta = json.loads((cond / "metadata.json").read_text())
     assert meta["stage"] == "condition" and meta["history"] == [""] and meta["init"] == str(base)
@@ -106,7 +97,7 @@ def test_conditioning_stage_and_offline_evaluation(data, tmp_path):
     assert changed and all("lora_" in k for k in changed)
     from endolift.evaluation.offline import EvalConfig, evaluate
 
-    r = evaluate(Policy.load(cond), str(data), EvalConfig(bootstrap=50, swap_frames=16, pool_per_mode=4))
+    r = evaluate(Policy.load(cond), str(train_data), EvalConfig(bootstrap=50, swap_frames=16, pool_per_mode=4))
     for key in ("critical_advance_rate", "nav_direction_accuracy", "retraction_f1", "forward_mae", "bending_mae"):
         assert 0.0 <= r[key] <= 2.0 and r["ci95"][key][0] <= r[key] + 1e-9 <= r["ci95"][key][1] + 2e-9
     assert 0.0 <= r["canonical_ifa"] <= 1.0 and r["test_episodes"] == 1
@@ -117,8 +108,8 @@ def test_conditioning_stage_and_offline_evaluation(data, tmp_path):
 
     # --pools 2: the mean over pool 0 and pool 1, and pool 1 is the pool of the next seed
     small = dict(bootstrap=5, swap_frames=4, pool_per_mode=4)
-    one, two = (evaluate(Policy.load(cond), str(data), EvalConfig(pools=k, **small))["pool"] for k in (1, 2))
-    nxt = evaluate(Policy.load(cond), str(data), EvalConfig(seed=1, **small))["pool"]
+    one, two = (evaluate(Policy.load(cond), str(train_data), EvalConfig(pools=k, **small))["pool"] for k in (1, 2))
+    nxt = evaluate(Policy.load(cond), str(train_data), EvalConfig(seed=1, **small))["pool"]
     assert (one["pools"], two["pools"], two["frames"]) == (1, 2, 2 * one["frames"])
     for key in ("canonical_ifa", "separation"):
         assert two[key] == pytest.approx((one[key] + nxt[key]) / 2)
@@ -127,13 +118,13 @@ def test_conditioning_stage_and_offline_evaluation(data, tmp_path):
     with pytest.raises(PolicyError, match="--pools must be at least 1"):
         EvalConfig(pools=0)
     # the modeflag variant: no text interface, IFA through the bit
-    mf = train(preset("dummy", "modeflag"), _cfg(data, tmp_path / "mf", steps=10), progress=False)
-    r = evaluate(Policy.load(mf), str(data), EvalConfig(bootstrap=20, swap_frames=8, pool_per_mode=4))
+    mf = train(preset("dummy", "modeflag"), _cfg(train_data, tmp_path / "mf", steps=10), progress=False)
+    r = evaluate(Policy.load(mf), str(train_data), EvalConfig(bootstrap=20, swap_frames=8, pool_per_mode=4))
     assert r["pool"]["interface"] == "literal bit" and r["pool"]["heldout_ifa"].startswith("N/A")
 
 
-def test_policy_predict_motor_units_batch_and_seed(data, tmp_path):
-    folder = train(preset("dummy"), _cfg(data, tmp_path, steps=5), progress=False)
+def test_policy_predict_motor_units_batch_and_seed(train_data, tmp_path):
+    folder = train(preset("dummy"), _cfg(train_data, tmp_path, steps=5), progress=False)
     policy = Policy.load(folder)
     rgb = np.full((480, 480, 3), 90, np.uint8)
     a = policy.predict(rgb, "urgent retraction", [10.0, 0.0, 0.0], seed=3)
@@ -202,10 +193,10 @@ def test_bench_policy_times_beside_a_gl_twin(tmp_path):
     assert d["twin_beside"]["renderer"] == "gl" and d["chunk_ms_p95_beside_twin"] >= d["chunk_ms_p50_beside_twin"] > 0
 
 
-def test_modeflag_refuses_either_way_of_training_the_language_interface(data, tmp_path):
+def test_modeflag_refuses_either_way_of_training_the_language_interface(train_data, tmp_path):
     from endolift.errors import PolicyError
 
     with pytest.raises(PolicyError, match="^--paraphrase-fraction trains the language interface; modeflag has none$"):
-        train(preset("dummy", "modeflag"), _cfg(data, tmp_path / "p", paraphrase_fraction=0.5), progress=False)
+        train(preset("dummy", "modeflag"), _cfg(train_data, tmp_path / "p", paraphrase_fraction=0.5), progress=False)
     with pytest.raises(PolicyError, match="^instruction conditioning trains the language interface; modeflag has none$"):
-        train(preset("dummy", "modeflag"), _cfg(data, tmp_path / "c", stage="condition"), progress=False)
+        train(preset("dummy", "modeflag"), _cfg(train_data, tmp_path / "c", stage="condition"), progress=False)

@@ -17,13 +17,14 @@ def flow_path(actions: torch.Tensor, eps: torch.Tensor, tau: torch.Tensor) -> tu
     return (1 - t) * actions + t * eps, eps - actions
 
 
-def flow_loss(v: torch.Tensor, u: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+def flow_loss(v: torch.Tensor, u: torch.Tensor, mask: torch.Tensor, valid_steps: float | None = None) -> torch.Tensor:
     """Squared error summed over the 3 channels, averaged over the valid chunk steps
     ([B, H] horizon mask): padded steps past an episode end or an instruction switch
-    carry no target."""
+    carry no target. `valid_steps`: the count to divide by, when this batch is a part of
+    a larger one (its share of that batch's mean)."""
     per_step = ((v - u) ** 2).sum(-1)
     m = mask.float()
-    return (per_step * m).sum() / m.sum().clamp_min(1.0)
+    return (per_step * m).sum() / (m.sum().clamp_min(1.0) if valid_steps is None else max(valid_steps, 1.0))
 
 
 def kl_per_dim(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
@@ -31,9 +32,11 @@ def kl_per_dim(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
     return -0.5 * (1 + logvar - mu ** 2 - logvar.exp())
 
 
-def free_bits_kl(mu: torch.Tensor, logvar: torch.Tensor, floor_nats: float) -> torch.Tensor:
-    """The floor applies per dimension before the sum over dimensions, then the batch mean."""
-    return kl_per_dim(mu, logvar).clamp_min(floor_nats).sum(-1).mean()
+def free_bits_kl(mu: torch.Tensor, logvar: torch.Tensor, floor_nats: float, batch: int | None = None) -> torch.Tensor:
+    """The floor applies per dimension before the sum over dimensions, then the batch mean
+    (`batch`: the size of the larger batch this one is a part of: its share of that mean)."""
+    per_sample = kl_per_dim(mu, logvar).clamp_min(floor_nats).sum(-1)
+    return per_sample.mean() if batch is None else per_sample.sum() / batch
 
 
 def beta(step: int, beta_max: float, ramp_steps: int) -> float:

@@ -65,30 +65,45 @@ class EndoLIFT(nn.Module):
 
     # -- training ------------------------------------------------------------------------------------------
     def compute_loss(self, batch: dict, step: int, generator: torch.Generator | None = None,
-                     prior_fraction: float = 0.0) -> dict:
+                     prior_fraction: float = 0.0, share: tuple[int, int, float] | None = None) -> dict:
         """batch: image, instruction, state, actions, action_mask (and mode_bit for modeflag).
         `prior_fraction` of the samples condition on z from the prior, as at inference,
         instead of the posterior's, which sees the target chunk: where the latent may carry
         the mode of the chunk (the posterior reads it off the actions), those samples can
-        only get it from the instruction."""
+        only get it from the instruction.
+
+        `share` = (first row, global batch size, valid chunk steps in the global batch):
+        this batch is rows [first, first + B) of a global batch split across processes
+        (torchrun). Its noise is those rows of the global batch's draw, and its losses are
+        its share of the global means: the processes' losses add up to the one process's."""
         actions, state, mask = batch["actions"], batch["state"], batch["action_mask"]
         encoded = self.embed_prefix(batch["image"], list(batch["instruction"]), batch.get("mode_bit"))
         b = actions.shape[0]
-        eps = torch.randn(actions.shape, generator=generator, dtype=actions.dtype)
-        tau = torch.rand(b, generator=generator, dtype=actions.dtype)
+        first, n = (0, b) if share is None else share[:2]
+
+        def draw(sample, *shape, dtype=actions.dtype):      # this batch's rows of the global draw
+            return sample((n, *shape), generator=generator, dtype=dtype)[first:first + b]
+
+        eps = draw(torch.randn, *actions.shape[1:])
+        tau = draw(torch.rand)
         x_tau, u = losses.flow_path(actions, eps, tau)
         z, kl = None, torch.zeros(())
         if self.posterior is not None:
             mu, logvar = self.posterior(encoded[2], state, actions)
-            z = mu + (0.5 * logvar).exp() * torch.randn(mu.shape, generator=generator, dtype=mu.dtype)
-            kl = losses.free_bits_kl(mu, logvar, self.cfg.flow.free_bits_nats)
+            z = mu + (0.5 * logvar).exp() * draw(torch.randn, mu.shape[1], dtype=mu.dtype)
+            kl = losses.free_bits_kl(mu, logvar, self.cfg.flow.free_bits_nats, None if share is None else n)
             if prior_fraction > 0:
-                prior = torch.rand(b, generator=generator) < prior_fraction
-                z = torch.where(prior[:, None], torch.randn(mu.shape, generator=generator, dtype=mu.dtype), z)
+                prior = draw(torch.rand, dtype=torch.float32) < prior_fraction
+                z = torch.where(prior[:, None], draw(torch.randn, mu.shape[1], dtype=mu.dtype), z)
         v = self.expert.velocity(encoded, state, x_tau, tau, z)
-        flow = losses.flow_loss(v, u, mask)
+        flow = losses.flow_loss(v, u, mask, None if share is None else share[2])
         beta = losses.beta(step, self.cfg.flow.beta_max, self.cfg.flow.beta_ramp_steps)
         return {"loss": flow + beta * kl, "flow": flow.detach(), "kl": kl.detach(), "beta": beta}
+
+    def forward(self, batch: dict, step: int, generator: torch.Generator | None = None,
+                prior_fraction: float = 0.0, share: tuple[int, int, float] | None = None) -> dict:
+        """The training loss (`compute_loss`): what DistributedDataParallel calls."""
+        return self.compute_loss(batch, step, generator, prior_fraction, share)
 
     # -- inference ---------------------------------------------------------------------------------------
     @torch.inference_mode()         # a little less per-op bookkeeping than no_grad

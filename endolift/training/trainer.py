@@ -1,7 +1,9 @@
 """Training: base imitation on recorded sessions, then the paper's
 instruction-conditioning stage. Fixed seed; checkpoints resume exactly (the data
 order and every noise draw are functions of the seed and the step); a metrics CSV and
-plot; periodic validation loss on fixed validation batches."""
+plot; periodic validation loss on fixed validation batches. Under torchrun each process
+trains on its part of every batch (`endolift.training.distributed`) and the result is
+the one process's, to floating-point rounding."""
 
 from __future__ import annotations
 
@@ -14,12 +16,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
 from endolift.policy.checkpoint import save_policy
 from endolift.policy.config import PolicyConfig
 from endolift.policy.paraphrases import instruction_variant
+from endolift.training import distributed
 from endolift.training.color_jitter import ColorJitterView
 from endolift.training.data import LoaderConfig, SessionDataset, StepView, find_sessions, sample_at
 from endolift.training.mirror import MirrorView
@@ -167,12 +171,15 @@ def batch_indices(n: int, batch: int, seed: int, step: int) -> list[int]:
 
 
 class _Batches(torch.utils.data.Sampler):
-    def __init__(self, n, batch, seed, start, stop):
+    """Each optimizer step's batch, or this process's rows [first, stop) of it."""
+
+    def __init__(self, n, batch, seed, start, stop, rows: tuple[int, int] | None = None):
         self.n, self.batch, self.seed, self.start, self.stop = n, batch, seed, start, stop
+        self.rows = slice(*rows) if rows is not None else slice(None)
 
     def __iter__(self):
         for s in range(self.start, self.stop):
-            yield [(i, s) for i in batch_indices(self.n, self.batch, self.seed, s)]
+            yield [(i, s) for i in batch_indices(self.n, self.batch, self.seed, s)[self.rows]]
 
     def __len__(self):
         return self.stop - self.start
@@ -283,7 +290,11 @@ def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, pr
     from endolift.policy.model import EndoLIFT
 
     out = Path(cfg.out)
-    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    ranks = distributed.join()            # under torchrun: this process of several, each a part of every batch
+    rows = ranks.part(cfg.batch_size)
+    if ranks.main:
+        (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    ranks.barrier()
     torch.manual_seed(cfg.seed)
     history = []
     if init is not None:
@@ -325,40 +336,46 @@ def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, pr
         opt.load_state_dict(state["optimizer"])
         start = state["step"]
     train_set, valid_set = _datasets(model_cfg, cfg)
-    (out / "run.json").write_text(json.dumps({"train_config": asdict(cfg), "policy_config": model_cfg.to_dict(),
-                                              "command": command, "train_samples": len(train_set)}, indent=2))
-    batches = _Batches(len(train_set), cfg.batch_size, cfg.seed, start, cfg.steps)
+    csv_path = out / "metrics.csv"
+    if ranks.main:
+        (out / "run.json").write_text(json.dumps({"train_config": asdict(cfg), "policy_config": model_cfg.to_dict(),
+                                                  "command": command, "train_samples": len(train_set),
+                                                  "processes": ranks.world}, indent=2))
+        _start_metrics(csv_path, start)
+    batches = _Batches(len(train_set), cfg.batch_size, cfg.seed, start, cfg.steps, rows if ranks.world > 1 else None)
     loader = DataLoader(_StepKeyed(train_set), batch_sampler=batches, collate_fn=_collate,
                         num_workers=cfg.loader_workers, prefetch_factor=4 if cfg.loader_workers else None)
-    csv_path = out / "metrics.csv"
-    _start_metrics(csv_path, start)
+    # several processes: DDP averages the gradients of the parts; each part's loss is its
+    # share of the global batch's, so the world's losses add up to the one process's
+    net = model if ranks.world == 1 else DistributedDataParallel(model, find_unused_parameters=True)
     bar = tqdm(total=cfg.steps, initial=start, desc=f"train {model_cfg.variant} ({cfg.stage})", unit="step",
-               disable=not progress)
+               disable=not (progress and ranks.main))
     t_last, step = time.perf_counter(), start
     try:
         for batch in loader:
             for g in opt.param_groups:
                 g["lr"] = lr_at(step, cfg)
             gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
-            losses = model.compute_loss(batch, step, gen, cfg.prior_fraction)
+            share = None if ranks.world == 1 else (rows[0], cfg.batch_size, ranks.sum(batch["action_mask"].sum()))
+            losses = net(batch, step, gen, cfg.prior_fraction, share)
             opt.zero_grad(set_to_none=True)
-            losses["loss"].backward()
-            loss_value = float(losses["loss"].detach())
+            (losses["loss"] * ranks.world).backward()       # DDP divides the gradients' sum by the world
+            loss_value, flow, kl = (ranks.sum(losses[k]) for k in ("loss", "flow", "kl"))
             torch.nn.utils.clip_grad_norm_(params, 1.0)
             opt.step()
             step += 1
             now = time.perf_counter()
             sps = cfg.batch_size / max(now - t_last, 1e-9)
             t_last = now
+            if not ranks.main:
+                continue
             val = _validate(model, valid_set, cfg, step) if step % cfg.val_every == 0 or step == cfg.steps else None
             with csv_path.open("a", newline="") as f:
-                csv.writer(f).writerow([step, f"{loss_value:.6f}", f"{float(losses['flow']):.6f}",
-                                        f"{float(losses['kl']):.6f}", f"{losses['beta']:.2e}",
+                csv.writer(f).writerow([step, f"{loss_value:.6f}", f"{flow:.6f}", f"{kl:.6f}", f"{losses['beta']:.2e}",
                                         f"{lr_at(step - 1, cfg):.2e}", f"{sps:.1f}",
                                         "" if val is None else f"{val:.6f}"])
             bar.update(1)
-            bar.set_postfix(flow=f"{float(losses['flow']):.3f}", sps=f"{sps:.0f}",
-                            **({"val": f"{val:.3f}"} if val is not None else {}))
+            bar.set_postfix(flow=f"{flow:.3f}", sps=f"{sps:.0f}", **({"val": f"{val:.3f}"} if val is not None else {}))
             if step % cfg.ckpt_every == 0 or step == cfg.steps:
                 torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
                             "train_config": asdict(cfg), "policy_config": model_cfg.to_dict()},
@@ -369,5 +386,8 @@ def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, pr
     finally:
         bar.close()
     meta = {"command": command, "history": history, "stage": cfg.stage, "steps": step, "data": str(cfg.data),
-            "seed": cfg.seed, "train_config": asdict(cfg), "init": init}
-    return save_policy(model, out / "policy", meta)
+            "seed": cfg.seed, "train_config": asdict(cfg), "init": init, "processes": ranks.world}
+    folder = save_policy(model, out / "policy", meta) if ranks.main else out / "policy"
+    ranks.barrier()
+    distributed.leave(ranks)
+    return folder
