@@ -139,7 +139,7 @@ def eval_closed_loop_main(args) -> int:
     cfg = replace(cfg, runtime=replace(cfg.runtime, route_error_mm=args.route_error_mm))
     from teleop.pacing import lower_priority
     lower_priority(args.nice)
-    report = run_closed_loop(cfg, policies, args.out, progress=not args.quiet)
+    report = run_closed_loop(cfg, policies, args.out, progress=not args.quiet, ray_address=args.ray)
     (Path(args.out) / "closed_loop_report.json").write_text(json.dumps(report, indent=2))
     if args.json:
         print(json.dumps(report))
@@ -232,7 +232,7 @@ def _policy_autopilot(options: dict):
 
 def _register_policy_commands(sub, bench_sub) -> None:
     """The policy layer's subcommands: train, handoff, eval offline / closed-loop, bench policy."""
-    from teleop.cli import nice_args
+    from teleop.cli import nice_args, ray_args
     from twin.cli import render_mode_args
 
     from endolift.policy.config import VARIANTS
@@ -396,6 +396,7 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--route-error-mm", type=float, default=0.0,
                    help="a route-cue policy's planned route misregistered by this much, in a direction drawn per trial")
     nice_args(p)
+    ray_args(p, "trials (one task each)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=eval_closed_loop_main)

@@ -37,6 +37,6 @@ PY=${PYTHON:-python3}
 # unpinned torch would pull a multi-GB CUDA build.
 "$PY" -c 'import torch, sys; sys.exit(torch.__version__.split("+")[0] != "2.13.0")' 2>/dev/null \
   || "$PY" -m pip install -q --root-user-action=ignore torch==2.13.0
-extra=""; ((test_extra)) && extra="[test]"
+extra=""; ((test_extra)) && extra="[test,ray]"      # the tests also run record and eval on a local Ray instance
 "$PY" -m pip install -q --root-user-action=ignore -e ".$extra"
 echo "setup: done"

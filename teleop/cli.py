@@ -54,7 +54,7 @@ def record_main(args) -> int:
                        recorder=_recorder(args), render_mode=render_mode(args),
                        demonstrator=retraction_config(args, steering=args.steering))
     lower_priority(args.nice)
-    summary = record(cfg, args.out, progress=not args.quiet)
+    summary = record(cfg, args.out, progress=not args.quiet, ray_address=args.ray)
     short = {k: summary[k] for k in ("phantom", "files", "steps", "success_rate", "bend_limit_fraction", "sheet")
              if k in summary}
     short["episodes"] = len(summary["episodes"])
@@ -194,6 +194,12 @@ def add_phantom_args(p) -> None:
     p.add_argument("--phantom-seed", type=int, default=0, help="seed of the procedural phantom")
 
 
+def ray_args(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--ray", metavar="ADDRESS|auto",
+                   help=f"run the {what} as Ray tasks on the cluster at ADDRESS (auto: the one this machine belongs "
+                        "to; the optional extra .[ray]); the output folder must be storage every node sees")
+
+
 def nice_args(p: argparse.ArgumentParser) -> None:
     from teleop.pacing import BATCH_NICE
 
@@ -247,6 +253,7 @@ def register(sub, bench_sub) -> None:
     recorder_args(p)
     render_mode_args(p)
     nice_args(p)
+    ray_args(p, "part files (one task each, --workers of them)")
     p.set_defaults(func=record_main)
 
     p = sub.add_parser("replay", help="re-drive the twin with a session's actions and report the deviation; a "

@@ -176,8 +176,10 @@ def part_paths(out_dir: Path, cfg: RecordConfig) -> list[Path]:
     return [out_dir / f"{cfg.name}_seed{cfg.seed}_part{k}.h5" for k in range(n)]
 
 
-def record(cfg: RecordConfig, out_dir: str | Path, progress: bool = True) -> dict:
-    """Record `cfg.episodes` episodes into `out_dir`; returns (and writes) a summary."""
+def record(cfg: RecordConfig, out_dir: str | Path, progress: bool = True, ray_address: str | None = None) -> dict:
+    """Record `cfg.episodes` episodes into `out_dir`; returns (and writes) a summary.
+    `ray_address`: each part file is a Ray task on that cluster (`teleop.ray_tasks`)
+    instead of a local worker process; the same files and summary."""
     from twin.phantoms import build_phantom
 
     out_dir = Path(out_dir)
@@ -197,7 +199,13 @@ def record(cfg: RecordConfig, out_dir: str | Path, progress: bool = True) -> dic
     bar = tqdm(total=cfg.episodes, desc=f"recording {cfg.name}", unit="episode", disable=not progress)
     report = _Progress(bar)
     try:
-        if len(paths) == 1:
+        if ray_address is not None:
+            from teleop.ray_tasks import run_tasks
+
+            parts = run_tasks(_worker, [(cfg, share, str(p)) for share, p in zip(shares, paths)], ray_address,
+                              progress=report)
+            results = [r for part in parts for r in part]
+        elif len(paths) == 1:
             results = _worker(cfg, shares[0], str(paths[0]), report)
         else:
             ctx = mp.get_context("spawn")       # no fork after open3d's threads

@@ -142,8 +142,10 @@ def _run_trial(args) -> dict:
 
 
 def run_closed_loop(cfg: ClosedLoopConfig, policies: dict[str, str], out_dir: str | Path,
-                    progress: bool = True) -> dict:
-    """policies: label -> checkpoint folder (one, or two for the comparison)."""
+                    progress: bool = True, ray_address: str | None = None) -> dict:
+    """policies: label -> checkpoint folder (one, or two for the comparison).
+    `ray_address`: each trial is a Ray task on that cluster (`teleop.ray_tasks`) instead
+    of a job of the local pool; the same trials and outcomes."""
     from endolift.policy import Policy
     from twin.phantoms import build_phantom
 
@@ -159,7 +161,16 @@ def run_closed_loop(cfg: ClosedLoopConfig, policies: dict[str, str], out_dir: st
     bar = tqdm(total=len(jobs), desc="closed-loop trials", unit="trial", disable=not progress)
     results = []
     try:
-        if cfg.workers == 1:
+        if ray_address is not None:
+            from teleop.ray_tasks import run_tasks
+
+            def done(res):
+                results.append(res)
+                bar.update(1)
+                bar.set_postfix(ok=sum(r["success"] for r in results), refresh=False)
+
+            run_tasks(_run_trial, [(j,) for j in jobs], ray_address, on_done=done)
+        elif cfg.workers == 1:
             for j in jobs:
                 results.append(_run_trial(j))
                 bar.update(1)
