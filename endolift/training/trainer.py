@@ -171,11 +171,11 @@ def batch_indices(n: int, batch: int, seed: int, step: int) -> list[int]:
 
 
 class _Batches(torch.utils.data.Sampler):
-    """Each optimizer step's batch, or this process's rows [first, stop) of it."""
+    """This process's rows [first, stop) of each optimizer step's batch (all of it alone)."""
 
-    def __init__(self, n, batch, seed, start, stop, rows: tuple[int, int] | None = None):
+    def __init__(self, n, batch, seed, start, stop, rows: tuple[int, int]):
         self.n, self.batch, self.seed, self.start, self.stop = n, batch, seed, start, stop
-        self.rows = slice(*rows) if rows is not None else slice(None)
+        self.rows = slice(*rows)
 
     def __iter__(self):
         for s in range(self.start, self.stop):
@@ -342,7 +342,7 @@ def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, pr
                                                   "command": command, "train_samples": len(train_set),
                                                   "processes": ranks.world}, indent=2))
         _start_metrics(csv_path, start)
-    batches = _Batches(len(train_set), cfg.batch_size, cfg.seed, start, cfg.steps, rows if ranks.world > 1 else None)
+    batches = _Batches(len(train_set), cfg.batch_size, cfg.seed, start, cfg.steps, rows)
     loader = DataLoader(_StepKeyed(train_set), batch_sampler=batches, collate_fn=_collate,
                         num_workers=cfg.loader_workers, prefetch_factor=4 if cfg.loader_workers else None)
     # several processes: DDP averages the gradients of the parts; each part's loss is its
