@@ -134,8 +134,7 @@ class EndoscopeEnv(gym.Env):
         self._last_s, self._stuck_steps = status.path_s_mm, 0
         self._trigger_mm = None
         if trigger is not None:
-            route_mm = min(p.length for p in self._monitor.paths) * 1e3
-            self._trigger_mm = status.path_s_mm + float(trigger) * (route_mm - status.path_s_mm)
+            self._trigger_mm = self._monitor.trigger_path_mm(status.path_s_mm, float(trigger))
         return self._observation(), self._info(status)
 
     def set_instruction(self, instruction: str) -> None:

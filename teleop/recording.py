@@ -105,8 +105,7 @@ def run_episode(loop: ControlLoop, plan: EpisodePlan, max_steps: int, on_step=No
     obs = loop.start_episode(plan.seed, kind=plan.kind, instruction=plan.instruction)
     monitor = TaskMonitor(twin.phantom, cfg=twin.cfg.task)
     start_mm = monitor.update(obs.tip_pos_m, 0.0, Mode.ADVANCE).path_s_mm
-    route_mm = min(p.length for p in monitor.paths) * 1e3
-    trigger_mm = start_mm + plan.trigger_fraction * (route_mm - start_mm)   # of the way from start to target
+    trigger_mm = monitor.trigger_path_mm(start_mm, plan.trigger_fraction)
     triggered_at, outcome, at_limit = None, "timeout", 0
     bend_limit = 0.99 * np.asarray(twin.cfg.scope.max_step_units[1:])
     for _ in range(max_steps):

@@ -67,6 +67,11 @@ class TaskMonitor:
         self._window: deque[tuple[float, float]] = deque(maxlen=self.cfg.stuck_window_steps)
         self._mode: Mode | None = None
 
+    def trigger_path_mm(self, start_mm: float, fraction: float) -> float:
+        """Where a planned trigger fires: arc length (mm) `fraction` of the way from
+        `start_mm` to the end of the shortest route."""
+        return start_mm + fraction * (min(p.length for p in self.paths) * 1e3 - start_mm)
+
     def update(self, tip_pos_m: np.ndarray, a_fwd: float, mode: Mode) -> TaskStatus:
         s, off = min((p.project(np.asarray(tip_pos_m)) for p in self.paths), key=lambda so: so[1])
         cls = axial_class(a_fwd, self.cfg.axial_deadband_units)

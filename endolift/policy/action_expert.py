@@ -43,9 +43,6 @@ class AdaRMSNorm(nn.Module):
         g, b = self.mod(c).view(steps, c.shape[0] // steps, 1, -1).chunk(2, dim=-1)
         return list(zip((1 + g).unbind(0), b.unbind(0)))
 
-    def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        return modulate(x, self.modulation(c))
-
 
 def modulate(x: torch.Tensor, gb: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
     """RMS-normalise x [B, T, W], then scale and shift it by an `AdaRMSNorm.modulation`."""
@@ -139,9 +136,6 @@ class Block(nn.Module):
         ffn_in, ffn_out = self.ffn[0], self.ffn[2]
         return BlockWeights(self.heads, self.qkv.weight, self.self_out.weight, self.cross_q.weight,
                             self.cross_out.weight, ffn_in.weight, ffn_in.bias, ffn_out.weight, ffn_out.bias)
-
-    def forward(self, x, mods, kv, prefix_mask):
-        return block(x, self.weights(), mods, kv, prefix_mask)
 
 
 class ActionExpert(nn.Module):

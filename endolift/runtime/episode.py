@@ -48,9 +48,8 @@ def run_protocol_episode(loop, seed: int, mode: str, trigger: str, trigger_fract
     hz = twin.cfg.physics.control_hz
     obs = loop.start_episode(seed, kind=kind or f"closed_loop_{mode}")
     monitor = TaskMonitor(twin.phantom, cfg=twin.cfg.task)
-    route_mm = min(p.length for p in monitor.paths) * 1e3
     st = monitor.update(obs.tip_pos_m, 0.0, Mode.ADVANCE)
-    trigger_mm = st.path_s_mm + trigger_fraction * (route_mm - st.path_s_mm)
+    trigger_mm = monitor.trigger_path_mm(st.path_s_mm, trigger_fraction)
     outcome, triggered_at, switched_at = "timeout", None, None
     limit = int(hz * (limits.nav_max_s if mode == NAVIGATION else limits.trigger_max_s + limits.retract_max_s))
     trace = []
