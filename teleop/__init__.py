@@ -8,7 +8,8 @@
     real/         real-robot sessions: schema, MP4+CSV import/export, real-like
                   sessions, compare against the twin, motor calibration
     (top)         the app: control loop, supervision interface, instructions, headless
-                  recording, the teleop window and its app, pacing, bench, CLI
+                  recording, the teleop window and its app, pacing, bench, CLI, the
+                  Gymnasium environment and its registration, Ray tasks
 
 Inside: sessions and real import neither the app nor devices; devices import the
 session event enums; the app imports all three."""

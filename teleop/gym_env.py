@@ -1,7 +1,6 @@
 """The twin as a Gymnasium environment, for code written against that API:
 
     import gymnasium as gym
-    import teleop.gym_env                     # registers EndoLIFT/Colon-v0, -Lung-v0, -Stomach-v0
     env = gym.make("EndoLIFT/Colon-v0", frame_px=224)
     obs, info = env.reset(seed=3)
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
@@ -34,11 +33,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from teleop.gym_registration import register_envs
 from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
 from twin.tasks import Mode, TaskMonitor
 
-MAX_EPISODE_STEPS = 1500            # 75 s at 20 Hz: the recorder's per-episode limit
-PHANTOM_IDS = {"colon": "EndoLIFT/Colon-v0", "lung": "EndoLIFT/Lung-v0", "stomach": "EndoLIFT/Stomach-v0"}
 
 
 @dataclass(frozen=True)
@@ -192,13 +190,6 @@ class EndoscopeEnv(gym.Env):
             self.twin = None
 
 
-def register_envs() -> None:
-    """Register the three phantoms' environments (a custom lumen: any of them with
-    `mesh=` and `centerline=`). Called when this module is imported."""
-    for phantom, env_id in PHANTOM_IDS.items():
-        if env_id not in gym.registry:
-            gym.register(env_id, entry_point="teleop.gym_env:EndoscopeEnv", kwargs={"phantom": phantom},
-                         max_episode_steps=MAX_EPISODE_STEPS)
-
-
+# where the start-up hook is not installed (a checkout on PYTHONPATH), importing this
+# module, or naming it in the id ("teleop.gym_env:EndoLIFT/Colon-v0"), registers them
 register_envs()

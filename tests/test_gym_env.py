@@ -1,7 +1,8 @@
 """The twin as a Gymnasium environment: Gymnasium's own checker on the three phantoms and
 a user's mesh, seeding, the demonstrator as a policy through the API (navigation, and a
 triggered retraction switching the instruction mid-episode), rendering, two
-environments in an AsyncVectorEnv, and `gym.make` from a fresh interpreter."""
+environments in an AsyncVectorEnv, and `gym.make` from a fresh interpreter with nothing of
+ours imported (the installed start-up hook registers the ids)."""
 
 import multiprocessing
 import subprocess
@@ -12,8 +13,8 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import teleop.gym_env  # noqa: F401  (registers the environments)
-from teleop.gym_env import PHANTOM_IDS, EpisodeConfig
+from teleop.gym_env import EpisodeConfig
+from teleop.gym_registration import PHANTOM_IDS
 from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION
 from twin.errors import TwinError
 from twin.phantoms.user_like import make
@@ -109,8 +110,8 @@ def test_set_instruction_turns_the_scoring_around(colon):
 
 
 def test_two_environments_step_in_an_async_vector_env():
-    # spawned workers import nothing of ours: the id names the module that registers it
-    envs = gym.vector.AsyncVectorEnv([lambda: gym.make("teleop.gym_env:EndoLIFT/Lung-v0", frame_px=32)] * 2,
+    # spawned workers import nothing of ours before gymnasium: the start-up hook registers the id
+    envs = gym.vector.AsyncVectorEnv([lambda: gym.make("EndoLIFT/Lung-v0", frame_px=32)] * 2,
                                      context="spawn")
     try:
         obs, info = envs.reset(seed=[0, 1])
@@ -144,9 +145,21 @@ def test_a_forked_worker_is_told_to_spawn_instead_of_hanging(colon):
     assert "start worker processes with 'spawn'" in message
 
 
-def test_gym_make_from_a_fresh_interpreter():
-    code = ("import gymnasium as gym; env = gym.make('teleop.gym_env:EndoLIFT/Stomach-v0', frame_px=32); "
-            "obs, info = env.reset(seed=0); print(obs['rgb'].shape, info['instruction']); env.close()")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+@pytest.mark.parametrize("env_id", ["EndoLIFT/Stomach-v0", "teleop.gym_env:EndoLIFT/Stomach-v0"])
+def test_gym_make_from_a_fresh_interpreter(env_id, tmp_path):
+    # the README's line; run outside the checkout, so it is the installed project that answers
+    code = ("import sys; import gymnasium as gym; "
+            f"env = gym.make('{env_id}', frame_px=32); obs, info = env.reset(seed=0); "
+            "print(obs['rgb'].shape, info['instruction'], 'teleop.gym_env' in sys.modules); env.close()")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]
-    assert r.stdout.strip().splitlines()[-1] == "(32, 32, 3) forward navigation"
+    assert r.stdout.strip().splitlines()[-1] == "(32, 32, 3) forward navigation True"
+
+
+def test_the_start_up_hook_registers_only_once_gymnasium_is_imported(tmp_path):
+    code = ("import sys; print('gymnasium' in sys.modules, 'teleop.gym_env' in sys.modules); "
+            "import gymnasium as gym; print(sorted(i for i in gym.registry if i.startswith('EndoLIFT/')), "
+            "'teleop.gym_env' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.splitlines() == ["False False", f"{sorted(PHANTOM_IDS.values())} False"]

@@ -1,0 +1,30 @@
+"""The one build step pyproject.toml cannot declare: the start-up line that registers
+the Gymnasium environments (see teleop/gym_registration.py; Gymnasium since 1.0 reads no
+entry points). It goes to the root of site-packages with `pip install .` (build_py) and
+with `pip install -e .` (editable_wheel, the unpacked wheel setuptools then zips)."""
+
+from pathlib import Path
+
+from setuptools import setup
+from setuptools.command.build_py import build_py
+from setuptools.command.editable_wheel import editable_wheel
+
+PTH = ("endolift_twin_gym.pth",
+       "import teleop.gym_registration; teleop.gym_registration.install_hook()\n")
+
+
+class BuildPyWithHook(build_py):
+    def run(self):
+        super().run()
+        if not self.editable_mode:
+            Path(self.build_lib, PTH[0]).write_text(PTH[1])
+
+
+class EditableWheelWithHook(editable_wheel):
+    def _run_build_commands(self, dist_name, unpacked_wheel, build_lib, tmp_dir):
+        outputs = super()._run_build_commands(dist_name, unpacked_wheel, build_lib, tmp_dir)
+        Path(unpacked_wheel, PTH[0]).write_text(PTH[1])
+        return outputs
+
+
+setup(cmdclass={"build_py": BuildPyWithHook, "editable_wheel": EditableWheelWithHook})
