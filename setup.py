@@ -9,8 +9,20 @@ from setuptools import setup
 from setuptools.command.build_py import build_py
 from setuptools.command.editable_wheel import editable_wheel
 
-PTH = ("endolift_twin_gym.pth",
-       "import teleop.gym_registration; teleop.gym_registration.install_hook()\n")
+# The hook site runs from the .pth (one line, hence exec): a meta-path finder that answers
+# once, for gymnasium, and imports nothing of ours before then.
+HOOK = """\
+import sys
+class EndoLIFTGymHook:
+    def find_spec(self, name, path=None, target=None):
+        if name != "gymnasium":
+            return None
+        sys.meta_path.remove(self)
+        from teleop.gym_registration import gymnasium_spec
+        return gymnasium_spec()
+sys.meta_path.insert(0, EndoLIFTGymHook())
+"""
+PTH = ("endolift_twin_gym.pth", f"import sys; exec({HOOK!r}, {{}})\n")
 
 
 class BuildPyWithHook(build_py):

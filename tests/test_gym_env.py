@@ -7,6 +7,7 @@ ours imported (the installed start-up hook registers the ids)."""
 import multiprocessing
 import subprocess
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -157,9 +158,19 @@ def test_gym_make_from_a_fresh_interpreter(env_id, tmp_path):
 
 
 def test_the_start_up_hook_registers_only_once_gymnasium_is_imported(tmp_path):
-    code = ("import sys; print('gymnasium' in sys.modules, 'teleop.gym_env' in sys.modules); "
+    code = ("import sys; print('gymnasium' in sys.modules, 'teleop' in sys.modules); "
             "import gymnasium as gym; print(sorted(i for i in gym.registry if i.startswith('EndoLIFT/')), "
             "'teleop.gym_env' in sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.splitlines() == ["False False", f"{sorted(PHANTOM_IDS.values())} False"]
+
+
+def test_pytest_in_the_environment_sees_no_early_import_of_our_plugin_package(tmp_path):
+    # run from the checkout, whose egg-info lists our packages: pytest marks them for
+    # assertion rewriting (for the replay plugin) and warns about any imported before it
+    (tmp_path / "test_x.py").write_text("def test_x():\n    assert 1 + 1 == 2\n")
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path / "test_x.py")],
+                       capture_output=True, text=True, timeout=120, cwd=Path(__file__).parents[1])
+    assert r.returncode == 0 and "1 passed" in r.stdout, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "already imported" not in r.stdout + r.stderr
