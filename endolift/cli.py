@@ -27,7 +27,7 @@ def train_main(args) -> int:
                       counterfactual=args.counterfactual, train_language=args.train_language,
                       prior_fraction=args.prior_fraction, mirror=args.mirror, color_jitter=args.color_jitter,
                       distractors=args.distractors, word_dropout=args.word_dropout,
-                      paraphrase_fraction=args.paraphrase_fraction)
+                      paraphrase_fraction=args.paraphrase_fraction, device=args.device)
     model_cfg = preset(args.preset, args.variant, weights=args.weights)
     sizes = {k: v for k, v in (("image_size", args.image_size), ("patch_size", args.patch_size)) if v is not None}
     model_cfg = replace(model_cfg, backbone=replace(model_cfg.backbone, **sizes), proprio=args.proprio,
@@ -269,6 +269,9 @@ def _register_policy_commands(sub, bench_sub) -> None:
     p.add_argument("--condition-frames", type=int, default=1200, help="frames sampled for the conditioning stage")
     p.add_argument("--anchor-fraction", type=float, default=0.2, help="canonical-anchor mixture of conditioning")
     p.add_argument("--loader-workers", type=int, default=1)
+    p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"],
+                   help="auto (default): this process's GPU where torch sees CUDA (one per torchrun process, "
+                        "over NCCL), else the CPU (gloo)")
     p.add_argument("--skip-failed", action="store_true",
                    help="leave out demonstrations whose episode failed (DAgger rounds stay)")
     p.add_argument("--counterfactual", action="store_true",

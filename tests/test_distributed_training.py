@@ -1,6 +1,7 @@
 """`train` under torchrun: two CPU processes (gloo), each a half of every batch, give the
 one process's losses and weights at the same global batch; rank 0 alone writes the run;
-an interrupted two-process run resumes bit for bit."""
+an interrupted two-process run resumes bit for bit. The device each process takes (its
+GPU under CUDA: NCCL) is checked for its choice only; CI has no GPU."""
 
 import csv
 import shutil
@@ -68,3 +69,29 @@ def test_a_batch_that_does_not_split_is_one_line(train_data, tmp_path):
                         "--batch-size", "7", "--quiet"], capture_output=True, text=True, timeout=600)
     assert r.returncode != 0
     assert "error: --batch-size 7 does not split evenly over 2 processes" in r.stderr
+
+
+def test_each_process_takes_its_own_gpu_where_torch_sees_cuda(monkeypatch):
+    from endolift.errors import PolicyError
+    from endolift.training.distributed import train_device
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 2)
+    monkeypatch.setenv("LOCAL_RANK", "1")
+    assert train_device("auto") == train_device("cuda") == torch.device("cuda", 1)
+    assert train_device("cpu") == torch.device("cpu")
+    monkeypatch.setenv("LOCAL_RANK", "2")
+    with pytest.raises(PolicyError, match=r"process 2 of this node has no GPU of its own \(2 visible\)"):
+        train_device("auto")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert train_device("auto") == torch.device("cpu")
+    with pytest.raises(PolicyError, match="--device 'gpu' is not one of auto, cpu, cuda"):
+        train_device("gpu")
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a CUDA GPU")
+def test_asking_for_a_gpu_where_there_is_none_is_one_line(train_data, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "endolift.cli", "train", "--data", str(train_data), "--out",
+                        str(tmp_path / "r"), *ARGS, "--device", "cuda"], capture_output=True, text=True, timeout=600)
+    assert r.returncode != 0 and not (tmp_path / "r" / "checkpoints").exists()
+    assert r.stderr.strip().splitlines()[-1] == "error: --device cuda: torch sees no CUDA GPU on this machine"

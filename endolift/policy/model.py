@@ -81,13 +81,13 @@ class EndoLIFT(nn.Module):
         b = actions.shape[0]
         first, n = (0, b) if share is None else share[:2]
 
-        def draw(sample, *shape, dtype=actions.dtype):      # this batch's rows of the global draw
-            return sample((n, *shape), generator=generator, dtype=dtype)[first:first + b]
+        def draw(sample, *shape, dtype=actions.dtype):      # this batch's rows of the global draw, on the CPU
+            return sample((n, *shape), generator=generator, dtype=dtype)[first:first + b].to(actions.device)
 
         eps = draw(torch.randn, *actions.shape[1:])
         tau = draw(torch.rand)
         x_tau, u = losses.flow_path(actions, eps, tau)
-        z, kl = None, torch.zeros(())
+        z, kl = None, torch.zeros((), device=actions.device)
         if self.posterior is not None:
             mu, logvar = self.posterior(encoded[2], state, actions)
             z = mu + (0.5 * logvar).exp() * draw(torch.randn, mu.shape[1], dtype=mu.dtype)
@@ -119,6 +119,7 @@ class EndoLIFT(nn.Module):
             b = state.shape[0]
             noise = (torch.randn((b, ec.horizon, ec.action_dim), generator=generator),       # x at tau = 1
                      torch.randn((b, ec.latent_dim), generator=generator) if ec.latent_dim > 0 else None)
+        noise = tuple(None if x is None else x.to(state.device) for x in noise)     # drawn on the CPU
         return self.chunk_from(encoded, state, *noise)
 
     def chunk_from(self, encoded, state: torch.Tensor, x1: torch.Tensor, z: torch.Tensor | None) -> torch.Tensor:

@@ -1,9 +1,11 @@
 """Training: base imitation on recorded sessions, then the paper's
 instruction-conditioning stage. Fixed seed; checkpoints resume exactly (the data
 order and every noise draw are functions of the seed and the step); a metrics CSV and
-plot; periodic validation loss on fixed validation batches. Under torchrun each process
-trains on its part of every batch (`endolift.training.distributed`) and the result is
-the one process's, to floating-point rounding."""
+plot; periodic validation loss on fixed validation batches. On a GPU where torch sees
+one, else the CPU (every noise draw is made on the CPU, so the draws do not depend on
+the device). Under torchrun each process trains on its part of every batch
+(`endolift.training.distributed`) and the result is the one process's, to
+floating-point rounding."""
 
 from __future__ import annotations
 
@@ -59,6 +61,7 @@ class TrainConfig:
     prior_fraction: float = 0.0       # share of samples whose latent comes from the prior (EndoLIFT.compute_loss)
     mirror: bool = False              # training samples mirrored at random, left/right and up/down (training.mirror)
     color_jitter: bool = False        # training frames under random light and tissue colour (training.color_jitter)
+    device: str = "auto"              # "auto": this process's GPU where torch sees CUDA, else the CPU; "cpu"; "cuda"
 
     def __post_init__(self):
         check_fractions(self.prior_fraction, self.paraphrase_fraction, self.word_dropout)
@@ -152,6 +155,10 @@ class _StepKeyed(Dataset):
         return sample_at(self.base, i, step)
 
 
+def _on(batch: dict, device: torch.device) -> dict:
+    return {k: v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+
+
 def _collate(samples: list[dict]) -> dict:
     out = {}
     for k in samples[0]:
@@ -232,13 +239,13 @@ def latest_checkpoint(out: Path) -> Path | None:
     return found[-1] if found else None
 
 
-def _validate(model, valid, cfg: TrainConfig, step: int) -> float:
+def _validate(model, valid, cfg: TrainConfig, step: int, device: torch.device) -> float:
     model.eval()
     total, n = 0.0, 0
     with torch.no_grad():
         for k in range(cfg.val_batches):
             idx = [(k * cfg.batch_size + j) % len(valid) for j in range(cfg.batch_size)]
-            batch = _collate([valid[i] for i in idx])
+            batch = _on(_collate([valid[i] for i in idx]), device)
             gen = torch.Generator().manual_seed(10_000 + k)     # the same noise every time: comparable losses
             total += float(model.compute_loss(batch, step, gen)["flow"])
             n += 1
@@ -290,7 +297,8 @@ def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, pr
     from endolift.policy.model import EndoLIFT
 
     out = Path(cfg.out)
-    ranks = distributed.join()            # under torchrun: this process of several, each a part of every batch
+    device = distributed.train_device(cfg.device)
+    ranks = distributed.join(device)      # under torchrun: this process of several, each a part of every batch
     rows = ranks.part(cfg.batch_size)
     if ranks.main:
         (out / "checkpoints").mkdir(parents=True, exist_ok=True)
@@ -308,6 +316,7 @@ def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, pr
         model.train()
     else:
         model = EndoLIFT(model_cfg).train()
+    model.to(device)                      # built on the CPU: the same initial weights on any device
     if cfg.stage == "condition":
         # only the language adapters learn: with the vision tower and the expert free, 1,200
         # frames are few enough to be memorized, and the policy learns to ignore the text
@@ -329,7 +338,7 @@ def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, pr
         state = torch.load(ckpt, map_location="cpu", weights_only=False)
         saved = state["train_config"]          # a setting added since it was saved has its default
         same = all(saved.get(k, getattr(TrainConfig, k, None)) == v for k, v in asdict(cfg).items()
-                   if k != "out")                                     # a run folder may be moved
+                   if k not in ("out", "device"))      # a run folder may be moved, a run resumed elsewhere
         if not same or state["policy_config"] != model_cfg.to_dict():
             raise PolicyError(f"{out} holds a run with other settings; use another --out to start afresh")
         model.load_state_dict(state["model"])
@@ -340,19 +349,22 @@ def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, pr
     if ranks.main:
         (out / "run.json").write_text(json.dumps({"train_config": asdict(cfg), "policy_config": model_cfg.to_dict(),
                                                   "command": command, "train_samples": len(train_set),
-                                                  "processes": ranks.world}, indent=2))
+                                                  "processes": ranks.world, "device": str(device)}, indent=2))
         _start_metrics(csv_path, start)
     batches = _Batches(len(train_set), cfg.batch_size, cfg.seed, start, cfg.steps, rows)
     loader = DataLoader(_StepKeyed(train_set), batch_sampler=batches, collate_fn=_collate,
-                        num_workers=cfg.loader_workers, prefetch_factor=4 if cfg.loader_workers else None)
+                        num_workers=cfg.loader_workers, prefetch_factor=4 if cfg.loader_workers else None,
+                        pin_memory=device.type == "cuda")
     # several processes: DDP averages the gradients of the parts; each part's loss is its
     # share of the global batch's, so the world's losses add up to the one process's
-    net = model if ranks.world == 1 else DistributedDataParallel(model, find_unused_parameters=True)
+    net = model if ranks.world == 1 else DistributedDataParallel(
+        model, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True)
     bar = tqdm(total=cfg.steps, initial=start, desc=f"train {model_cfg.variant} ({cfg.stage})", unit="step",
                disable=not (progress and ranks.main))
     t_last, step = time.perf_counter(), start
     try:
         for batch in loader:
+            batch = _on(batch, device)
             for g in opt.param_groups:
                 g["lr"] = lr_at(step, cfg)
             gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
@@ -369,7 +381,7 @@ def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, pr
             t_last = now
             if not ranks.main:
                 continue
-            val = _validate(model, valid_set, cfg, step) if step % cfg.val_every == 0 or step == cfg.steps else None
+            val = _validate(model, valid_set, cfg, step, device) if step % cfg.val_every == 0 or step == cfg.steps else None
             with csv_path.open("a", newline="") as f:
                 csv.writer(f).writerow([step, f"{loss_value:.6f}", f"{flow:.6f}", f"{kl:.6f}", f"{losses['beta']:.2e}",
                                         f"{lr_at(step - 1, cfg):.2e}", f"{sps:.1f}",
