@@ -38,7 +38,6 @@ from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
 from twin.tasks import Mode, TaskMonitor
 
 
-
 @dataclass(frozen=True)
 class EpisodeConfig:
     """How an episode is scored and when a stuck tip ends it."""
