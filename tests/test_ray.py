@@ -4,6 +4,7 @@ gives: the same summary, the same recorded actions, the same trial outcomes."""
 
 import json
 import os
+import secrets
 import subprocess
 import sys
 
@@ -13,7 +14,9 @@ import pytest
 
 pytest.importorskip("ray", reason="the optional extra .[ray] is not installed")
 
-ENV = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+# Ray since 2.61 starts a cluster only with an authentication token, which every node and
+# client shares; the instance and our CLI get one through the environment (older Ray ignores it)
+ENV = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
 
 
 def _cli(*args, ok=(0,)):
