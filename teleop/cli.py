@@ -84,7 +84,8 @@ def replay_main(args) -> int:
             print(f"error: {result.describe()}", file=sys.stderr)
         return 0 if result.ok else 1
     report = replay_session(args.session, episodes=args.episode, tolerance_mm=args.tolerance,
-                            bend_tolerance_deg=args.bend_tolerance, frames=args.frames, progress=not args.quiet)
+                            bend_tolerance_deg=args.bend_tolerance, frames=args.frames,
+                            frame_tolerance=args.frame_tolerance, progress=not args.quiet)
     d = report.to_dict()
     if args.json:
         print(json.dumps(d))
@@ -262,6 +263,8 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--episode", type=int, action="append", help="episode to replay (repeatable; default all)")
     p.add_argument("--tolerance", type=float, default=0.0, help="tip deviation (mm) beyond which replay fails")
     p.add_argument("--bend-tolerance", type=float, default=0.0, help="bend deviation (deg) beyond which replay fails")
+    p.add_argument("--frame-tolerance", type=float, default=0.0,
+                   help="with --frames: grey levels by which a pixel may differ (frames recorded on another CPU type)")
     p.add_argument("--frames", action="store_true", help="also render and compare every frame")
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

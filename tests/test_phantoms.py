@@ -82,6 +82,30 @@ def test_the_wall_field_does_not_depend_on_which_tied_sample_a_kd_tree_returns(m
     assert np.array_equal(meshing._field(spec, grid, samples), phi)
 
 
+def test_the_lung_does_not_depend_on_the_blas_kernels_of_the_cpu(monkeypatch):
+    # numpy's dot and vector norm go through BLAS, whose kernels OpenBLAS picks by CPU:
+    # its AVX-512 ones rounded a centerline frame one unit in the last place away from
+    # the AVX2 ones, and the lung's mesh (and every digest recorded in it) changed. A BLAS
+    # that rounds the other way must leave the wall field as it is.
+    from twin.phantoms import meshing, shapes
+
+    spec = shapes.GENERATORS["lung"](np.random.default_rng(0))
+    x = np.arange(0.09, 0.115, 0.7e-3)
+    yz = np.arange(-0.014, 0.014, 0.7e-3)
+    grid = np.stack(np.meshgrid(x, yz, yz, indexing="ij"), -1).reshape(-1, 3)      # the trachea's end, the carina
+    phi = meshing._field(spec, grid, meshing._samples(spec))
+    dot, norm = np.dot, np.linalg.norm
+
+    def vector_norm(x, *args, **kw):        # the BLAS form: a vector's length (axis= forms are numpy's own loops)
+        return np.nextafter(norm(x, *args, **kw), np.inf) if np.ndim(x) == 1 and not args and not kw else \
+            norm(x, *args, **kw)
+
+    monkeypatch.setattr(np, "dot", lambda a, b: np.nextafter(dot(a, b), np.inf))
+    monkeypatch.setattr(np.linalg, "norm", vector_norm)
+    spec = shapes.GENERATORS["lung"](np.random.default_rng(0))
+    assert np.array_equal(meshing._field(spec, grid, meshing._samples(spec)), phi)
+
+
 def test_the_texture_does_not_depend_on_the_cpu_kernels_opencv_picks():
     # OpenCV dispatches SIMD kernels by CPU; with them off (as on a CPU without them)
     # the mucosa must come out texel for texel the same, or frames replay inexactly.

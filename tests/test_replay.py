@@ -75,9 +75,26 @@ def test_cli_replay_json_and_exit_status(tmp_path):
     assert len(r.stderr.strip().splitlines()) == 1
 
 
-def test_frames_replay_pixel_for_pixel():
-    report = replay_session(ROOT / "recordings" / "colon_teleop_frames.h5", frames=True)
-    assert report.ok and report.episodes[0].max_frame_dev == 0.0
+def test_frames_replay_pixel_for_pixel(tmp_path):
+    # recorded here as recordings/colon_teleop_frames.h5 was made (scripts/make_recordings.sh)
+    path = tmp_path / "frames.h5"
+    r = _cli("teleop", "--phantom", "colon", "--device", "script", "--script",
+             str(ROOT / "docs/examples/teleop_script.json"), "--steps", "4", "--record", str(path))
+    assert r.returncode == 0, r.stderr[-2000:]
+    report = replay_session(path, frames=True)
+    assert report.ok and report.episodes[0].max_frame_dev == 0.0 and report.episodes[0].steps == 4
+
+
+def test_frames_recorded_on_another_cpu_type_replay_to_a_grey_level():
+    # recordings/ comes from an AVX2 machine; llvmpipe compiles its rasteriser per CPU
+    path = ROOT / "recordings" / "colon_teleop_frames.h5"
+    report = replay_session(path, frames=True, frame_tolerance=1.0)
+    assert report.ok and report.episodes[0].max_frame_dev <= 1.0
+    strict = replay_session(path, frames=True)
+    assert strict.ok == (strict.episodes[0].max_frame_dev == 0.0)
+    if not strict.ok:
+        assert strict.first_drift.describe() == (f"episode 0, step {strict.first_drift.step}: frame drifted 1 grey "
+                                                 "levels from the recording (tolerance 0 grey levels)")
 
 
 def test_replay_refuses_a_session_recorded_on_another_wall(lung_session, tmp_path):

@@ -8,6 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from twin.vector import dot, norm
+
 
 @dataclass(frozen=True)
 class Centerline:
@@ -42,7 +44,7 @@ class Centerline:
         a = self.point_at(s - span)
         b = self.point_at(s + span)
         t = b - a
-        return t / (np.linalg.norm(t) + 1e-12)
+        return t / (norm(t) + 1e-12)
 
     def project(self, p: np.ndarray) -> tuple[float, float]:
         """Arc length of the closest point on the polyline and the distance to it."""
@@ -69,17 +71,17 @@ class Centerline:
         n = np.zeros_like(t)
         ref = np.array([0.0, 0.0, 1.0]) if abs(t[0, 2]) < 0.9 else np.array([1.0, 0.0, 0.0])
         n0 = np.cross(t[0], ref)
-        n[0] = n0 / np.linalg.norm(n0)
+        n[0] = n0 / norm(n0)
         for i in range(1, len(t)):
-            v = n[i - 1] - np.dot(n[i - 1], t[i]) * t[i]
-            n[i] = v / (np.linalg.norm(v) + 1e-12)
+            v = n[i - 1] - dot(n[i - 1], t[i]) * t[i]
+            n[i] = v / (norm(v) + 1e-12)
         b = np.cross(t, n)
         return t, n, b
 
     def concat(self, other: "Centerline") -> "Centerline":
         """Join another polyline that starts where this one ends (or near it)."""
         o = other.points
-        skip = 1 if np.linalg.norm(o[0] - self.points[-1]) < 1e-6 else 0
+        skip = 1 if norm(o[0] - self.points[-1]) < 1e-6 else 0
         return Centerline(np.vstack([self.points, o[skip:]]),
                           np.concatenate([self.radius, other.radius[skip:]]))
 
@@ -98,7 +100,7 @@ def smooth_curve(control: np.ndarray, step: float) -> np.ndarray:
     out = []
     for i in range(1, len(c) - 2):
         p0, p1, p2, p3 = c[i - 1], c[i], c[i + 1], c[i + 2]
-        n = max(2, int(np.linalg.norm(p2 - p1) / step))
+        n = max(2, int(norm(p2 - p1) / step))
         t = np.linspace(0.0, 1.0, n, endpoint=False)[:, None]
         out.append(0.5 * ((2 * p1) + (-p0 + p2) * t + (2 * p0 - 5 * p1 + 4 * p2 - p3) * t**2
                           + (-p0 + 3 * p1 - 3 * p2 + p3) * t**3))

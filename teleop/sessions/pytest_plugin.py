@@ -4,6 +4,7 @@
     [tool.pytest.ini_options]
     replay_sessions = ["recordings", "my_suite/sessions"]
     replay_tolerance_mm = "0"          # optional; bend tolerance: replay_bend_tolerance_deg
+    replay_frame_tolerance = "0"       # optional: grey levels a replayed frame's pixel may differ by
 
 or `pytest --replay-sessions path/to/folder`. Sessions with frames are replayed with
 the frames compared too. A failure names the episode, the first
@@ -32,6 +33,8 @@ def pytest_addoption(parser):
                   default=[])
     parser.addini("replay_tolerance_mm", "tip deviation (mm) a replay may reach", default="0")
     parser.addini("replay_bend_tolerance_deg", "bend deviation (deg) a replay may reach", default="0")
+    parser.addini("replay_frame_tolerance", "grey levels a replayed frame's pixel may differ by (frames recorded "
+                  "on another CPU type)", default="0")
     parser.addoption("--replay-sessions", action="append", default=[], metavar="DIR",
                      help="replay every session file (*.h5) under DIR as a test")
 
@@ -73,7 +76,8 @@ class ReplayItem(pytest.Item):
 
         cfg = self.config
         report = replay_session(self.path, tolerance_mm=float(cfg.getini("replay_tolerance_mm")),
-                                bend_tolerance_deg=float(cfg.getini("replay_bend_tolerance_deg")), frames=None)
+                                bend_tolerance_deg=float(cfg.getini("replay_bend_tolerance_deg")), frames=None,
+                                frame_tolerance=float(cfg.getini("replay_frame_tolerance")))
         if not report.ok:
             raise ReplayDrift(report.first_drift.describe())
         self.user_properties.append(("max_tip_dev_mm", report.max_tip_dev_mm))

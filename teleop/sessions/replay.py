@@ -102,7 +102,7 @@ def twin_for(reader: SessionReader, render: bool):
 
 
 def replay_episode(twin, reader: SessionReader, ep: Episode, tolerance_mm: float, bend_tolerance_deg: float,
-                   frames: bool, bar=None, before_step=None) -> EpisodeReplay:
+                   frames: bool, bar=None, before_step=None, frame_tolerance: float = 0.0) -> EpisodeReplay:
     """`before_step(i, obs)`, if given, sees each step's state before its action is
     replayed (e.g. to label it)."""
     twin.reset(seed=ep.seed, options=ep.reset_options)
@@ -121,7 +121,7 @@ def replay_episode(twin, reader: SessionReader, ep: Episode, tolerance_mm: float
         if frames:
             diff = np.abs(obs.rgb.astype(np.int16) - reader.frame(ep.start + i).astype(np.int16)).max()
             frame_dev.append(float(diff))
-            check("frame", diff, 0.0, "grey levels", i)
+            check("frame", diff, frame_tolerance, "grey levels", i)
         if before_step is not None:
             before_step(i, obs)
         obs = twin.step(s["action"][i], render=frames)
@@ -138,10 +138,13 @@ def replay_episode(twin, reader: SessionReader, ep: Episode, tolerance_mm: float
 
 
 def replay_session(path: str | Path, *, episodes: list[int] | None = None, tolerance_mm: float = 0.0,
-                   bend_tolerance_deg: float = 0.0, frames: bool | None = False,
+                   bend_tolerance_deg: float = 0.0, frames: bool | None = False, frame_tolerance: float = 0.0,
                    progress: bool = False) -> ReplayReport:
     """Replay the chosen episodes (default all). `frames` also renders every frame and
-    compares it with the recorded one; None: when the session has frames."""
+    compares it with the recorded one, to `frame_tolerance` grey levels in any pixel; None:
+    when the session has frames. On the machine type that recorded them frames replay
+    exactly; Mesa's llvmpipe compiles its rasteriser for the CPU it runs on, and on another
+    CPU type a pixel may round one grey level the other way."""
     with SessionReader(path) as reader:
         frames = reader.has_frames if frames is None else frames
         if reader.attrs.get("origin") != "twin":
@@ -161,7 +164,8 @@ def replay_session(path: str | Path, *, episodes: list[int] | None = None, toler
             raise SessionError(f"{path}: the {twin.phantom.name} phantom built here is not the mesh the session was "
                                "recorded on (mesh digest differs); an exact replay needs the same wall")
         try:
-            results = [replay_episode(twin, reader, e, tolerance_mm, bend_tolerance_deg, frames, bar) for e in eps]
+            results = [replay_episode(twin, reader, e, tolerance_mm, bend_tolerance_deg, frames, bar,
+                                      frame_tolerance=frame_tolerance) for e in eps]
         finally:
             twin.close()
             bar.close()

@@ -19,6 +19,7 @@ from twin.phantoms import shapes
 from twin.phantoms.meshing import check_watertight, clean, corner_uvs, orient_inward, _samples
 from twin.phantoms.model import Phantom
 from twin.phantoms.registry import GEOMETRY_VERSION, _load_cached, _store, cache_root
+from twin.vector import dot, norm
 
 # the cache key of a user's lumen: its files, the units and the code that makes the phantom
 VERSION = hashlib.sha1(GEOMETRY_VERSION.encode() + Path(__file__).read_bytes()).hexdigest()[:8]
@@ -159,7 +160,7 @@ def _cap_open_ends(mesh: o3d.geometry.TriangleMesh, branches, what: str, units: 
             k = nxt[k]
         centre = v[loop].mean(0)
         span = float(np.linalg.norm(v[loop] - centre, axis=1).max())
-        gap = min(float(np.linalg.norm(centre - e)) for e in ends)
+        gap = min(float(norm(centre - e)) for e in ends)
         if gap > span + slack:
             c = centre / UNIT_M[units]
             raise MeshError(f"{what}: not watertight: an opening of {len(loop)} edges around ({c[0]:.1f}, {c[1]:.1f}, "
@@ -229,7 +230,7 @@ def turn_radius(cl: Centerline, window_m: float = 10e-3) -> np.ndarray:
         if b - a < window_m / 4:
             continue
         ta, tb = cl.tangent_at(a, span=2e-3), cl.tangent_at(b, span=2e-3)
-        angle = float(np.arccos(np.clip(ta @ tb, -1.0, 1.0)))
+        angle = float(np.arccos(np.clip(dot(ta, tb), -1.0, 1.0)))
         if angle > 1e-6:
             out[i] = (b - a) / angle
     return out
@@ -252,7 +253,7 @@ def start_position(cl: Centerline, clearance: np.ndarray, scope: ScopeConfig, mo
     `most_m` and a tenth of the path, at least the tip's own length."""
     axis = cl.tangent_at(0.0, span=0.01)
     rel = cl.points - cl.points[0]
-    along = rel @ axis
+    along = dot(rel, axis)
     off = np.linalg.norm(rel - along[:, None] * axis, axis=1)       # centerline from the straight line
     room = clearance - scope.radius_m - CLEAR_MARGIN_M
     least = (scope.tip_length_mm + 2.0) * 1e-3

@@ -18,6 +18,7 @@ from skimage.measure import marching_cubes
 
 from twin.errors import MeshError
 from twin.phantoms.shapes import LumenSpec
+from twin.vector import dot
 
 
 def _samples(spec: LumenSpec):
@@ -171,7 +172,7 @@ def open_entry(v: np.ndarray, f: np.ndarray, entry: np.ndarray, axis: np.ndarray
     entry plane (or less than `slab_m` in front of it: a cap at the entry point itself),
     so the tube enters through an opening (anus, mouth) and the part still outside never
     meets a wall."""
-    behind = ((v[f] - entry) @ axis).max(axis=1) < slab_m
+    behind = dot(v[f] - entry, axis).max(axis=1) < slab_m
     return f[~behind]
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from twin.centerline import Centerline
+from twin.vector import norm
 
 COLLISION_MESH = "lumen_collision.obj"   # beside the visual mesh: the same walls, open at the entry
 
@@ -23,7 +24,7 @@ class Region:
     radius: float        # m
 
     def contains(self, p: np.ndarray) -> bool:
-        return float(np.linalg.norm(np.asarray(p) - self.center)) <= self.radius
+        return float(norm(np.asarray(p) - self.center)) <= self.radius
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ import numpy as np
 import open3d as o3d
 from tqdm import tqdm
 
-from twin import centerline as centerline_mod
+from twin import centerline as centerline_mod, vector
 from twin.errors import TwinError, UnknownPhantomError
 from twin.phantoms import meshing, shapes, texture
 from twin.phantoms.meshing import STAGES, build_mesh, open_entry, write_obj
@@ -25,7 +25,7 @@ from twin.phantoms.texture import mucosa_texture
 
 # The cache key includes the source of the modules that decide the geometry, so an
 # edited generator never serves a stale mesh.
-_GEOMETRY_SOURCES = (centerline_mod, shapes, meshing, texture, sys.modules[__name__])
+_GEOMETRY_SOURCES = (centerline_mod, vector, shapes, meshing, texture, sys.modules[__name__])
 GEOMETRY_VERSION = hashlib.sha1(b"".join(Path(m.__file__).read_bytes() for m in _GEOMETRY_SOURCES)).hexdigest()[:8]
 NAMES = tuple(shapes.GENERATORS)
 # marching-cubes voxel (m) and decimation target per phantom

@@ -15,6 +15,7 @@ import numpy as np
 
 from twin.centerline import Centerline, smooth_curve
 from twin.errors import CenterlineError
+from twin.vector import norm
 
 MM = 1e-3
 SAMPLE_M = 0.5 * MM
@@ -131,7 +132,7 @@ def lung(rng: np.random.Generator, generations: int = 3, trachea_mm: float = 105
             for k, sign in enumerate((+1, -1)):
                 angle = np.radians(rng.uniform(25, 38) if sign > 0 else rng.uniform(30, 42))
                 nd = np.cos(angle) * d + sign * np.sin(angle) * side
-                nd /= np.linalg.norm(nd)
+                nd /= norm(nd)
                 length = (48 if gen == 1 else 38 if gen == 2 else 30) * MM * rng.uniform(0.9, 1.1)
                 rr = r * taper
                 end = start + nd * length
@@ -141,7 +142,7 @@ def lung(rng: np.random.Generator, generations: int = 3, trachea_mm: float = 105
                 r_profile = np.linspace(r * 0.95, rr, len(pts))
                 branches.append((f"g{gen}_{name}", Centerline(pts, r_profile), parent))
                 new_side = np.cross(nd, side)   # rotate the branching plane by 90 degrees
-                new_side /= np.linalg.norm(new_side)
+                new_side /= norm(new_side)
                 frontier.append((len(branches) - 1, nd, new_side, rr, gen + 1, name[0] if gen == 1 else name))
         curves = [b[1].points for b in branches]
         radii = [b[1].radius for b in branches]
@@ -203,7 +204,7 @@ def stomach(rng: np.random.Generator, body_radius_mm: float = 42.0, pylorus_radi
 
 
 def _straight(ends: np.ndarray, radius: float) -> Centerline:
-    n = max(2, int(np.linalg.norm(ends[1] - ends[0]) / SAMPLE_M) + 1)
+    n = max(2, int(norm(ends[1] - ends[0]) / SAMPLE_M) + 1)
     pts = np.linspace(ends[0], ends[1], n)
     return Centerline(pts, np.full(n, radius))
 
