@@ -33,6 +33,8 @@ class BuildPyWithHook(build_py):
 
 
 class EditableWheelWithHook(editable_wheel):
+    # setuptools' own step (private, unchanged since 64) that fills the unpacked wheel; should
+    # it change, tests/test_gym_env.py's fresh-interpreter tests fail on the missing hook
     def _run_build_commands(self, dist_name, unpacked_wheel, build_lib, tmp_dir):
         outputs = super()._run_build_commands(dist_name, unpacked_wheel, build_lib, tmp_dir)
         Path(unpacked_wheel, PTH[0]).write_text(PTH[1])
