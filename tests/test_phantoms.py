@@ -54,6 +54,13 @@ def test_same_seed_same_phantom_other_seed_other_phantom(tmp_path, monkeypatch):
     assert d.mesh_path.read_bytes() == a.mesh_path.read_bytes()
 
 
+def _carina_grid() -> np.ndarray:
+    """Voxel points around the lung's trachea end and carina [N, 3] m."""
+    x = np.arange(0.09, 0.115, 0.7e-3)
+    yz = np.arange(-0.014, 0.014, 0.7e-3)
+    return np.stack(np.meshgrid(x, yz, yz, indexing="ij"), -1).reshape(-1, 3)
+
+
 def test_the_wall_field_does_not_depend_on_which_tied_sample_a_kd_tree_returns(monkeypatch):
     # The lung's trachea lies straight on the voxel grid, so many grid points are (within
     # rounding) as far from two centerline samples; which one a k-d tree returns among
@@ -73,9 +80,7 @@ def test_the_wall_field_does_not_depend_on_which_tied_sample_a_kd_tree_returns(m
 
     spec = shapes.GENERATORS["lung"](np.random.default_rng(0))
     samples = meshing._samples(spec)
-    x = np.arange(0.09, 0.115, 0.7e-3)
-    yz = np.arange(-0.014, 0.014, 0.7e-3)
-    grid = np.stack(np.meshgrid(x, yz, yz, indexing="ij"), -1).reshape(-1, 3)      # the trachea's end, the carina
+    grid = _carina_grid()
     phi = meshing._field(spec, grid, samples)
     monkeypatch.setattr(meshing, "cKDTree", TieShufflingTree)
     assert (phi < 0).mean() > 0.05                                            # the lumen is in the box
@@ -90,9 +95,7 @@ def test_the_lung_does_not_depend_on_the_blas_kernels_of_the_cpu(monkeypatch):
     from twin.phantoms import meshing, shapes
 
     spec = shapes.GENERATORS["lung"](np.random.default_rng(0))
-    x = np.arange(0.09, 0.115, 0.7e-3)
-    yz = np.arange(-0.014, 0.014, 0.7e-3)
-    grid = np.stack(np.meshgrid(x, yz, yz, indexing="ij"), -1).reshape(-1, 3)      # the trachea's end, the carina
+    grid = _carina_grid()
     phi = meshing._field(spec, grid, meshing._samples(spec))
     dot, norm = np.dot, np.linalg.norm
 

@@ -89,7 +89,7 @@ def test_frames_recorded_on_another_cpu_type_replay_to_a_grey_level():
     # recordings/ comes from an AVX2 machine; llvmpipe compiles its rasteriser per CPU
     path = ROOT / "recordings" / "colon_teleop_frames.h5"
     report = replay_session(path, frames=True, frame_tolerance=1.0)
-    assert report.ok and report.episodes[0].max_frame_dev <= 1.0
+    assert report.ok and report.episodes[0].max_frame_dev <= 1.0 and report.to_dict()["frame_tolerance"] == 1.0
     strict = replay_session(path, frames=True)
     assert strict.ok == (strict.episodes[0].max_frame_dev == 0.0)
     if not strict.ok:

@@ -52,6 +52,7 @@ class ReplayReport:
     tolerance_mm: float
     bend_tolerance_deg: float
     episodes: list[EpisodeReplay]
+    frame_tolerance: float = 0.0            # grey levels, when frames were compared
 
     @property
     def max_tip_dev_mm(self) -> float:
@@ -77,7 +78,8 @@ class ReplayReport:
             eps.append(d)
         return {"session": self.session, "ok": self.ok, "max_tip_dev_mm": self.max_tip_dev_mm,
                 "max_bend_dev_deg": self.max_bend_dev_deg, "tolerance_mm": self.tolerance_mm,
-                "bend_tolerance_deg": self.bend_tolerance_deg, "steps": sum(e.steps for e in self.episodes),
+                "bend_tolerance_deg": self.bend_tolerance_deg, "frame_tolerance": self.frame_tolerance,
+                "steps": sum(e.steps for e in self.episodes),
                 "first_drift": self.first_drift.describe() if self.first_drift else None, "episodes": eps}
 
 
@@ -169,4 +171,4 @@ def replay_session(path: str | Path, *, episodes: list[int] | None = None, toler
         finally:
             twin.close()
             bar.close()
-    return ReplayReport(str(path), tolerance_mm, bend_tolerance_deg, results)
+    return ReplayReport(str(path), tolerance_mm, bend_tolerance_deg, results, frame_tolerance)
