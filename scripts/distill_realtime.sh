@@ -7,11 +7,20 @@
 #   2. the shipped policy labels 8000 frames of the train episodes under both instructions,
 #      and the 64-wide, 2-block action expert learns its chunks (endolift-twin distill).
 # Recordings resume per phantom when the script is run again. DATA, RUN and OUT may be moved.
+# The policy goes to OUT (default runs/distill/student); only `--ship` replaces the shipped student,
+# endolift/checkpoints/endolift-cpu-distilled, with it, and says so.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+SHIP=0
+case "${1:-}" in
+  "") ;;
+  --ship) SHIP=1 ;;
+  *) echo "distill_realtime: unknown option ${1} (the only one is --ship)" >&2; exit 2 ;;
+esac
 DATA=${DATA:-data/distill}
 RUN=${RUN:-runs/distill}
-OUT=${OUT:-endolift/checkpoints/endolift-cpu-distilled}
+OUT=${OUT:-$RUN/student}
+SHIPPED=endolift/checkpoints/endolift-cpu-distilled
 TEACHER=${TEACHER:-endolift/checkpoints/endolift-cpu-dagger}
 t0=$(date +%s)
 
@@ -32,3 +41,7 @@ meta["recipe"] = "scripts/distill_realtime.sh"
 p.write_text(json.dumps(meta, indent=2, sort_keys=True))
 PY
 echo "policy written to $OUT in $(( ($(date +%s) - t0) / 60 )) min"
+if ((SHIP)); then
+  echo "--ship: replacing the shipped student $SHIPPED with $OUT"
+  rm -rf "$SHIPPED" && cp -r "$OUT" "$SHIPPED"
+fi

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The shipped policy's recipe in one pass, with today's demonstrator from the first step
-# (scripts/train_dagger.sh is the staged history it was first made by: seven stages, each
+# (the staged history it was first made by, scripts/train_dagger.sh, is in docs/experiments.md: seven stages, each
 # undoing a shortcut the one before had learnt, 2 h 46 min of compute). Colon data only:
 #   1. demonstrations by the demonstrator in four colon phantoms (procedural seeds 0-3),
 #      12 episodes each, half of them triggered retractions;
@@ -18,16 +18,25 @@
 #      half the samples under a perturbed paraphrase of their mode (distractors, word dropout),
 #      the language model learning in full. The random-init stand-in knows no words the
 #      paper's pretrained PaliGemma knows, and LoRA-only conditioning (stage 5) left the
-#      unseen commands near 0.8 (README: *Which weights learn the words*).
+#      unseen commands near 0.8 (docs/experiments.md: *Which weights learn the words*).
 # Every stage resumes where it stopped when the script is run again. DATA, RUNS and OUT may be moved.
+# The policy goes to OUT (default runs/recipe/policy); only `--ship` replaces the shipped checkpoint,
+# endolift/checkpoints/endolift-cpu-dagger, with it, and says so.
 # VARIANT=no-vtl|modeflag trains an ablation by the same recipe (matched training; give it its
 # own RUNS and OUT, DATA may be shared). modeflag has no language interface: its language
 # model is not trained, it has no conditioning stage and its finishing round no paraphrases.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+SHIP=0
+case "${1:-}" in
+  "") ;;
+  --ship) SHIP=1 ;;
+  *) echo "train_recipe: unknown option ${1} (the only one is --ship)" >&2; exit 2 ;;
+esac
 DATA=${DATA:-data/colon-recipe}
 RUNS=${RUNS:-runs/recipe}
-OUT=${OUT:-endolift/checkpoints/endolift-cpu-dagger}
+OUT=${OUT:-$RUNS/policy}
+SHIPPED=endolift/checkpoints/endolift-cpu-dagger
 VARIANT=${VARIANT:-endolift}
 POLICY_ARGS=(--preset cpu --variant "$VARIANT" --image-size 64 --patch-size 8 --proprio --route)
 LANGUAGE=(--train-language); [ "$VARIANT" = modeflag ] && LANGUAGE=()
@@ -82,3 +91,7 @@ meta["recipe_wall_s"] = int(sys.argv[3])
 p.write_text(json.dumps(meta, indent=2, ensure_ascii=False))
 PY
 echo "policy written to $OUT in $(( ($(date +%s) - t0) / 60 )) min"
+if ((SHIP)); then
+  echo "--ship: replacing the shipped checkpoint $SHIPPED with $OUT"
+  rm -rf "$SHIPPED" && cp -r "$OUT" "$SHIPPED"
+fi

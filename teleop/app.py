@@ -5,11 +5,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
+from teleop.autopilots import AUTOPILOTS
 from teleop.control_loop import ControlLoop
 from teleop.devices import make_device
-from teleop.devices.config import DeviceConfig, DemonstratorDeviceConfig, KeyboardConfig
+from teleop.devices.config import DeviceConfig, KeyboardConfig
 from teleop.sessions.events import ControlEvent
 from teleop.sessions.repair import repair_folder
 from teleop.pacing import RateKeeper, RateMeter, step_rate
@@ -17,12 +17,6 @@ from twin.config import REALTIME_RENDER, RenderMode
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.window import PanelState, TeleopWindow
 
-# what the hand-off key can give control to: name -> factory(options) -> (control
-# source, its trigger supervisor or None for direct triggers). The policy layer adds
-# "policy" (the EndoLIFT runtime and trigger supervisor) when it is imported.
-AUTOPILOTS: dict[str, Callable[[dict], tuple]] = {
-    "demonstrator": lambda options: (make_device(DemonstratorDeviceConfig()), None),
-}
 
 KEYS_HELP = ("W/S advance/retract, arrows bend\n"
              "Q/E speed, space hold, N new episode\n"

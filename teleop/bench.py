@@ -18,7 +18,7 @@ def bench_record(phantom: str = "colon", steps: int = 600, compression: str = "b
                  out_dir: str | None = None) -> dict:
     from twin.demonstrator import Demonstrator
     from twin.sim import Twin
-    from twin.tasks import Mode
+    from twin.mode import Mode
 
     # frames from a real advance (compression depends on content), then the twin is done
     with Twin(phantom) as twin:

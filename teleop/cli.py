@@ -1,6 +1,7 @@
-"""The teleop layer's subcommands: `teleop`, `record`, `replay`, `repair`, `import`, `compare`,
-`calibrate`, `bench record` and `bench search`.
-Each is a `main(args)`; the loops live in library modules."""
+"""The teleop layer's flag groups (the recorder, Ray, nice) and its subcommands: `teleop`,
+`record`, `replay`, `repair`, `import`, `compare`, `calibrate`, `bench record` and
+`bench search` (`twin.cli.Command`). Each is a `main(args)`; the loops live in library
+modules, imported when the command runs."""
 
 from __future__ import annotations
 
@@ -10,6 +11,9 @@ import sys
 from pathlib import Path
 
 from teleop.errors import SessionError
+from teleop.sessions.schema import FRAME_COMPRESSIONS
+from twin.cli import Command, demonstrator_args, output_args, phantom_args, render_mode_args
+from twin.flags import add_flags
 
 DEVICE_TYPES = ("keyboard", "gamepad", "script")
 
@@ -31,7 +35,7 @@ def teleop_main(args) -> int:
               "script": lambda: ScriptConfig(path=args.script)}[args.device]()
     result = run_teleop(TeleopConfig(phantom=args.phantom, phantom_seed=args.phantom_seed, seed=args.seed,
                                      device=device, autopilot=args.autopilot,
-                                     autopilot_options={"checkpoint": getattr(args, "checkpoint", None)},
+                                     autopilot_options={"checkpoint": args.checkpoint},
                                      record=args.record,
                                      steps=args.steps, screenshot=args.screenshot, recorder=_recorder(args),
                                      render_mode=render_mode(args)))
@@ -42,17 +46,11 @@ def teleop_main(args) -> int:
 def record_main(args) -> int:
     from teleop.pacing import lower_priority
     from teleop.recording import RecordConfig, record
-    from twin.cli import render_mode, retraction_config
-    from twin.phantoms.custom import LumenFiles
+    from twin.cli import demonstrator_config, lumen_files, render_mode
+    from twin.flags import from_args
 
-    if args.mesh and not args.centerline:
-        raise SessionError("--mesh needs --centerline (the lumen's centerline file)")
-    lumen = LumenFiles(args.mesh, args.centerline, args.units) if args.mesh else None
-    cfg = RecordConfig(phantom=args.phantom, phantom_seed=args.phantom_seed, episodes=args.episodes, seed=args.seed,
-                       lumen=lumen,
-                       retract_fraction=args.retract_fraction, max_steps=args.max_steps, workers=args.workers,
-                       recorder=_recorder(args), render_mode=render_mode(args),
-                       demonstrator=retraction_config(args, steering=args.steering))
+    cfg = from_args(RecordConfig, args, phantom=args.phantom, phantom_seed=args.phantom_seed, lumen=lumen_files(args),
+                    recorder=_recorder(args), render_mode=render_mode(args), demonstrator=demonstrator_config(args))
     lower_priority(args.nice)
     summary = record(cfg, args.out, progress=not args.quiet, ray_address=args.ray)
     short = {k: summary[k] for k in ("phantom", "files", "steps", "success_rate", "bend_limit_fraction", "sheet")
@@ -190,9 +188,10 @@ def bench_search_main(args) -> int:
     return 0
 
 
-def add_phantom_args(p) -> None:
-    p.add_argument("--phantom", default="colon", help="colon, colon-wide, lung or stomach (default colon)")
-    p.add_argument("--phantom-seed", type=int, default=0, help="seed of the procedural phantom")
+def recorder_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--no-frames", action="store_true", help="leave the 480x480 frames out (physics only)")
+    p.add_argument("--compression", default=FRAME_COMPRESSIONS[0], choices=FRAME_COMPRESSIONS,
+                   help="frame compressor (default %(default)s)")
 
 
 def ray_args(p: argparse.ArgumentParser, what: str) -> None:
@@ -209,22 +208,14 @@ def nice_args(p: argparse.ArgumentParser) -> None:
                         "demo beside it keeps 20 Hz; alone it runs as fast (0: normal priority; default %(default)s)")
 
 
-def register(sub, bench_sub) -> None:
-    from teleop.recording import default_workers
-    from teleop.sessions.writer import COMPRESSORS
-    from twin.cli import add_phantom_args as twin_phantom_args, render_mode_args, retraction_args
-
-    def recorder_args(p):
-        p.add_argument("--no-frames", action="store_true", help="leave the 480x480 frames out (physics only)")
-        p.add_argument("--compression", default="blosc-lz4-bitshuffle", choices=sorted(COMPRESSORS),
-                       help="frame compressor (default blosc-lz4-bitshuffle)")
-
-    p = sub.add_parser("teleop", help="drive the twin in a window (keyboard, gamepad or input script), optionally recording")
-    add_phantom_args(p)
+def _teleop_flags(p: argparse.ArgumentParser) -> None:
+    phantom_args(p, lumen=False)
     p.add_argument("--device", default="keyboard", choices=DEVICE_TYPES)
     p.add_argument("--script", help="input script for --device script (JSON of timed key/axis/button events)")
     p.add_argument("--autopilot", help="what the hand-off key (P) gives control to: demonstrator, or policy "
                                        "(EndoLIFT, with the trigger supervisor)")
+    p.add_argument("--checkpoint", help="--autopilot policy: policy folder (default: the shipped policy's distilled "
+                                        "student)")
     p.add_argument("--record", help="session file (.h5) to record into")
     p.add_argument("--seed", type=int, default=0, help="reset seed of the first episode")
     p.add_argument("--steps", type=int, help="stop after this many control steps")
@@ -233,32 +224,24 @@ def register(sub, bench_sub) -> None:
     render_mode_args(p, realtime=True)
     p.set_defaults(func=teleop_main)
 
-    p = sub.add_parser("record", help="headless demonstrations by the demonstrator (the scripted driver), "
-                                      "on all cores (HDF5)")
-    twin_phantom_args(p)            # a procedural phantom, or a user's --mesh and --centerline
-    p.add_argument("--episodes", type=int, default=4)
+
+def _record_flags(p: argparse.ArgumentParser) -> None:
+    from teleop.recording import RecordConfig
+
+    phantom_args(p)            # a procedural phantom, or a user's --mesh and --centerline
     p.add_argument("--out", required=True, help="folder for the session files")
-    p.add_argument("--seed", type=int, default=0, help="seed of the episode plan")
-    p.add_argument("--retract-fraction", type=float, default=0.5,
-                   help="share of episodes where an urgent trigger switches to retraction (default 0.5)")
-    p.add_argument("--max-steps", type=int, default=1500, help="per episode")
-    p.add_argument("--steering", default="lumen", choices=["lumen", "centerline"],
-                   help="the demonstrator's steering: towards the opening the camera shows (default), or the "
-                        "first demonstrator's centerline look-ahead point")
-    retraction_args(p)
-    p.add_argument("--workers", type=int, default=default_workers(),
-                   help="processes, one session file each (default: 2, or 1 on a one-core machine)")
+    add_flags(p, RecordConfig)
+    demonstrator_args(p)
     p.add_argument("--headless", action="store_true", help="accepted for symmetry; record never opens a window")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    output_args(p, "print the summary as one JSON line")
     recorder_args(p)
     render_mode_args(p)
     nice_args(p)
     ray_args(p, "part files (one task each, --workers of them)")
     p.set_defaults(func=record_main)
 
-    p = sub.add_parser("replay", help="re-drive the twin with a session's actions and report the deviation; a "
-                                     "real-robot session: the twin's frame similarity against its stored floor")
+
+def _replay_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("session", help="session file (.h5): a twin recording or a real-robot session")
     p.add_argument("--episode", type=int, action="append", help="episode to replay (repeatable; default all)")
     p.add_argument("--tolerance", type=float, default=0.0, help="tip deviation (mm) beyond which replay fails")
@@ -266,16 +249,16 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--frame-tolerance", type=float, default=0.0,
                    help="with --frames: grey levels by which a pixel may differ (frames recorded on another CPU type)")
     p.add_argument("--frames", action="store_true", help="also render and compare every frame")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    output_args(p)
     p.set_defaults(func=replay_main)
 
-    p = sub.add_parser("repair", help="clear the open-for-write flag a killed recording left, so that plain h5py, "
-                                      "HDFView and other HDF5 tools open the file (as h5clear -s)")
+
+def _repair_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("files", nargs="+", help="session files (.h5); one still being written is refused")
     p.set_defaults(func=repair_main)
 
-    p = sub.add_parser("import", help="an MP4 of the tip camera + a CSV of the host loop -> a real-robot session (.h5)")
+
+def _import_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mp4", required=True)
     p.add_argument("--csv", required=True, help="frame_time_s,command_time_s,M1,M2,M3,M4[,instruction,source,human_takeover]")
     p.add_argument("--out", required=True, help="real-robot session file to write (.h5)")
@@ -286,8 +269,8 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--robot", default="", help="free text: which robot")
     p.set_defaults(func=import_main)
 
-    p = sub.add_parser("compare", help="play a real-robot session through the twin: side-by-side video, axis plots, "
-                                       "similarity, latency and scale")
+
+def _compare_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("session", help="real-robot session (.h5), or a folder of them (one summary table)")
     p.add_argument("--out", required=True, help="folder for compare.mp4, axes.png, compare.html, compare.json")
     p.add_argument("--screenshot", action="store_true",
@@ -295,28 +278,28 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--phantom", help="default: the one the file names")
     p.add_argument("--no-search", action="store_true", help="skip the latency/scale search")
     p.add_argument("--no-video", action="store_true")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--quiet", action="store_true")
+    output_args(p)
     p.set_defaults(func=compare_main)
 
-    p = sub.add_parser("calibrate", help="fit mm/deg per motor unit and latency to real sessions; writes a "
-                                         "calibration file for --calibration")
+
+def _calibrate_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("sessions", nargs="+", help="real-robot sessions (.h5)")
     p.add_argument("--phantom", help="default: the one each file names")
     p.add_argument("--out", required=True, help="calibration file to write (.json)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=calibrate_main)
 
-    p = bench_sub.add_parser("record", help="recorder write rate with 480x480 frames (frames_per_s, mb_per_min)")
-    p.add_argument("--phantom", default="colon")
+
+def _bench_record_flags(p: argparse.ArgumentParser) -> None:
+    phantom_args(p, lumen=False)
     p.add_argument("--steps", type=int, default=600)
-    p.add_argument("--compression", default="blosc-lz4-bitshuffle", choices=sorted(COMPRESSORS))
+    p.add_argument("--compression", default=FRAME_COMPRESSIONS[0], choices=FRAME_COMPRESSIONS)
     p.add_argument("--json", action="store_true", help="accepted; the output is always JSON")
     p.set_defaults(func=bench_record_main)
 
-    p = bench_sub.add_parser("search", help="compare/calibrate's latency and scale search on a twin-made session "
-                                            "with known distortions: seconds, replays, what it found")
-    p.add_argument("--phantom", default="colon")
+
+def _bench_search_flags(p: argparse.ArgumentParser) -> None:
+    phantom_args(p, lumen=False)
     p.add_argument("--ticks", type=int, default=240, help="session length in 20 Hz control steps (default 240)")
     p.add_argument("--latency-ms", type=float, default=150.0)
     p.add_argument("--axial-scale", type=float, default=1.1)
@@ -324,3 +307,26 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="accepted; the output is always JSON")
     p.set_defaults(func=bench_search_main)
+
+
+COMMANDS = [
+    Command("teleop", "drive the twin in a window (keyboard, gamepad or input script), optionally recording",
+            _teleop_flags),
+    Command("record", "headless demonstrations by the demonstrator (the scripted driver), on all cores (HDF5)",
+            _record_flags),
+    Command("replay", "re-drive the twin with a session's actions and report the deviation; a real-robot session: "
+                      "the twin's frame similarity against its stored floor", _replay_flags),
+    Command("repair", "clear the open-for-write flag a killed recording left, so that plain h5py, HDFView and other "
+                      "HDF5 tools open the file (as h5clear -s)", _repair_flags),
+    Command("import", "an MP4 of the tip camera + a CSV of the host loop -> a real-robot session (.h5)",
+            _import_flags),
+    Command("compare", "play a real-robot session through the twin: side-by-side video, axis plots, similarity, "
+                       "latency and scale", _compare_flags),
+    Command("calibrate", "fit mm/deg per motor unit and latency to real sessions; writes a calibration file for "
+                         "--calibration", _calibrate_flags),
+]
+BENCHES = [
+    Command("record", "recorder write rate with 480x480 frames (frames_per_s, mb_per_min)", _bench_record_flags),
+    Command("search", "compare/calibrate's latency and scale search on a twin-made session with known distortions: "
+                      "seconds, replays, what it found", _bench_search_flags),
+]

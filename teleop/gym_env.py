@@ -5,16 +5,19 @@
     obs, info = env.reset(seed=3)
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
 
-One episode is the closed-loop protocol's task under an instruction: forward navigation
-ends (terminated) when the tip is in a target region; urgent retraction, after the tip
-went deeper, when it is back in the start region's extent along the lumen; a tip that
-stays stuck (no progress along the lumen over 2 s of commanded motion, for 1 s) ends it
-as a failure.
+One episode follows the project's one episode protocol (`twin.protocol`): forward
+navigation ends (terminated) when the tip is in a target region, unless a trigger is
+still to come; urgent retraction when the tip is back at the start (after it went deeper,
+back in the start region's extent along the lumen); a tip that stays stuck (no progress
+along the lumen over 2 s of commanded motion, for 1 s) ends it as a failure. The
+outcome is `info["outcome"]` (`twin.protocol.Outcome`), `info["success"]` whether it was
+one.
 The registered environments truncate at 1500 steps (75 s). The instruction is set at
 reset (`options={"instruction": ...}`), switched mid-episode with `set_instruction`
 (through a vector env: `envs.call("set_instruction", ...)`), or by the environment
 itself at a fraction of the way to the target (`options={"trigger_fraction": 0.5}`: the
-bidirectional task of a triggered retraction). The text is in `info["instruction"]`,
+bidirectional task of a triggered retraction: the switch comes there or at a target,
+whichever first). The text is in `info["instruction"]`,
 its axial mode in the observation.
 
 Observation (`Dict`): `rgb` the tip frame [frame_px, frame_px, 3] uint8 (480 is the
@@ -28,26 +31,31 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from teleop.gym_registration import register_envs
 from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
-from twin.tasks import Mode, TaskMonitor
+from twin.mode import Mode
+from twin.policy_frame import policy_frame
+from twin.protocol import EpisodeJudge, EpisodeLimits, Outcome, Task
+
+
+# the protocol's end conditions with no time limit of their own (the registered ids truncate
+# at 1500 steps) and a stuck tip ending the episode after 1 s: the demonstrator's own
+# back-offs are flagged stuck for at most 6 steps in a row on colon seeds 1-4
+GYM_LIMITS = EpisodeLimits(nav_max_s=None, trigger_max_s=None, retract_max_s=None, stuck_end_s=1.0)
 
 
 @dataclass(frozen=True)
 class EpisodeConfig:
-    """How an episode is scored and when a stuck tip ends it."""
+    """How an episode is scored, and its limits (`twin.protocol`)."""
 
     success: float = 1.0            # reward: target reached (navigation) or back at the start (retraction)
     stuck: float = -1.0             # reward when the episode ends stuck
     progress_per_mm: float = 0.0    # reward per mm along the lumen in the instruction's direction (0: sparse)
-    # steps in a row flagged stuck (no progress over 2 s of commanded motion) that end it; the
-    # demonstrator's own back-offs are flagged for at most 6 in a row on colon seeds 1-4
-    stuck_end_steps: int = 20
+    limits: EpisodeLimits = GYM_LIMITS
 
 
 class EndoscopeEnv(gym.Env):
@@ -90,23 +98,21 @@ class EndoscopeEnv(gym.Env):
     # -- the two helpers reset and step share ---------------------------------------------------
     def _observation(self):
         o = self.twin_obs
-        rgb = o.rgb if self.frame_px == o.rgb.shape[0] else cv2.resize(
-            o.rgb, (self.frame_px, self.frame_px), interpolation=cv2.INTER_AREA)
+        rgb = policy_frame(o.rgb, self.frame_px)
         return {"rgb": rgb, "motors": np.asarray(o.motors, np.float64),
                 "depth_mm": np.array([o.depth_mm]), "bend_deg": np.asarray(o.bend_deg, np.float64),
                 "contact_force_n": np.array([max(o.contact_force_n, 0.0)]),
                 "mode": int(self.mode == Mode.RETRACT)}
 
-    def _info(self, status) -> dict:
-        o = self.twin_obs
+    def _info(self) -> dict:
+        o, j = self.twin_obs, self._judge
+        st = j.status
         return {"instruction": self.instruction, "target": int(o.target), "time_s": o.time_s,
-                "path_mm": status.path_s_mm, "at_target": status.at_target, "retracted": status.retracted,
-                "stuck_steps": self._stuck_steps, "wrong_direction_steps": status.wrong_direction_steps,
+                "path_mm": st.path_s_mm, "at_target": st.at_target, "retracted": st.retracted,
+                "stuck_steps": j.stuck_steps, "wrong_direction_steps": st.wrong_direction_steps,
                 "tip_pos_m": o.tip_pos_m.copy(), "switched_at_step": self._switched_at,
-                "success": self._success(status)}
-
-    def _success(self, status) -> bool:
-        return status.at_target if self.mode == Mode.ADVANCE else status.retracted
+                "outcome": None if j.outcome is None else j.outcome.value,
+                "success": j.outcome is not None and j.outcome.success}
 
     # -- Gymnasium --------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -126,13 +132,13 @@ class EndoscopeEnv(gym.Env):
         self._switched_at = None
         if self._demonstrator is not None:
             self._demonstrator.reset()
-        self._monitor = TaskMonitor(self.twin.phantom, cfg=self.twin.cfg.task)
-        status = self._monitor.update(self.twin_obs.tip_pos_m, 0.0, self.mode)
-        self._last_s, self._stuck_steps = status.path_s_mm, 0
-        self._trigger_mm = None
-        if trigger is not None:
-            self._trigger_mm = self._monitor.trigger_path_mm(status.path_s_mm, float(trigger))
-        return self._observation(), self._info(status)
+        task = Task.RETRACTION if trigger is not None else Task.NAVIGATION
+        self._judge = EpisodeJudge(self.twin.phantom, task, self.twin_obs,
+                                   trigger_fraction=None if trigger is None else float(trigger),
+                                   limits=self.episode_cfg.limits, hz=self.twin.cfg.physics.control_hz,
+                                   task_cfg=self.twin.cfg.task, start_mode=self.mode)
+        self._last_s = self._judge.status.path_s_mm
+        return self._observation(), self._info()
 
     def set_instruction(self, instruction: str) -> None:
         """Switch the instruction now: the next step is judged (reward, termination) under it."""
@@ -155,22 +161,17 @@ class EndoscopeEnv(gym.Env):
     def step(self, action):
         a = np.asarray(action, dtype=np.float64)
         self.twin_obs = self.twin.step(a)
-        o = self.twin_obs
-        status = self._monitor.update(o.tip_pos_m, o.action[0], self.mode)
+        verdict = self._judge.update(self.twin_obs, self.mode)
         cfg = self.episode_cfg
         sign = 1.0 if self.mode == Mode.ADVANCE else -1.0
-        reward = cfg.progress_per_mm * sign * (status.path_s_mm - self._last_s)
-        self._last_s = status.path_s_mm
-        self._stuck_steps = self._stuck_steps + 1 if status.stuck else 0
-        success, stuck = self._success(status), self._stuck_steps >= cfg.stuck_end_steps
-        terminated = success or stuck
-        reward += cfg.success if success else (cfg.stuck if stuck else 0.0)
-        info = self._info(status)
-        if (not terminated and self._trigger_mm is not None and self.mode == Mode.ADVANCE
-                and (status.path_s_mm >= self._trigger_mm or status.at_target)):
+        reward = cfg.progress_per_mm * sign * (verdict.status.path_s_mm - self._last_s)
+        self._last_s = verdict.status.path_s_mm
+        if verdict.done:
+            reward += cfg.success if verdict.outcome.success else (cfg.stuck if verdict.outcome is Outcome.STUCK
+                                                                  else 0.0)
+        elif verdict.trigger:
             self.set_instruction(URGENT_RETRACTION)       # the next step is under retraction
-            info.update(instruction=self.instruction, switched_at_step=self._switched_at)
-        return self._observation(), float(reward), bool(terminated), False, info
+        return self._observation(), float(reward), verdict.done, False, self._info()
 
     def render(self):
         if self.render_mode != "rgb_array":

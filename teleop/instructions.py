@@ -6,7 +6,7 @@ of the table are kept as the weights headless recording draws forward forms with
 
 from __future__ import annotations
 
-from twin.tasks import Mode
+from twin.mode import Mode
 
 FORWARD_NAVIGATION = "forward navigation"      # canonical deployment anchors
 URGENT_RETRACTION = "urgent retraction"

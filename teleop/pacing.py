@@ -68,3 +68,8 @@ def lower_priority(increment: int) -> None:
         raise SessionError(f"--nice must be 0 or more (a higher priority needs privileges), got {increment}")
     if increment and hasattr(os, "nice"):
         os.nice(increment)
+
+
+def default_workers() -> int:
+    """A batch job's worker processes by default: one per core, at most two."""
+    return max(1, min(2, os.cpu_count() or 1))

@@ -11,9 +11,8 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
-import os
 import queue as queue_mod
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -22,17 +21,21 @@ from tqdm import tqdm
 from teleop.control_loop import ControlLoop
 from teleop.devices.config import DemonstratorDeviceConfig
 from teleop.devices.demonstrator import DemonstratorDevice
+from teleop.episode import run_loop_episode
 from teleop.errors import SessionError
 from teleop.instructions import BASE_FORWARD_FRAMES
+from teleop.pacing import default_workers
 from teleop.sessions.repair import repair_folder
 from teleop.sessions.schema import episode_name
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.sessions.splits import split_names
 from teleop.supervision import MONITOR, SPEECH
 from twin.config import RenderMode
-from twin.demonstrator import DemonstratorConfig
+from twin.config import DemonstratorConfig
 from twin.phantoms.custom import LumenFiles
-from twin.tasks import Mode, TaskMonitor
+from twin.episode import bend_at_limit
+from twin.protocol import DEMONSTRATION_LIMITS, EpisodeLimits, Task
+from twin.flags import option
 
 FORWARD, TRIGGERED = "forward", "triggered_retraction"
 
@@ -41,16 +44,19 @@ FORWARD, TRIGGERED = "forward", "triggered_retraction"
 class RecordConfig:
     phantom: str = "colon"
     phantom_seed: int = 0
-    episodes: int = 4
-    seed: int = 0                           # draws every episode's plan and twin seed
-    retract_fraction: float = 0.5           # share of triggered-retraction episodes
+    episodes: int = option(4, "episodes to record")
+    seed: int = option(0, "draws every episode's plan and twin seed")
+    retract_fraction: float = option(0.5, "share of episodes where an urgent trigger switches to retraction")
     trigger_window: tuple[float, float] = (0.15, 0.85)   # trigger this far of the way to the target
-    max_steps: int = 1500                   # per episode (75 s)
-    workers: int = 2
+    max_steps: int = option(1500, "control steps per episode (1500: 75 s)")
+    workers: int = option(default_workers(), "processes, one session file each (one per core, at most 2)")
     recorder: RecorderConfig = RecorderConfig()
     demonstrator: DemonstratorConfig = DemonstratorConfig()   # its steering: lumen (default) or centerline
     lumen: LumenFiles | None = None         # a user's mesh + centerline instead of the procedural `phantom`
     render_mode: RenderMode = RenderMode()  # pipelined frames, the rasteriser
+
+    def limits(self, hz: float) -> EpisodeLimits:
+        return replace(DEMONSTRATION_LIMITS, episode_max_s=self.max_steps / hz)
 
     @property
     def name(self) -> str:
@@ -99,39 +105,31 @@ def plan_episodes(cfg: RecordConfig) -> list[EpisodePlan]:
     return plans
 
 
-def run_episode(loop: ControlLoop, plan: EpisodePlan, max_steps: int, on_step=None) -> dict:
-    """Drive one planned episode through the loop; returns its outcome."""
+TRIGGER_DATA = {MONITOR: {"origin": "recording plan", "alarm": "simulated physiology alarm"},
+                SPEECH: {"origin": "recording plan", "utterance": "stop, pull back"}}
+
+
+def run_episode(loop: ControlLoop, plan: EpisodePlan, limits: EpisodeLimits = DEMONSTRATION_LIMITS,
+                on_step=None) -> dict:
+    """Drive one planned episode through the loop (the episode protocol, `twin.protocol`);
+    returns its outcome."""
     twin = loop.twin
-    obs = loop.start_episode(plan.seed, kind=plan.kind, instruction=plan.instruction)
-    monitor = TaskMonitor(twin.phantom, cfg=twin.cfg.task)
-    start_mm = monitor.update(obs.tip_pos_m, 0.0, Mode.ADVANCE).path_s_mm
-    trigger_mm = monitor.trigger_path_mm(start_mm, plan.trigger_fraction)
-    triggered_at, outcome, at_limit = None, "timeout", 0
-    bend_limit = 0.99 * np.asarray(twin.cfg.scope.max_step_units[1:])
-    for _ in range(max_steps):
-        obs = loop.step().obs
-        at_limit += int(np.any(np.abs(obs.action[1:]) >= bend_limit))
-        status = monitor.update(obs.tip_pos_m, obs.action[0], loop.mode)
+    at_limit = 0
+
+    def watch(obs, verdict):
+        nonlocal at_limit
+        at_limit += bend_at_limit(obs.action, twin.cfg.scope.max_step_units)
         if on_step is not None:
             on_step()
-        if loop.mode == Mode.ADVANCE:
-            if plan.kind == TRIGGERED and status.path_s_mm >= trigger_mm:
-                data = ({"origin": "recording plan", "alarm": "simulated physiology alarm"} if plan.trigger == MONITOR
-                        else {"origin": "recording plan", "utterance": "stop, pull back"})
-                loop.trigger(plan.trigger, {**data, "path_mm": round(status.path_s_mm, 1)})
-                triggered_at = obs.step
-            elif status.at_target:
-                outcome = "reached target" if plan.kind == FORWARD else "reached target before the trigger"
-                break
-        elif status.at_start:
-            outcome = "back at start"
-            break
-    success = outcome in ("reached target", "back at start")
-    loop.end_episode(success=success, outcome=outcome)
+
+    res = run_loop_episode(loop, plan.seed, Task.RETRACTION if plan.kind == TRIGGERED else Task.NAVIGATION,
+                           limits, trigger=plan.trigger, trigger_data=TRIGGER_DATA[plan.trigger],
+                           trigger_fraction=plan.trigger_fraction, kind=plan.kind, instruction=plan.instruction,
+                           on_step=watch)
     return {"number": plan.number, "seed": plan.seed, "kind": plan.kind, "instruction": plan.instruction,
-            "target": twin.target, "steps": loop.obs.step, "triggered_at_step": triggered_at,
-            "success": success, "outcome": outcome, "episode_index": loop.episode_index,
-            "bend_limit_fraction": at_limit / max(loop.obs.step, 1)}
+            "target": twin.target, "steps": res.steps, "triggered_at_step": res.triggered_at_step,
+            "success": res.success, "outcome": res.outcome.value, "episode_index": loop.episode_index,
+            "bend_limit_fraction": at_limit / max(res.steps, 1)}
 
 
 def _worker(cfg: RecordConfig, plans: list[EpisodePlan], path: str, progress) -> list[dict]:
@@ -144,7 +142,8 @@ def _worker(cfg: RecordConfig, plans: list[EpisodePlan], path: str, progress) ->
             with DemonstratorDevice(DemonstratorDeviceConfig(demonstrator=cfg.demonstrator)) as device:
                 loop = ControlLoop(twin, device, writer=writer, render=cfg.recorder.frames)
                 for plan in plans:
-                    res = run_episode(loop, plan, cfg.max_steps, on_step=lambda: progress.put(("step", 1)))
+                    res = run_episode(loop, plan, cfg.limits(twin.cfg.physics.control_hz),
+                                      on_step=lambda: progress.put(("step", 1)))
                     results.append({**res, "file": Path(path).name})
                     progress.put(("episode", res["success"]))
         finally:
@@ -235,8 +234,4 @@ def record(cfg: RecordConfig, out_dir: str | Path, progress: bool = True, ray_ad
         summary["sheet"] = str(session_sheet(paths[0], out_dir / f"{cfg.name}_seed{cfg.seed}_sheet.png"))
     (out_dir / f"{cfg.name}_seed{cfg.seed}_summary.json").write_text(json.dumps(summary, indent=2))
     return summary
-
-
-def default_workers() -> int:
-    return max(1, min(2, os.cpu_count() or 1))
 

@@ -6,12 +6,26 @@ import pytest
 pytest_plugins = ["pytester"]      # the replay plugin's own test runs pytest inside pytest
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # the two test processes share the two cores: a thread each for torch, BLAS and Mesa's
+    # rasteriser, or their spinning and rasterising threads oversubscribe the cores
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "LP_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
 # one phantom cache for the whole run (and for the subprocesses tests start)
 os.environ.setdefault("ENDOLIFT_TWIN_CACHE", os.path.join(tempfile.gettempdir(), "endolift-twin-test-cache"))
 
 
-@pytest.fixture(scope="session")
+def pytest_collection_modifyitems(config, items):
+    """What needs an X server, Ray or a training run is slow too: `-m "not slow"` is the fast tier."""
+    for item in items:
+        if any(item.get_closest_marker(m) for m in ("x11", "ray", "training")):
+            item.add_marker(pytest.mark.slow)
+
+
+@pytest.fixture(scope="module")
 def colon_twin():
+    """A rendering colon twin for one test module (none lives across modules, so no module
+    sees what another left in it)."""
     from twin.sim import Twin
 
     twin = Twin("colon")
@@ -20,13 +34,15 @@ def colon_twin():
 
 
 @pytest.fixture(scope="session")
-def train_data(colon_twin, tmp_path_factory):
+def train_data(tmp_path_factory):
     """Four short colon episodes, two with a triggered retraction: a folder to train on."""
     from sessions import TRIGGERED, plan, record_short
+    from twin.sim import Twin
 
     d = tmp_path_factory.mktemp("train_data")
-    record_short(colon_twin, d / "s.h5", [plan(0, 1), plan(1, 2, TRIGGERED, trigger_fraction=0.02),
-                                         plan(2, 3), plan(3, 4, TRIGGERED, trigger_fraction=0.02)], max_steps=24)
+    with Twin("colon") as twin:
+        record_short(twin, d / "s.h5", [plan(0, 1), plan(1, 2, TRIGGERED, trigger_fraction=0.02),
+                                        plan(2, 3), plan(3, 4, TRIGGERED, trigger_fraction=0.02)], max_steps=24)
     return d
 
 

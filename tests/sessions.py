@@ -5,7 +5,7 @@ from __future__ import annotations
 from teleop.control_loop import ControlLoop
 from teleop.devices.config import DemonstratorDeviceConfig
 from teleop.devices.demonstrator import DemonstratorDevice
-from teleop.recording import FORWARD, TRIGGERED, EpisodePlan, run_episode
+from teleop.recording import FORWARD, TRIGGERED, EpisodePlan, RecordConfig, run_episode
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 
 
@@ -17,7 +17,7 @@ def record_short(twin, path, plans, max_steps=30, frames=True, **recorder):
         with DemonstratorDevice(DemonstratorDeviceConfig()) as dev:
             loop = ControlLoop(twin, dev, writer=writer, render=frames)
             for plan in plans:
-                out.append(run_episode(loop, plan, max_steps))
+                out.append(run_episode(loop, plan, RecordConfig(max_steps=max_steps).limits(twin.cfg.physics.control_hz)))
     return out
 
 

@@ -4,7 +4,7 @@ light at the tip; 480x480 frames and a 224x224 policy input."""
 import numpy as np
 import pytest
 
-from twin.camera import policy_frame
+from twin.policy_frame import policy_frame
 from twin.config import CameraConfig, TwinConfig
 from twin.sim import Twin
 
@@ -55,7 +55,7 @@ def test_light_falls_off_with_distance_and_incidence(lung_twin):
 
 def test_policy_input_is_a_resize_of_the_frame(lung_twin):
     obs = lung_twin.reset(seed=1)
-    small = policy_frame(obs.rgb)
+    small = policy_frame(obs.rgb, CameraConfig.policy_size_px)
     assert small.shape == (224, 224, 3)
     assert abs(float(small.mean()) - float(obs.rgb.mean())) < 2.0
 
@@ -85,7 +85,7 @@ def test_a_smaller_render_gives_nearly_the_same_policy_frame(colon_twin):
     from dataclasses import replace
 
     from twin.demonstrator import Demonstrator
-    from twin.tasks import Mode
+    from twin.mode import Mode
 
     obs = colon_twin.reset(seed=4)
     d = Demonstrator.for_twin(colon_twin)

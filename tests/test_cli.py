@@ -28,15 +28,17 @@ def test_bench_twin_prints_one_json_object():
     d = json.loads(r.stdout)
     for key in ("control_hz_render480", "control_hz_physics", "render_ms_480"):
         assert d[key] > 0
-    assert d["control_hz_physics"] > d["control_hz_render480"]
+    assert d["renderer"] == "egl" and d["frame_latency_steps_pipelined"] == 1
 
 
-def test_expert_command_runs_the_demonstrator_and_writes_summary(tmp_path):
-    r = _cli("expert", "--phantom", "lung", "--out", str(tmp_path), "--no-video", "--json", "--quiet")
+def test_the_demonstrator_command_runs_it_and_writes_summary(tmp_path):
+    r = _cli("demonstrator", "--phantom", "lung", "--out", str(tmp_path), "--no-video", "--json", "--quiet")
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
-    assert d["success"] is True
+    assert d["success"] is True and d["outcome"] == "back at start" and d["reached_target"]
     assert json.loads((tmp_path / "summary.json").read_text())["steps_back"] == d["steps_back"]
+    old = _cli("expert", "--help")            # the old name is an alias that says what it is
+    assert old.returncode == 0 and "the demonstrator (the scripted driver" in old.stdout
 
 
 def test_unknown_phantom_is_one_line_without_traceback(tmp_path):

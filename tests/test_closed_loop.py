@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from endolift.evaluation.closed_loop import ClosedLoopConfig, format_tables, plan_trials, run_closed_loop
-from endolift.runtime.episode import EpisodeLimits
+from twin.protocol import EpisodeLimits
 from endolift.policy import SHIPPED
 from endolift.stats import clopper_pearson, fisher_exact, rate_cell
 from endolift.evaluation.transition_graph import graph_figure, session_states, window_state

@@ -19,7 +19,7 @@ from endolift.cli import main
 from endolift.policy.checkpoint import save_policy
 from endolift.policy.config import preset
 from endolift.policy.model import EndoLIFT
-from endolift.runtime.episode import EpisodeLimits
+from twin.protocol import EpisodeLimits
 from endolift.training.dagger import DaggerConfig, plan_rollouts, run_dagger, success_curves
 from endolift.training.data import LoaderConfig, SessionDataset
 from endolift.training.relabel import relabel_file, retraction_labels
@@ -28,7 +28,9 @@ from sessions import TRIGGERED, plan, record_short
 from teleop.sessions import schema
 from teleop.sessions.reader import SessionReader
 from twin.demonstrator import DemonstratorConfig, demonstrator_label
-from twin.tasks import Mode
+from twin.mode import Mode
+
+pytestmark = pytest.mark.training
 
 
 @pytest.fixture(scope="module")

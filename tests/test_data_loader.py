@@ -105,7 +105,8 @@ def test_loader_errors_are_one_line(tmp_path):
 def test_frames_come_from_a_cache_equal_to_resizing_the_stored_frame(folder, tmp_path, monkeypatch):
     import os
 
-    from endolift.training.frame_cache import cache_dir, cached_frames, resize_frame
+    from endolift.training.frame_cache import cache_dir, cached_frames
+    from twin.policy_frame import policy_frame
     from teleop.sessions.reader import SessionReader
 
     monkeypatch.setenv("ENDOLIFT_TWIN_CACHE", str(tmp_path))
@@ -113,7 +114,7 @@ def test_frames_come_from_a_cache_equal_to_resizing_the_stored_frame(folder, tmp
     frames = cached_frames(path, 64, progress=False)
     with SessionReader(path) as r:
         assert frames.shape == (r.num_steps, 64, 64, 3)
-        assert all(np.array_equal(frames[i], resize_frame(r.frame(i), 64)) for i in (0, r.num_steps - 1))
+        assert all(np.array_equal(frames[i], policy_frame(r.frame(i), 64)) for i in (0, r.num_steps - 1))
     assert len(list(cache_dir().glob("b-*.npy"))) == 1
     cached = SessionDataset(folder, "train", LoaderConfig(image_size=64))
     direct = SessionDataset(folder, "train", LoaderConfig(image_size=64, frame_cache=False))

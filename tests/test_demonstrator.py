@@ -10,13 +10,15 @@ from twin.errors import TwinError
 from twin.sim import Twin
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("phantom,seeds,need", [("colon", range(6), 5), ("stomach", range(3), 3)])
 def test_demonstrator_advances_to_target_and_retracts_to_start(phantom, seeds, need):
-    # measured on seeds 0-29: colon 29/30 (seed 0 stays at an S-bend), stomach 30/30
+    # measured on seeds 0-29: colon 29/30 (one seed stays at an S-bend: 0 on an AVX-512 machine, 2 on an
+    # AVX2 one), stomach 30/30; an episode that succeeds takes at most 700 steps on these seeds
     ok = 0
     with Twin(phantom, render=False) as tw:
         for seed in seeds:
-            res = run_demonstrator_episode(tw, seed=seed, max_steps=1500)
+            res = run_demonstrator_episode(tw, seed=seed, max_steps=900)
             ok += res.success
             assert not res.success or (res.steps_forward > 20 and res.steps_back > 20), res
     assert ok >= need
@@ -59,7 +61,7 @@ def _retract_from_a_flexure(cfg):
     """40 steps of urgent retraction from a bent tip in a colon flexure: (bend at the
     switch, depth at the switch, the bends, the actions, the final depth)."""
     from twin.demonstrator import Demonstrator
-    from twin.tasks import Mode
+    from twin.mode import Mode
 
     with Twin("colon", render=False) as tw:
         obs = tw.reset(seed=2)
@@ -112,7 +114,7 @@ def test_back_offs_are_reported_once_each_with_their_reason():
 
     from twin.demonstrator import CONTACT, NO_VIEW, Demonstrator
     from twin.lumen_view import LumenSighting
-    from twin.tasks import Mode
+    from twin.mode import Mode
 
     with Twin("colon", render=False) as tw:
         obs = tw.reset(seed=0)

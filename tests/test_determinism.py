@@ -10,13 +10,13 @@ import sys
 import numpy as np
 
 from twin.demonstrator import Demonstrator
-from twin.tasks import Mode
+from twin.mode import Mode
 
 SCRIPT = r"""
 import json, sys
 from twin.sim import Twin
 from twin.demonstrator import Demonstrator
-from twin.tasks import Mode
+from twin.mode import Mode
 tw = Twin(sys.argv[1], render=False)
 obs = tw.reset(seed=7)
 ex = Demonstrator.for_twin(tw)

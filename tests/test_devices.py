@@ -15,7 +15,7 @@ from teleop.devices.config import DemonstratorDeviceConfig, GamepadConfig, Keybo
 from teleop.devices.gamepad import dead_zone
 from teleop.errors import DeviceError
 from teleop.sessions.events import ControlEvent, Source
-from twin.tasks import Mode
+from twin.mode import Mode
 
 
 @pytest.fixture

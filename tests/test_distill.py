@@ -18,6 +18,8 @@ from endolift.training.distill import (DistillConfig, labelled_view, chunk_error
 from sessions import TRIGGERED, plan, record_short
 from teleop.instructions import CANONICAL
 
+pytestmark = pytest.mark.training
+
 
 @pytest.fixture(scope="module")
 def data(colon_twin, tmp_path_factory):
@@ -67,7 +69,7 @@ def test_the_student_keeps_the_backbone_and_learns_the_teachers_chunks(teacher, 
     t = load_policy_model(teacher)[0]
     assert student.cfg.expert.width == 16 and student.cfg.expert.depth == 1
     assert report["expert_parameters"]["student"] < report["expert_parameters"]["teacher"]
-    s_state, t_state = student.model.backbone.state_dict(), t.backbone.state_dict()
+    s_state = student.model.backbone.state_dict()
     t_merged = Policy(t).model.backbone.state_dict()          # Policy merges LoRA into the base weights
     assert all(torch.equal(s_state[k], t_merged[k]) for k in s_state)
     # against an untrained student on the same held-out episodes' items (the labelling is the seed's draw)

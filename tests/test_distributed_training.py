@@ -11,6 +11,8 @@ import sys
 import pytest
 import torch
 
+pytestmark = pytest.mark.training
+
 
 ARGS = ["--preset", "dummy", "--steps", "10", "--batch-size", "8", "--lr", "1e-3", "--val-every", "5",
         "--ckpt-every", "5", "--loader-workers", "0", "--quiet"]

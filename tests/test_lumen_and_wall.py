@@ -4,7 +4,7 @@ yield more under a harder push; contact force is reported."""
 import numpy as np
 
 from twin.demonstrator import Demonstrator
-from twin.tasks import Mode
+from twin.mode import Mode
 
 
 def test_tube_follows_the_curved_colon_without_leaving_the_lumen(colon_twin):

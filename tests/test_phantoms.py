@@ -40,6 +40,7 @@ def test_lung_has_three_generations_and_tapering_branches():
     assert max(depth.values()) >= 3
 
 
+@pytest.mark.slow
 def test_same_seed_same_phantom_other_seed_other_phantom(tmp_path, monkeypatch):
     monkeypatch.setenv("ENDOLIFT_TWIN_CACHE", str(tmp_path))
     a = build_phantom("colon", seed=5)

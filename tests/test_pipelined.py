@@ -17,7 +17,7 @@ from twin.calibration import default_config
 from twin.config import RenderMode
 from twin.demonstrator import Demonstrator
 from twin.sim import Twin
-from twin.tasks import Mode
+from twin.mode import Mode
 
 PIPELINED = RenderMode(frame_latency_steps=1).applied(default_config())
 

@@ -171,7 +171,7 @@ def test_cli_bench_policy_prints_latency_and_parameters():
 def test_bench_policy_times_a_policy_with_proprioception(tmp_path):
     from dataclasses import replace
 
-    from endolift.policy.bench import bench_policy
+    from endolift.bench import bench_policy
     from endolift.policy.checkpoint import save_policy
     from endolift.policy.model import EndoLIFT
 
@@ -183,7 +183,7 @@ def test_bench_policy_times_a_policy_with_proprioception(tmp_path):
 def test_bench_policy_times_beside_a_gl_twin(tmp_path):
     """The gl twin starts a render process of its own: the twin beside the policy must be
     able to (a daemonic process may not), or the chunks would be timed beside nothing."""
-    from endolift.policy.bench import bench_policy
+    from endolift.bench import bench_policy
     from endolift.policy.checkpoint import save_policy
     from endolift.policy.model import EndoLIFT
     from twin.config import RenderMode

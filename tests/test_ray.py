@@ -12,6 +12,8 @@ import h5py
 import numpy as np
 import pytest
 
+pytestmark = [pytest.mark.ray, pytest.mark.xdist_group("ray")]   # one Ray instance at a time
+
 pytest.importorskip("ray", reason="the optional extra .[ray] is not installed")
 
 # Ray since 2.61 starts a cluster only with an authentication token, which every node and

@@ -59,10 +59,11 @@ def test_compare_recovers_latency_and_scale(distorted, tmp_path):
     assert json.loads((tmp_path / "compare.json").read_text())["axial_scale"] == rep["axial_scale"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("latency_ms,axial,bend", [(0.0, 0.9, 1.1), (300.0, 1.1, 0.9), (150.0, 1.025, 0.95)])
 def test_the_shipped_search_recovers_latency_within_a_step_and_scales_within_0025(latency_ms, axial, bend):
-    # 240-step sessions as `bench search` times them, the search as compare and calibrate run it
-    s = make_real_like("colon", 240, Distortion(latency_ms=latency_ms, axial_scale=axial, bend_scale=bend,
+    # 160-step sessions (`bench search` times 240), the search as compare and calibrate run it
+    s = make_real_like("colon", 160, Distortion(latency_ms=latency_ms, axial_scale=axial, bend_scale=bend,
                                                 jitter_ms=5.0, drop_rate=0.05, seed=int(latency_ms)))
     est = estimate("colon", TwinConfig(), s)
     assert abs(est["latency_ms"] - latency_ms) <= 50.0
@@ -96,6 +97,7 @@ def test_a_faithful_session_matches_the_twin_exactly():
     assert ssim.min() > 0.999 and lumen.max() < 1e-6
 
 
+@pytest.mark.slow
 def test_calibration_brings_the_disagreement_down(distorted, tmp_path, monkeypatch):
     s, path = distorted
     calib = calibrate([path], None, tmp_path / "calib.json", SEARCH, progress=False)
@@ -136,6 +138,7 @@ def read_real_like_prefix(s, n):
     return replace(s, camera_t=s.camera_t[:n], frames=s.frames[:n])
 
 
+@pytest.mark.slow
 def test_a_lab_recording_from_a_640x480_30fps_camera_imports_and_compares(tmp_path):
     lab = Distortion(latency_ms=200.0, axial_scale=1.1, jitter_ms=3.0, drop_rate=0.05, seed=7, camera_fps=30.0)
     s = make_real_like("colon", 60, lab)

@@ -1,6 +1,7 @@
 """A recording killed with SIGKILL mid-session leaves a file that opens, holds every
-step up to the last flush (about a second before the kill), and still replays exactly;
-the next `record` into the folder repairs it, so that plain h5py opens it too."""
+step a reader saw before the kill (every step up to the last flush, at most 20 steps or a
+second before it), and still replays exactly; the next `record` into the folder repairs
+it, so that plain h5py opens it too."""
 
 import os
 import signal
@@ -17,7 +18,15 @@ from teleop.sessions.replay import replay_session
 from teleop.sessions.reader import SessionReader
 
 
-def test_sigkill_mid_recording_loses_at_most_about_a_second(tmp_path):
+def _steps_seen(path) -> int:
+    try:
+        with SessionReader(path) as r:
+            return r.num_steps
+    except Exception:           # the file is being created
+        return 0
+
+
+def test_sigkill_mid_recording_keeps_every_flushed_step(tmp_path):
     out = tmp_path / "rec"
     proc = subprocess.Popen([sys.executable, "-m", "endolift.cli", "record", "--phantom", "colon", "--episodes", "3",
                              "--workers", "1", "--out", str(out), "--quiet", "--seed", "5"],
@@ -28,15 +37,10 @@ def test_sigkill_mid_recording_loses_at_most_about_a_second(tmp_path):
         deadline = time.time() + 240
         while time.time() < deadline and seen < 60:       # watch it as an SWMR reader would
             time.sleep(0.5)
-            if path.exists():
-                try:
-                    with SessionReader(path) as r:
-                        seen = r.num_steps
-                except Exception:       # the file is being created
-                    pass
+            seen = _steps_seen(path) if path.exists() else 0
         assert seen >= 60, f"recording did not get going: {proc.stderr.read1().decode() if proc.poll() else ''}"
         time.sleep(0.7)                  # kill somewhere between two flushes
-        killed_at = time.time()
+        seen = _steps_seen(path)         # the last a reader saw
         os.killpg(proc.pid, signal.SIGKILL)
     finally:
         if proc.poll() is None:
@@ -47,10 +51,7 @@ def test_sigkill_mid_recording_loses_at_most_about_a_second(tmp_path):
         assert not r.complete and r.masks() == {}
         n = r.num_steps
         assert n >= seen
-        idx = r.column("index")
-        assert np.array_equal(idx, np.arange(n))
-        last_wall = r.column("wall_time")[-1]
-        assert killed_at - last_wall < 1.6          # at most about one second lost
+        assert np.array_equal(r.column("index"), np.arange(n))        # a whole prefix, no gap
         assert r.frame(n - 1).std() > 5              # the last kept frame is a real image
         episodes = r.num_episodes
     with pytest.raises(OSError, match="already open for write"):

@@ -124,7 +124,7 @@ def test_a_misregistered_route_turns_the_cue_by_at_most_its_offset(colon_twin):
     from endolift.policy.policy import Policy
     from endolift.runtime.policy_runtime import PolicyRuntime, RuntimeConfig
     from teleop.devices.base import ControlContext
-    from twin.tasks import Mode
+    from twin.mode import Mode
 
     model = EndoLIFT(preset("dummy")).eval()
     model.add_route_input()

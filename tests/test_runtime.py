@@ -20,7 +20,7 @@ from teleop.devices.config import ScriptConfig
 from teleop.devices.script import ScriptedDevice
 from teleop.sessions.events import ControlEvent, LogKind, Source
 from teleop.instructions import CANONICAL, FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
-from twin.tasks import Mode
+from twin.mode import Mode
 
 
 class ScriptedPolicy:

@@ -31,7 +31,7 @@ def stomach_body_state():
     room for a full bend without touching the wall."""
     from twin.demonstrator import Demonstrator
     from twin.sim import Twin
-    from twin.tasks import Mode
+    from twin.mode import Mode
 
     tw = Twin("stomach", render=False)
     obs = tw.reset(seed=0)

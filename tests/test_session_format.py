@@ -153,3 +153,15 @@ def test_schema_page_documents_every_entry_and_attribute():
     for key in schema.ATTRS:
         assert f"`{key}`" in page, key
     assert "mask/" in page
+
+
+@pytest.mark.parametrize("name", schema.FRAME_COMPRESSIONS)
+def test_every_frame_filter_the_schema_offers_writes_and_reads_back(name, tmp_path):
+    from teleop.sessions.writer import COMPRESSORS
+
+    assert tuple(COMPRESSORS) == schema.FRAME_COMPRESSIONS     # what `record --compression` offers
+    frame = np.random.default_rng(1).integers(0, 255, schema.FRAME_SHAPE, dtype=np.uint8)
+    with h5py.File(tmp_path / "f.h5", "w") as f:
+        f.create_dataset("rgb", data=frame[None], chunks=(1, *schema.FRAME_SHAPE), **COMPRESSORS[name]())
+    with h5py.File(tmp_path / "f.h5", "r") as f:
+        assert np.array_equal(f["rgb"][0], frame)

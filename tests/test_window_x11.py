@@ -15,6 +15,8 @@ from teleop.sessions.replay import replay_session
 from teleop.sessions.reader import SessionReader
 from teleop.window import DIM
 
+pytestmark = pytest.mark.x11
+
 
 def _cli(*args):
     return [sys.executable, "-m", "endolift.cli", *args]

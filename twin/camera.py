@@ -34,6 +34,7 @@ class TipCamera:
         self.cfg = cfg
         self.renderer = pb.ER_TINY_RENDERER
         self._gl = None
+        self._egl = None
         if cfg.renderer == "gl":
             from twin.gl_renderer import GLRenderer
 
@@ -48,7 +49,10 @@ class TipCamera:
             spec = importlib.util.find_spec("eglRenderer")
             plugin = -1 if spec is None else pb.loadPlugin(spec.origin, "_eglRendererPlugin", physicsClientId=client)
             if plugin >= 0:
+                from twin.egl_context import PluginContext
+
                 self.renderer = pb.ER_BULLET_HARDWARE_OPENGL
+                self._egl = PluginContext()      # made current again before each frame (twin.egl_context)
         w, h = cfg.width_px, cfg.height_px
         self.proj = pb.computeProjectionMatrixFOV(cfg.fov_deg, w / h, cfg.near_mm * 1e-3, cfg.far_mm * 1e-3)
         self.focal_px = 0.5 * h / math.tan(math.radians(cfg.fov_deg) / 2)
@@ -57,6 +61,21 @@ class TipCamera:
         self._ry = (i + 0.5 - h / 2) / self.focal_px
         self._q = 1.0 + self._rx**2 + self._ry**2            # |ray|^2 per unit depth
         self._maps = self._distortion_maps() if cfg.distortion_k1 else None
+
+    def warm_up(self, eye: np.ndarray, rot: np.ndarray) -> None:
+        """Draw and discard the first frames of PyBullet's EGL renderer, once its scene is
+        loaded: the first two of a new context come out up to 31 grey levels apart from every
+        later frame of the same pose (lung, stomach), so without this a frame depended on how
+        many the twin had drawn before it."""
+        if self._egl is not None:
+            for _ in range(2):
+                self.render(eye, rot)
+
+    def make_current(self) -> None:
+        """This camera's EGL context current, as the plugin's next call expects (a frame, or
+        the client's disconnect, which deletes its GL objects)."""
+        if self._egl is not None:
+            self._egl.make_current()
 
     @property
     def renderer_name(self) -> str:
@@ -88,6 +107,7 @@ class TipCamera:
         if self._gl is not None:
             albedo, zbuf = self._gl.render(view, self.proj, scope_poses)
         else:
+            self.make_current()
             _, _, rgba, zbuf, _ = pb.getCameraImage(
                 cfg.width_px, cfg.height_px, view, self.proj, renderer=self.renderer,
                 flags=pb.ER_NO_SEGMENTATION_MASK, lightDirection=[0, 0, 1], shadow=0,
@@ -138,7 +158,3 @@ class TipCamera:
         lit = cv2.multiply(albedo, cv2.merge([gain, gain, gain]), scale=1.0 / 255.0)
         return cv2.add(lit, cv2.merge([highlight, highlight, highlight]))
 
-
-def policy_frame(rgb: np.ndarray, size: int = CameraConfig.policy_size_px) -> np.ndarray:
-    """The policy's input: an area resize of the 480x480 frame."""
-    return cv2.resize(rgb, (size, size), interpolation=cv2.INTER_AREA)

@@ -1,35 +1,56 @@
-"""The twin's subcommands: `snapshot`, `expert` (a demonstrator run) and `bench twin`. Each is a
-`main(args)` a test can call; the loops live in library modules."""
+"""The twin layer's flag groups (a phantom or a user's lumen, the render mode, the
+demonstrator's urgent retraction), used by every layer's commands, and its subcommands:
+`snapshot`, `demonstrator` (`expert` is its old name) and `bench twin`. Each is a
+`main(args)` a test can call; the loops live in library modules, imported when a command
+runs, so building the parser (`endolift-twin --help`) loads no simulator."""
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import statistics
-import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
-import cv2
-import numpy as np
-from tqdm import tqdm
-
-from twin.calibration import default_config
-from twin.config import REALTIME_RENDER, RenderMode
-from twin.demonstrator import DemonstratorConfig
-from twin.episode import run_demonstrator_episode
+from twin.config import CENTERLINE, LUMEN, REALTIME_RENDER, DemonstratorConfig, RenderMode
 from twin.errors import TwinError
-from twin.outside_view import OutsideView, side_by_side
-from twin.sim import Twin, make_twin
-from twin.tasks import Mode
 
 
-def add_phantom_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--phantom", default="colon", help="colon, colon-wide, lung or stomach (default colon)")
+@dataclass(frozen=True)
+class Command:
+    """A subcommand: its name and one-line help, and `flags(parser)`, which adds its flags
+    and `func` only when the command is the one asked for, so each layer's heavy modules
+    load with its own commands (and `endolift-twin --help` loads none)."""
+
+    name: str
+    help: str
+    flags: Callable[[argparse.ArgumentParser], None]
+    aliases: tuple[str, ...] = ()
+
+
+PHANTOMS_HELP = "colon, colon-wide, lung or stomach (default colon)"
+
+
+# -- flag groups ---------------------------------------------------------------------------
+def phantom_args(p: argparse.ArgumentParser, lumen: bool = True) -> None:
+    """`--phantom`, `--phantom-seed`; with `lumen` also a user's `--mesh` and `--centerline`."""
+    p.add_argument("--phantom", default="colon", help=PHANTOMS_HELP)
     p.add_argument("--phantom-seed", type=int, default=0, help="seed of the procedural phantom")
-    p.add_argument("--mesh", help="your own lumen mesh (OBJ/STL/PLY) instead of a procedural phantom")
-    p.add_argument("--centerline", help="centerline file for --mesh (CSV x,y,z[,r] or JSON)")
-    p.add_argument("--units", default="mm", choices=["mm", "m"], help="units of --mesh and --centerline")
+    if lumen:
+        p.add_argument("--mesh", help="your own lumen mesh (OBJ/STL/PLY) instead of a procedural phantom")
+        p.add_argument("--centerline", help="centerline file for --mesh (CSV x,y,z[,r] or JSON)")
+        p.add_argument("--units", default="mm", choices=["mm", "m"], help="units of --mesh and --centerline")
+
+
+def lumen_files(args):
+    """The user's lumen the `phantom_args` flags name (`twin.phantoms.LumenFiles`), or None."""
+    if not args.mesh:
+        return None
+    if not args.centerline:
+        raise TwinError("--mesh needs --centerline (the lumen's centerline file)")
+    from twin.phantoms.custom import LumenFiles
+
+    return LumenFiles(args.mesh, args.centerline, args.units)
 
 
 def render_mode_args(p: argparse.ArgumentParser, realtime: bool = False) -> None:
@@ -51,8 +72,13 @@ def render_mode(args) -> RenderMode:
     return RenderMode(frame_latency_steps=int(args.pipelined), renderer=args.renderer)
 
 
-def retraction_args(p: argparse.ArgumentParser) -> None:
-    """The demonstrator's urgent retraction, selectable so each change to it is measured."""
+def demonstrator_args(p: argparse.ArgumentParser, steering: bool = True) -> None:
+    """The demonstrator's steering and its urgent retraction, selectable so each change to
+    it is measured."""
+    if steering:
+        p.add_argument("--steering", default=LUMEN, choices=[LUMEN, CENTERLINE],
+                       help="the demonstrator's steering: towards the opening the camera shows (default), or the "
+                            "first demonstrator's centerline look-ahead point (docs/twin.md)")
     p.add_argument("--retract-min-speed", type=float, default=DemonstratorConfig.retract_min_speed,
                    help="the demonstrator's urgent retraction: share of full speed it keeps with the tip bent "
                         "far, straightening (default %(default)s; the earlier demonstrator slowed to 0.3)")
@@ -61,30 +87,41 @@ def retraction_args(p: argparse.ArgumentParser) -> None:
                         "axis, degrees (default %(default)s; 2.5 before, a tie with the pull)")
 
 
-def retraction_config(args, **kw) -> DemonstratorConfig:
-    """The demonstrator with the urgent retraction `retraction_args` chose."""
-    return DemonstratorConfig(retract_min_speed=args.retract_min_speed,
-                              straighten_max_deg=args.straighten_max_deg, **kw)
+def demonstrator_config(args) -> DemonstratorConfig:
+    """The demonstrator `demonstrator_args` chose."""
+    return DemonstratorConfig(steering=getattr(args, "steering", LUMEN), retract_min_speed=args.retract_min_speed,
+                              straighten_max_deg=args.straighten_max_deg)
 
 
-def _twin(args, render: bool = True, mode: RenderMode = RenderMode()) -> Twin:
-    if args.mesh and not args.centerline:
-        raise TwinError("--mesh needs --centerline (the lumen's centerline file)")
-    return make_twin(args.phantom, mesh=args.mesh, centerline=args.centerline, units=args.units,
-                     render=render, phantom_seed=args.phantom_seed,
-                     config=mode.applied(default_config()))
+def output_args(p: argparse.ArgumentParser, json_help: str = "print the result as one JSON line") -> None:
+    p.add_argument("--json", action="store_true", help=json_help)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def _caption(twin: Twin, obs, mode: Mode, status) -> list[str]:
+# -- commands ------------------------------------------------------------------------------
+def _twin(args, render: bool = True):
+    from twin.calibration import default_config
+    from twin.sim import Twin
+
+    lumen = lumen_files(args)
+    return Twin(lumen.load() if lumen else args.phantom, default_config(), render=render,
+                phantom_seed=args.phantom_seed)
+
+
+def _caption(twin, obs, mode, status) -> list[str]:
     return [f"{twin.phantom.name}  t={obs.time_s:5.2f}s  step {obs.step}  mode {mode.value}  "
             f"path {status.path_s_mm:5.0f}/{twin.paths[twin.target].length * 1e3:.0f} mm",
             f"M1..M4 {' '.join(f'{m:7.0f}' for m in obs.motors)}  bend ud/lr {obs.bend_deg[0]:5.1f}/"
             f"{obs.bend_deg[1]:5.1f} deg  contact {obs.contact_force_n:4.2f} N"]
 
 
-# -- snapshot ------------------------------------------------------------------------------
 def snapshot_main(args) -> int:
     """Drive the demonstrator part of the way in, then save tip view | outside view."""
+    import cv2
+
+    from twin.episode import run_demonstrator_episode
+    from twin.outside_view import OutsideView, side_by_side
+
     with _twin(args) as twin:
         outside = OutsideView(twin.phantom)
         last = {}
@@ -109,25 +146,30 @@ def snapshot_main(args) -> int:
     return 0
 
 
-# -- demonstrator run (`expert`) -------------------------------------------
-def expert_main(args) -> int:
+def demonstrator_main(args) -> int:
     """The demonstrator advances to the target and retracts to the start; writes a video of
-    tip view | outside view and a JSON summary."""
+    tip view | outside view, a contact sheet and a JSON summary."""
+    import cv2
+    import numpy as np
+    from tqdm import tqdm
+
+    from twin.episode import run_demonstrator_episode
+    from twin.outside_view import OutsideView, side_by_side
+
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with _twin(args) as twin:
         outside = OutsideView(twin.phantom)
-        video: list[cv2.VideoWriter] = []      # opened with the first frame, at its size
+        video: list = []      # opened with the first frame, at its size
         bar = tqdm(total=args.max_steps, desc=f"demonstrator in {twin.phantom.name}", unit="step", disable=args.quiet)
-
-        sheet: list[np.ndarray] = []
+        sheet: list = []
 
         def record(obs, mode, status):
             bar.update(1)
             if obs.rgb is not None:
                 frame = side_by_side(obs.rgb, outside.draw(twin.link_positions()), _caption(twin, obs, mode, status))
                 if not video:
-                    video.append(cv2.VideoWriter(str(out / "expert.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
+                    video.append(cv2.VideoWriter(str(out / "demonstrator.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
                                                  twin.cfg.physics.control_hz, (frame.shape[1], frame.shape[0])))
                 video[0].write(frame)
                 if obs.step % args.sheet_every == 0:
@@ -135,8 +177,7 @@ def expert_main(args) -> int:
 
         try:
             result = run_demonstrator_episode(twin, args.seed, max_steps=args.max_steps, on_step=record,
-                                              render=not args.no_video,
-                                              demonstrator_cfg=DemonstratorConfig(steering=args.steering))
+                                              render=not args.no_video, demonstrator_cfg=demonstrator_config(args))
         finally:
             bar.total = bar.n          # the episode ends when the demonstrator is back, not at max_steps
             bar.close()
@@ -146,78 +187,61 @@ def expert_main(args) -> int:
                 cols = 3
                 sheet += [np.zeros_like(sheet[0])] * (-len(sheet) % cols)
                 rows = [np.hstack(sheet[i:i + cols]) for i in range(0, len(sheet), cols)]
-                cv2.imwrite(str(out / "expert_sheet.png"), np.vstack(rows))
+                cv2.imwrite(str(out / "demonstrator_sheet.png"), np.vstack(rows))
     summary = {"phantom": twin.phantom.name, "seed": args.seed, **result.to_dict(),
-               "video": str(out / "expert.mp4") if not args.no_video else None}
+               "video": str(out / "demonstrator.mp4") if not args.no_video else None}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary, indent=None if args.json else 2))
     return 0 if result.success else 1
 
 
-# -- bench twin ----------------------------------------------------------------------------
 def bench_twin_main(args) -> int:
-    """Control rate with a 480x480 frame per step (synchronous and pipelined), without
-    rendering, and the cost of one frame, on a demonstrator-driven episode."""
-    def timed(render: bool, latency: int = 0) -> tuple[float, Twin, list[int]]:
-        twin = _twin(args, render=render, mode=RenderMode(latency, args.renderer))
-        ages = []
+    from twin.bench import bench_twin
 
-        def count(obs, *_):
-            ages.append(obs.frame_latency_steps)
-        t0 = time.perf_counter()
-        run_demonstrator_episode(twin, args.seed, max_steps=args.steps, retract=True, on_step=count, render=render)
-        return len(ages) / (time.perf_counter() - t0), twin, ages
-
-    hz_phys, twin, _ = timed(False)
-    twin.close()
-    hz_pipe, twin, ages = timed(True, latency=1)
-    twin.close()
-    hz_render, twin, _ = timed(True)
-    times = []
-    for _ in range(args.frames):
-        t0 = time.perf_counter()
-        twin.render_frame()
-        times.append((time.perf_counter() - t0) * 1e3)
-    result = {"phantom": twin.phantom.name, "steps": args.steps,
-              "control_hz_render480": round(hz_render, 2), "control_hz_pipelined": round(hz_pipe, 2),
-              "frame_latency_steps_pipelined": max(ages), "control_hz_physics": round(hz_phys, 2),
-              "render_ms_480": round(statistics.median(times), 2), "renderer": twin.renderer_name,
-              "physics_hz": round(1.0 / twin.cfg.physics.dt, 1), "realtime": hz_render >= twin.cfg.physics.control_hz,
-              "mesa_threads": os.environ.get("LP_NUM_THREADS", "all cores")}
-    twin.close()
+    lumen = lumen_files(args)
+    result = bench_twin(args.phantom, mesh=lumen and lumen.mesh, centerline=lumen and lumen.centerline,
+                        units=args.units, phantom_seed=args.phantom_seed, steps=args.steps, frames=args.frames,
+                        renderer=args.renderer, seed=args.seed)
     print(json.dumps(result) if args.json else json.dumps(result, indent=2))
     return 0
 
 
-def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("snapshot", help="tip view beside an outside view of the scope in a phantom (PNG)")
-    add_phantom_args(p)
+def _snapshot_flags(p: argparse.ArgumentParser) -> None:
+    phantom_args(p)
     p.add_argument("--out", required=True, help="PNG file to write")
     p.add_argument("--seed", type=int, default=0, help="episode seed (start pose, target)")
     p.add_argument("--fraction", type=float, default=0.5, help="how far along the path to stop (0..1)")
     p.add_argument("--max-steps", type=int, default=1500)
     p.set_defaults(func=snapshot_main)
 
-    p = sub.add_parser("expert", help="the demonstrator (scripted driver), headless: advance to the target "
-                                      "and retract (video + JSON)")
-    add_phantom_args(p)
-    p.add_argument("--out", required=True, help="folder for expert.mp4 and summary.json")
+
+def _demonstrator_flags(p: argparse.ArgumentParser) -> None:
+    phantom_args(p)
+    p.add_argument("--out", required=True, help="folder for demonstrator.mp4, demonstrator_sheet.png and summary.json")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-steps", type=int, default=1500)
     p.add_argument("--no-video", action="store_true", help="physics only, no frames")
-    p.add_argument("--steering", default="lumen", choices=["lumen", "centerline"],
-                   help="the demonstrator's steering (see docs/twin.md)")
+    demonstrator_args(p)
     p.add_argument("--sheet-every", type=int, default=60, help="steps between contact-sheet frames")
     p.add_argument("--headless", action="store_true", help="accepted for symmetry; this command never opens a window")
-    p.add_argument("--json", action="store_true", help="print the summary as one JSON line")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=expert_main)
+    output_args(p, "print the summary as one JSON line")
+    p.set_defaults(func=demonstrator_main)
 
-    p = bench_sub.add_parser("twin", help="control rate with and without 480x480 rendering, frame cost")
-    add_phantom_args(p)
+
+def _bench_twin_flags(p: argparse.ArgumentParser) -> None:
+    phantom_args(p)
     p.add_argument("--steps", type=int, default=300, help="demonstrator steps per measurement")
     p.add_argument("--frames", type=int, default=30, help="frames for render_ms_480")
     p.add_argument("--renderer", default="pybullet", choices=["pybullet", "gl"], help="the rasteriser to time")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=bench_twin_main)
+
+
+COMMANDS = [
+    Command("snapshot", "tip view beside an outside view of the scope in a phantom (PNG)", _snapshot_flags),
+    Command("demonstrator", "the demonstrator (the scripted driver that knows the centerline), headless: advance "
+                            "to the target and retract (video + JSON); 'expert' is its old name",
+            _demonstrator_flags, aliases=("expert",)),
+]
+BENCHES = [Command("twin", "control rate with and without 480x480 rendering, frame cost", _bench_twin_flags)]

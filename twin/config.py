@@ -14,6 +14,8 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any
 
+from twin.errors import TwinError
+
 
 @dataclass(frozen=True)
 class ScopeConfig:
@@ -191,3 +193,53 @@ def from_locked_dict(klass, values: dict[str, Any]):
             v = from_locked_dict(hints[k], v)
         kwargs[k] = tuple(v) if isinstance(v, list) else v
     return klass(**kwargs)
+
+
+# the demonstrator's two steering styles (twin.demonstrator)
+LUMEN, CENTERLINE = "lumen", "centerline"
+
+
+@dataclass(frozen=True)
+class DemonstratorConfig:
+    steering: str = LUMEN             # LUMEN or CENTERLINE (see the module docstring)
+    advance_units: float = 50.0       # |a_fwd| per step when aligned (2.5 mm/step)
+    retract_units: float = 50.0
+    steer_gain: float = 0.45          # centerline: fraction of the aiming error corrected per step
+    lookahead_min_mm: float = 12.0
+    lookahead_radius_factor: float = 1.0
+    slow_angle_deg: float = 35.0      # centerline: beyond this misalignment the advance slows down
+    backoff_steps: int = 12
+    backoff_units: float = 40.0
+    stuck_steps: int = 25
+    stuck_progress_mm: float = 2.0
+    max_bend_deg: float = 100.0       # the demonstrator never asks for more (no retroflexion)
+    loop_slack_mm: float = 45.0       # inserted tube minus tip travel that counts as a loop
+    loop_reduced_mm: float = 15.0     # pull back until the slack is this small
+    retract_max_bend_deg: float = 40.0  # centerline: a strongly bent tip hooks on folds when pulled
+    contact_backoff_n: float = 0.6    # tip pressing harder than this: ease off
+    # lumen steering
+    lumen_gain: float = 0.15          # fraction of the angle to the opening corrected per step
+    max_rate_deg: float = 2.0         # bend change per step and axis (the motors allow 3)
+    align_slow_deg: float = 12.0      # the advance slows beyond this angle to the opening ...
+    align_stop_deg: float = 50.0      # ... down to a crawl here
+    relax_rate: float = 0.1           # forward back-off of a hooked tip: fraction of the bend released per step
+    hooked_mm: float = 0.3            # pulling back, the shaft moving less than this per step: the tip is hooked
+    straighten_rate: float = 0.05     # retraction: fraction of the bend released per step ...
+    straighten_max_deg: float = 2.0   # ... at most this much per step and axis (2.5 deg is 125 units, 0.83 of the
+                                      # bend scale: a tie with the pull's 50 of 60, which the policy's samples
+                                      # straddled, so its straightening counted as bending activity)
+    retract_bent_deg: float = 30.0    # retraction: above this bend pull back slower, straightening first ...
+    retract_min_speed: float = 1.0    # ... down to this share of retract_units (1: never slower; the first
+                                      # lumen demonstrator slowed to 0.3, so straightening outweighed the pull)
+    recentre_deg: float = 20.0        # retraction: re-centre only when the opening is this far off axis
+    dead_end_margin_mm: float = 10.0  # no opening in view, the route ending within the view's reach plus this
+    aim_memory: float = 0.3           # weight of the opening followed a step ago against the route's
+    report_gap_steps: int = 10        # a condition off for this long is reported again when it returns
+
+    def __post_init__(self):
+        if self.steering not in (LUMEN, CENTERLINE):
+            raise TwinError(f"steering must be {LUMEN!r} or {CENTERLINE!r}, got {self.steering!r}")
+        if self.straighten_max_deg <= 0.0:
+            raise TwinError(f"--straighten-max-deg must be > 0, got {self.straighten_max_deg}")
+        if not 0.0 < self.retract_min_speed <= 1.0:
+            raise TwinError(f"--retract-min-speed must be in (0, 1], got {self.retract_min_speed}")

@@ -68,9 +68,9 @@ def _serve(conn, mesh: str, texture: str | None, camera: dict, scope: ScopePlace
             cam = TipCamera(c, cfg, scene=GLScene(mesh, texture, segment_capsules(scope.cfg, layout)))
         pb.resetBasePositionAndOrientation(tube, scope.base_pos, scope.base_quat, physicsClientId=c)
         joints = range(pb.getNumJoints(tube, physicsClientId=c))
-    # No warm-up frame: Mesa's first frames come out a few grey levels apart from later
-    # ones of the same pose, so this renderer must see the same frames the twin's own
-    # camera would, from the first one on, to match it bit for bit.
+        # past the EGL renderer's first frames, as the twin's own camera is (TipCamera.warm_up):
+        # from here on both draw the same frame of the same pose, bit for bit
+        cam.warm_up(np.asarray(scope.base_pos, dtype=float), np.eye(3))
     conn.send(cam.renderer_name)
     while (request := conn.recv()) is not None:
         eye, rot, q = request

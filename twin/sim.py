@@ -99,6 +99,8 @@ class Twin:
         self.step_count = 0
         self.target = 0
         self.clip_count = 0
+        if self.camera is not None:          # the whole scene is loaded
+            self.camera.warm_up(*self.tip_pose())
 
     # -- set-up ----------------------------------------------------------------------------
     def _load_lumen(self) -> int:
@@ -298,6 +300,8 @@ class Twin:
             self._render_proc = None
 
         if self.client is not None:
+            if self.camera is not None:
+                self.camera.make_current()
             with c_output_silenced():
                 pb.disconnect(physicsClientId=self.client)
             self.client = None

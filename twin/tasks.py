@@ -7,21 +7,14 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
-from enum import Enum
 
 import numpy as np
 
 from twin.config import TaskConfig
+from twin.mode import Mode
 from twin.phantoms import Phantom
 
-
-class Mode(str, Enum):
-    ADVANCE = "advance"     # forward navigation: a_fwd < 0 expected
-    RETRACT = "retract"     # urgent retraction: a_fwd > 0 expected
-
-    @property
-    def other(self) -> "Mode":
-        return Mode.RETRACT if self is Mode.ADVANCE else Mode.ADVANCE
+__all__ = ["Mode", "TaskMonitor", "TaskStatus", "axial_class"]
 
 
 @dataclass(frozen=True)

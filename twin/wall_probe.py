@@ -21,6 +21,8 @@ def probe_wall(twin, force_n: float, seconds: float = 1.0) -> float:
     hit = pb.rayTest(centre.tolist(), (centre + side * 0.2).tolist(), physicsClientId=c)[0]
     # start just touching the wall (a probe thrown at it would tunnel through)
     start = np.array(hit[3]) - side * (r + 2e-4) if hit[0] == twin.wall else centre
+    if twin.camera is not None:      # the EGL renderer draws bodies without visuals too: the probe's
+        twin.camera.make_current()   # buffers go into this twin's context, and come out of it
     shape = pb.createCollisionShape(pb.GEOM_SPHERE, radius=r, physicsClientId=c)
     # heavy enough that one substep of the push moves it far less than its radius
     probe = pb.createMultiBody(0.2, shape, -1, start.tolist(), physicsClientId=c)

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from endolift.runtime.episode import NAVIGATION, RETRACTION, EpisodeLimits, run_protocol_episode
+from endolift.runtime.episode import run_protocol_episode
 from endolift.runtime.policy_runtime import LOCKSTEP, PolicyRuntime, RuntimeConfig
 from endolift.runtime.worker_cache import WORKER
 from endolift.stats import clopper_pearson, fisher_exact
@@ -34,19 +34,21 @@ from teleop.control_loop import ControlLoop
 from teleop.errors import SessionError
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.supervision import MONITOR, SPEECH
+from twin.protocol import TRIAL_LIMITS, EpisodeLimits, Task
+from twin.flags import option
 
 
 @dataclass(frozen=True)
 class ClosedLoopConfig:
     phantoms: tuple[str, ...] = ("colon", "lung", "stomach")
-    trials: int = 10                       # per phantom and mode
-    seed: int = 0                          # draws every trial's reset seed and trigger
+    trials: int = option(10, "per phantom and mode")
+    seed: int = option(0, "draws every trial's start and trigger")
     trigger_window: tuple[float, float] = (0.3, 0.7)   # trigger this far of the way to the target
-    limits: EpisodeLimits = EpisodeLimits()            # time limits of navigation, trigger and retraction
-    workers: int = 2
+    limits: EpisodeLimits = TRIAL_LIMITS   # time limits of navigation, trigger and retraction
+    workers: int = option(2, "trial processes, one per core")
     runtime: RuntimeConfig = field(default_factory=lambda: RuntimeConfig(inference=LOCKSTEP, lockstep_delay_steps=3))
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
-    render_px: int | None = 128            # tip-camera render size; None: the twin's 480
+    render_px: int | None = option(128, "tip-camera render size for the policy's frames (480: the full frame)")
 
     def __post_init__(self):
         if self.trials < 1:
@@ -60,7 +62,7 @@ class Trial:
     policy: str            # label (folder name) of the checkpoint
     checkpoint: str
     phantom: str
-    mode: str              # NAVIGATION or RETRACTION
+    mode: Task
     number: int
     seed: int
     trigger: str           # MONITOR or SPEECH (retraction trials)
@@ -72,7 +74,7 @@ def plan_trials(cfg: ClosedLoopConfig, policies: dict[str, str]) -> list[Trial]:
     rng = np.random.default_rng(cfg.seed)
     base = []
     for ph in cfg.phantoms:
-        for mode in (NAVIGATION, RETRACTION):
+        for mode in (Task.NAVIGATION, Task.RETRACTION):
             for k in range(cfg.trials):
                 base.append((ph, mode, k, int(rng.integers(2**31)), str(rng.choice([MONITOR, SPEECH])),
                              float(rng.uniform(*cfg.trigger_window))))
@@ -132,7 +134,7 @@ def _run_trial(args) -> dict:
     # which target region the tip ended in: the lung's navigation succeeds in any of its
     # eight, and `target` is the one the trial drew (a route-cue policy's planned one)
     reached = next((k for k, region in enumerate(twin.phantom.targets) if region.contains(tip)), None)
-    return {**asdict(trial), "success": res.success, "outcome": res.outcome, "steps": res.steps,
+    return {**asdict(trial), "success": res.success, "outcome": res.outcome.value, "steps": res.steps,
             **motion_stats(res.trace), "wall_s": round(time.perf_counter() - t0, 2),
             "target": int(twin.target), "reached_region": reached, "triggered_at_step": res.triggered_at_step,
             "switched_at_step": res.switched_at_step, "wrong_direction_steps": res.wrong_direction_steps,
@@ -200,7 +202,7 @@ def summarize(results: list[dict], cfg: ClosedLoopConfig, labels: list[str], out
     cells = []
     for label in labels:
         for ph in cfg.phantoms:
-            for mode in (NAVIGATION, RETRACTION):
+            for mode in (Task.NAVIGATION, Task.RETRACTION):
                 rs = [r for r in results if r["policy"] == label and r["phantom"] == ph and r["mode"] == mode]
                 k = sum(r["success"] for r in rs)
                 cells.append({"policy": label, "phantom": ph, "mode": mode, "successes": k, "trials": len(rs),
@@ -220,7 +222,7 @@ def summarize(results: list[dict], cfg: ClosedLoopConfig, labels: list[str], out
         a, b = labels
         cmp = []
         for ph in cfg.phantoms:
-            for mode in (NAVIGATION, RETRACTION):
+            for mode in (Task.NAVIGATION, Task.RETRACTION):
                 ca, cb = ([c for c in cells if c["policy"] == x and c["phantom"] == ph and c["mode"] == mode][0]
                           for x in (a, b))
                 cmp.append({"phantom": ph, "mode": mode, "p": fisher_exact(ca["successes"], ca["trials"],
@@ -247,7 +249,7 @@ def format_tables(report: dict) -> str:
     cells = report["cells"]
     labels = list(report["overall"])
     cols = [(c["phantom"], c["mode"]) for c in cells if c["policy"] == labels[0]]
-    head = ["policy"] + [f"{'Nav' if m == NAVIGATION else 'Ret'}-{p}" for p, m in cols] + ["overall"]
+    head = ["policy"] + [f"{'Nav' if m == Task.NAVIGATION else 'Ret'}-{p}" for p, m in cols] + ["overall"]
     rows = []
     for label in labels:
         row = [label]

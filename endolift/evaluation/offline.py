@@ -28,7 +28,8 @@ from endolift.errors import PolicyError
 from endolift.training.data import LoaderConfig, SessionDataset
 from endolift.policy.paraphrases import HELD_OUT, HELD_OUT_DEV, HELD_OUT_FRESH
 from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
-from twin.tasks import Mode
+from twin.mode import Mode
+from twin.flags import option
 
 HOLD = 0.1
 
@@ -36,12 +37,13 @@ HOLD = 0.1
 @dataclass(frozen=True)
 class EvalConfig:
     batch_size: int = 32
-    bootstrap: int = 1000
+    bootstrap: int = option(1000, "episode-bootstrap resamples of the 95% intervals")
     seed: int = 0
     swap_frames: int = 256          # frames of the instruction-swap / shuffle diagnostics
     pool_per_mode: int = 20
-    pools: int = 1                  # frozen pools the IFA figures are averaged over
-    split: str = "test"             # the held-out split; "all": every episode (a folder nobody trained on)
+    pools: int = option(1, "frozen 40-frame pools the instruction-following figures are averaged over")
+    split: str = option("test", "the held-out test split, or every episode (a folder recorded with another seed)",
+                        choices=["test", "all"])
 
     def __post_init__(self):
         if self.pools < 1:
@@ -188,7 +190,7 @@ def frozen_pool(policy, images, states, forward, cfg: EvalConfig) -> dict:
     """IFA, canonical paired flip and separation on 20 + 20 frozen frames, and IFA on the
     held-out commands (text variants only); with `cfg.pools` > 1, the mean over that many
     pools (pool k drawn with seed + 3 + k: pool 0 is the single pool's), since one pool
-    of 40 frames moves the held-out figures by about 0.04 (README)."""
+    of 40 frames moves the held-out figures by about 0.04 (docs/experiments.md)."""
     pools = [_one_pool(policy, images, states, forward, cfg, k) for k in range(cfg.pools)]
     out = dict(pools[0])
     out["frames"] = sum(q["frames"] for q in pools)

@@ -13,17 +13,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 
 from endolift.policy.checkpoint import load_policy_model
 from endolift.errors import PolicyError
 from teleop.instructions import mode_of
-from twin.tasks import Mode
+from twin.mode import Mode
+from twin.policy_frame import policy_frame
 
 SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints" / "endolift-cpu-dagger"
-# the shipped policy's expert distilled to a smaller one (`endolift-twin distill`, README):
+# the shipped policy's expert distilled to a smaller one (`endolift-twin distill`, its model card):
 # what the real-time loops (hand-off demo, teleop autopilot) plan with by default
 REALTIME = SHIPPED.with_name("endolift-cpu-distilled")
 
@@ -75,7 +75,7 @@ class Policy:
             raise PolicyError(f"images must be [H, W, 3] or [B, H, W, 3] uint8, got {arr.shape} {arr.dtype}")
         s = self.cfg.backbone.image_size
         if arr.shape[1:3] != (s, s):
-            arr = np.stack([cv2.resize(a, (s, s), interpolation=cv2.INTER_AREA) for a in arr])
+            arr = np.stack([policy_frame(a, s) for a in arr])
         return torch.from_numpy(np.ascontiguousarray(arr.transpose(0, 3, 1, 2)))
 
     def predict(self, rgb, instruction, prev_action, seed: int = 0, mode_bit=None, proprio=None,

@@ -41,7 +41,7 @@ class TriggerPlan:
 
 
 # 4 s of autonomous navigation reach about 170 mm in the colon; deeper retractions are
-# where the shipped policy's bending wedges the tip (see the README's closed-loop results)
+# where the shipped policy's bending wedges the tip (docs/experiments.md)
 DEFAULT_TRIGGERS = (TriggerPlan(MONITOR, 4.0, signal="spo2", value=84.0),
                     TriggerPlan(SPEECH, 4.0, utterance="停！快后退", confidence=0.85))
 

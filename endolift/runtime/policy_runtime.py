@@ -35,7 +35,7 @@ from teleop.sessions.events import ControlEvent, LogKind, Source
 from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
 from twin.errors import TwinError
 from twin.route import route_cue
-from twin.tasks import Mode
+from twin.mode import Mode
 
 PROCESS, THREAD, LOCKSTEP = "process", "thread", "lockstep"
 

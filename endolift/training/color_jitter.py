@@ -8,7 +8,7 @@ What carries the steering in all three is where the frame is darkest, not its hu
 exposure. A probe on the demonstrator's bend (`scripts/probe_color_jitter.py`: a small
 CNN trained on colon frames, tested on the demonstrator's own frames in the unseen
 organs) gave sign accuracy 0.50 -> 0.72 in the stomach with this jitter, the lung and a
-held-out colon unchanged (0.76, 0.81); in closed loop it did not help (README).
+held-out colon unchanged (0.76, 0.81); in closed loop it did not help (docs/experiments.md).
 
 Each draw is a gamma, a white balance (one gain per channel), a contrast and a
 brightness factor, each log-uniform within its range, applied in that order to the

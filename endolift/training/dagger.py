@@ -39,59 +39,55 @@ import numpy as np
 from tqdm import tqdm
 
 from endolift.errors import PolicyError
-from endolift.runtime.episode import NAVIGATION, RETRACTION, EpisodeLimits, run_protocol_episode
+from endolift.runtime.episode import run_protocol_episode
 from endolift.runtime.policy_runtime import LOCKSTEP, PolicyRuntime, RuntimeConfig
 from endolift.runtime.worker_cache import WORKER
 from endolift.supervisor.trigger_supervisor import SupervisorConfig, TriggerSupervisor
+from endolift.training.trainer import SampleOptions, TrainConfig, train
 from teleop.control_loop import ControlLoop
 from teleop.devices.base import ControlContext, Device, DeviceOutput
 from teleop.sessions.events import Source
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.supervision import MONITOR, SPEECH
 from twin.demonstrator import Demonstrator, DemonstratorConfig, demonstrator_label
+from twin.flags import option
+from twin.protocol import TRIAL_LIMITS, EpisodeLimits, Task
 
 Evaluator = Callable[[str, Path], dict]      # (policy folder, round folder) -> {"navigation": rate, ...}
 
 
-@dataclass(frozen=True)
-class DaggerConfig:
+@dataclass(frozen=True, kw_only=True)
+class DaggerConfig(SampleOptions):
+    """A DAgger run; the inherited `SampleOptions` are its fine-tuning's samples."""
+
     data: tuple[str, ...]                  # the demonstrations the policy was trained on (aggregated every round)
     out: str
-    phantom: str = "colon"
+    phantom: str = option("colon", "where to roll out (the seen domain, colon, by default)")
     phantom_seeds: tuple[int, ...] = (0,)   # rollout phantoms, cycled over the episodes
-    rounds: int = 3
-    episodes_per_round: int = 16
+    rounds: int = option(3, "DAgger rounds")
+    episodes_per_round: int = option(16, "rollouts per round, half of them triggered retractions")
     retract_fraction: float = 0.5
-    beta0: float = 0.5                     # round 1's mixing (round 0 is the demonstrations: beta = 1)
-    beta_decay: float = 0.5
-    seed: int = 0
+    beta0: float = option(0.5, "round 1's share of demonstrator steps (round 0 is the demonstrations: beta 1)")
+    beta_decay: float = option(0.5, "beta_i = beta0 * decay^(i-1)")
+    seed: int = option(0, "draws the rollouts; round i fine-tunes with seed + i")
     trigger_window: tuple[float, float] = (0.3, 0.7)
-    limits: EpisodeLimits = EpisodeLimits()
+    limits: EpisodeLimits = TRIAL_LIMITS
     runtime: RuntimeConfig = field(default_factory=lambda: RuntimeConfig(inference=LOCKSTEP, lockstep_delay_steps=3))
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     demonstrator: DemonstratorConfig = DemonstratorConfig()
-    finetune_steps: int = 1000
+    finetune_steps: int = option(1000, "optimizer steps per round")
     batch_size: int = 32
-    lr: float = 1e-4
-    skip_failed: bool = False              # leave failed demonstrations out of the fine-tuning
-    counterfactual: bool = False           # fine-tune each labelled frame under both instructions
-    prior_fraction: float = 0.0            # fine-tuning: share of latents drawn from the prior (TrainConfig)
-    mirror: bool = False                   # fine-tuning: mirrored samples (TrainConfig)
-    color_jitter: bool = False             # fine-tuning: colour-jittered frames (TrainConfig)
-    paraphrase_fraction: float = 0.0       # fine-tuning: share of samples under a paraphrase (TrainConfig)
-    distractors: bool = False              # fine-tuning: paraphrases with distractors (TrainConfig)
-    word_dropout: float = 0.0              # fine-tuning: paraphrases' word dropout (TrainConfig)
-    train_language: bool = False           # fine-tuning: the random-init language model learns in full (TrainConfig)
-    label_memory: bool = False             # the labelling demonstrator follows each rollout (see above)
-    workers: int = 2
+    lr: float = option(1e-4, "fine-tuning learning rate")
+    label_memory: bool = option(False, "the labelling demonstrator follows each rollout from its start (contact "
+                                       "felt, recent progress remembered), so states where the policy is stuck "
+                                       "get its back-off")
+    workers: int = option(2, "rollout processes")
 
     def __post_init__(self):
+        super().__post_init__()       # the sample options, before any rollout
         if self.rounds < 1 or self.episodes_per_round < 1:
             raise PolicyError(f"--rounds and --episodes-per-round must be at least 1, got {self.rounds} and "
                               f"{self.episodes_per_round}")
-        from endolift.training.trainer import check_fractions
-
-        check_fractions(self.prior_fraction, self.paraphrase_fraction, self.word_dropout)   # before any rollout
 
     def beta(self, round_: int) -> float:
         return self.beta0 * self.beta_decay ** (round_ - 1)
@@ -103,7 +99,7 @@ class Rollout:
     number: int
     seed: int
     phantom_seed: int
-    mode: str                 # NAVIGATION or RETRACTION
+    mode: Task
     trigger: str
     trigger_fraction: float
 
@@ -111,7 +107,7 @@ class Rollout:
 def plan_rollouts(cfg: DaggerConfig, round_: int) -> list[Rollout]:
     rng = np.random.default_rng([cfg.seed, round_])
     n_ret = int(round(cfg.retract_fraction * cfg.episodes_per_round))
-    modes = [RETRACTION] * n_ret + [NAVIGATION] * (cfg.episodes_per_round - n_ret)
+    modes = [Task.RETRACTION] * n_ret + [Task.NAVIGATION] * (cfg.episodes_per_round - n_ret)
     return [Rollout(round_, k, int(rng.integers(2**31)), cfg.phantom_seeds[k % len(cfg.phantom_seeds)], mode,
                     str(rng.choice([MONITOR, SPEECH])), float(rng.uniform(*cfg.trigger_window)))
             for k, mode in enumerate(modes)]
@@ -178,7 +174,7 @@ def _roll_out(args) -> dict:
         loop = ControlLoop(twin, device, writer=writer, supervisor=TriggerSupervisor(cfg.supervisor, seed=r.seed))
         res = run_protocol_episode(loop, r.seed, r.mode, r.trigger, r.trigger_fraction, cfg.limits,
                                    kind=f"dagger_{r.mode}")
-    return {**asdict(r), "beta": beta, "success": res.success, "outcome": res.outcome, "steps": res.steps}
+    return {**asdict(r), "beta": beta, "success": res.success, "outcome": res.outcome.value, "steps": res.steps}
 
 
 def _roll_out_round(cfg: DaggerConfig, round_: int, policy_path: str, folder: Path, progress: bool) -> list[dict]:
@@ -203,7 +199,6 @@ def _roll_out_round(cfg: DaggerConfig, round_: int, policy_path: str, folder: Pa
 
 def run_dagger(cfg: DaggerConfig, init: str, evaluate: Evaluator | None = None, progress: bool = True) -> dict:
     """Run (or resume) the rounds; returns the summary written to RUN/dagger.json."""
-    from endolift.training.trainer import TrainConfig, train
     from endolift.policy.checkpoint import load_policy_model
 
     out = Path(cfg.out)
@@ -239,10 +234,7 @@ def run_dagger(cfg: DaggerConfig, init: str, evaluate: Evaluator | None = None, 
         tcfg = TrainConfig(data=data, out=str(folder / "train"), steps=cfg.finetune_steps,
                            batch_size=cfg.batch_size, lr=cfg.lr, warmup_steps=50, seed=cfg.seed + i,
                            val_every=max(cfg.finetune_steps // 4, 1), ckpt_every=max(cfg.finetune_steps // 4, 1),
-                           skip_failed=cfg.skip_failed, counterfactual=cfg.counterfactual,
-                           prior_fraction=cfg.prior_fraction, mirror=cfg.mirror, color_jitter=cfg.color_jitter,
-                           paraphrase_fraction=cfg.paraphrase_fraction, distractors=cfg.distractors,
-                           word_dropout=cfg.word_dropout, train_language=cfg.train_language)
+                           **cfg.sample_options())
         new_policy = str(train(model_cfg, tcfg, init=policy, progress=progress,
                                command=f"dagger round {i} of {cfg.out}"))
         evaluation = evaluate(new_policy, folder) if evaluate is not None else None

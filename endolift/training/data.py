@@ -30,12 +30,13 @@ import torch
 from torch.utils.data import Dataset
 
 from endolift.policy.proprio import proprio_vector
-from endolift.training.frame_cache import cached_frames, resize_frame
+from endolift.training.frame_cache import cached_frames
 from teleop.errors import SessionError
 from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION
 from teleop.sessions.schema import ACTION_SCALE, episode_name
 from teleop.sessions.reader import SessionReader
 from teleop.sessions.splits import SPLITS, split_names
+from twin.policy_frame import policy_frame
 
 
 @dataclass(frozen=True)
@@ -206,7 +207,7 @@ class SessionDataset(Dataset):
         if reader is None:
             reader = self._readers[ref.file] = SessionReader(ref.file)
         frame = reader.frame(ref.start + t)
-        return frame if size is None else resize_frame(frame, size)
+        return frame if size is None else policy_frame(frame, size)
 
     def warm_cache(self) -> None:
         """Build the frame cache of every file now (with a progress bar), not in the

@@ -36,6 +36,7 @@ from endolift.training.data import LoaderConfig, SessionDataset, find_sessions, 
 from endolift.training.mirror import MirrorView
 from endolift.training.trainer import batch_indices, lr_at     # lr_at reads lr, warmup_steps, steps
 from teleop.instructions import CANONICAL
+from twin.flags import option
 
 
 @dataclass(frozen=True)
@@ -43,23 +44,24 @@ class DistillConfig:
     teacher: str                      # policy folder
     data: tuple[str, ...]             # folders of session files whose frames the teacher labels
     out: str
-    width: int = 64                   # the student's action expert
-    depth: int = 2
-    heads: int = 2
-    frames: int = 8000                # frames drawn from the train split, each labelled under both instructions
-    paraphrase_fraction: float = 0.5  # share of labels under a training paraphrase instead of the canonical text
+    width: int = option(64, "the student action expert's width")
+    depth: int = option(2, "its blocks")
+    heads: int = option(2, "its attention heads")
+    frames: int = option(8000, "frames drawn from the train split, each labelled under both instructions")
+    paraphrase_fraction: float = option(0.5, "share of labels under a training paraphrase instead of the "
+                                             "canonical instruction")
     distractors: bool = True          # paraphrases as the teacher's last fine-tune showed them
     word_dropout: float = 0.2
     mirror: bool = True               # frames mirrored at random (the teacher trained on mirrored samples)
-    steps: int = 4000                 # optimizer steps
-    batch_size: int = 64
-    lr: float = 1e-3
+    steps: int = option(4000, "optimizer steps")
+    batch_size: int = option(64, "items per step")
+    lr: float = option(1e-3, "peak learning rate")
     warmup_steps: int = 100
     weight_decay: float = 0.01
     label_batch: int = 64             # items the teacher labels per forward pass
     val_frames: int = 256             # frames of the held-out ("valid") episodes, each under both instructions
     val_every: int = 500
-    seed: int = 0
+    seed: int = option(0, "the frames drawn and every noise draw")
 
     def __post_init__(self):
         if min(self.width, self.depth, self.heads, self.frames, self.val_frames, self.steps, self.batch_size) < 1:

@@ -13,11 +13,11 @@ import hashlib
 import os
 from pathlib import Path
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
 from teleop.sessions.reader import SessionReader
+from twin.policy_frame import policy_frame
 
 
 def cache_dir() -> Path:
@@ -31,11 +31,6 @@ def _key(session: Path, size: int) -> str:
     return hashlib.sha1(ident.encode()).hexdigest()[:16]
 
 
-def resize_frame(frame: np.ndarray, size: int) -> np.ndarray:
-    """The policy's input from a stored frame: an area resize (what `Policy` does too)."""
-    if frame.shape[0] == size:
-        return frame
-    return cv2.resize(frame, (size, size), interpolation=cv2.INTER_AREA)
 
 
 def cached_frames(session: str | Path, size: int, progress: bool = True) -> np.ndarray:
@@ -50,7 +45,7 @@ def cached_frames(session: str | Path, size: int, progress: bool = True) -> np.n
             out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=(n, size, size, 3))
             for i in tqdm(range(n), desc=f"frame cache {session.name} at {size} px", unit="frame",
                           disable=not progress, leave=False, mininterval=1.0):
-                out[i] = resize_frame(r.frame(i), size)
+                out[i] = policy_frame(r.frame(i), size)
             out.flush()
             del out
         os.replace(tmp, path)      # atomic: a killed build leaves no half cache behind

@@ -29,7 +29,7 @@ from teleop.errors import SessionError
 from teleop.sessions.reader import SessionReader
 from teleop.sessions.replay import replay_episode, twin_for
 from twin.demonstrator import DemonstratorConfig, demonstrator_label
-from twin.tasks import Mode
+from twin.mode import Mode
 
 LABEL_VERSION = "1.2"           # the session format that declares steps/label_other
 

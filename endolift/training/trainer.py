@@ -13,7 +13,7 @@ import csv
 import json
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -30,51 +30,71 @@ from endolift.training.color_jitter import ColorJitterView
 from endolift.training.data import LoaderConfig, SessionDataset, StepView, find_sessions, sample_at
 from endolift.training.mirror import MirrorView
 from endolift.errors import PolicyError
+from twin.flags import option
 from teleop.instructions import CANONICAL, mode_of
-from twin.tasks import Mode
+from twin.mode import Mode
 
 
-@dataclass(frozen=True)
-class TrainConfig:
-    data: str | tuple[str, ...]       # folder(s) of session files (DAgger: the demonstrations and its rounds)
-    out: str
-    steps: int = 3000                 # optimizer steps
-    batch_size: int = 32
-    lr: float = 3e-4
-    weight_decay: float = 0.01
-    warmup_steps: int = 100
-    seed: int = 0
-    val_every: int = 250
-    val_batches: int = 4
-    ckpt_every: int = 250
-    loader_workers: int = 1
-    # instruction-conditioning stage (stage = "condition")
-    stage: str = "base"
-    condition_frames: int = 1200      # frames sampled from the train split
-    anchor_fraction: float = 0.2      # canonical-anchor mixture
-    distractors: bool = False         # paraphrases also joined with distractor clauses (paraphrases.with_distractor)
-    paraphrase_fraction: float = 0.0  # base stage: share of samples shown with a paraphrase of their mode
-    word_dropout: float = 0.0         # paraphrases: each word left out with this probability (paraphrases.drop_words)
-    skip_failed: bool = False         # leave out demonstrations that failed (DAgger rounds stay)
-    counterfactual: bool = False      # also train each frame with steps/label_other under the other instruction
-    train_language: bool = False      # not in conditioning: the language model's own weights learn too, not only its LoRA
-    prior_fraction: float = 0.0       # share of samples whose latent comes from the prior (EndoLIFT.compute_loss)
-    mirror: bool = False              # training samples mirrored at random, left/right and up/down (training.mirror)
-    color_jitter: bool = False        # training frames under random light and tissue colour (training.color_jitter)
-    device: str = "auto"              # "auto": this process's GPU where torch sees CUDA, else the CPU; "cpu"; "cuda"
+@dataclass(frozen=True, kw_only=True)
+class SampleOptions:
+    """What the training samples are: which demonstrations, which labels, which views.
+    Shared by `train` and DAgger's fine-tuning (`DaggerConfig`), flags of both commands."""
+
+    skip_failed: bool = option(False, "leave out demonstrations whose episode failed (DAgger rounds stay)")
+    counterfactual: bool = option(False, "also train every frame that has steps/label_other (see relabel) under "
+                                         "the other instruction")
+    prior_fraction: float = option(0.0, "share of training samples whose latent is drawn from the prior, as at "
+                                        "inference (EndoLIFT.compute_loss)")
+    train_language: bool = option(False, "the random-init language model learns in full, not only its LoRA "
+                                          "adapters (cpu preset; not in conditioning)")
+    mirror: bool = option(False, "mirror training samples at random, left/right and up/down (frame, bends and "
+                                 "actions; training.mirror)")
+    color_jitter: bool = option(False, "training frames under random gamma, white balance, contrast and "
+                                       "brightness (training.color_jitter)")
+    paraphrase_fraction: float = option(0.0, "base stage: share of samples shown with a paraphrase of their mode "
+                                             "(co-training)")
+    distractors: bool = option(False, "paraphrases also joined with a distractor: a scene clause, a reason or the "
+                                      "other mode negated (paraphrases.with_distractor)")
+    word_dropout: float = option(0.0, "paraphrases: each word (Chinese: character) left out with this probability, "
+                                      "at least one kept")
 
     def __post_init__(self):
-        check_fractions(self.prior_fraction, self.paraphrase_fraction, self.word_dropout)
+        for flag, value in (("--prior-fraction", self.prior_fraction),
+                            ("--paraphrase-fraction", self.paraphrase_fraction), ("--word-dropout", self.word_dropout)):
+            if not 0.0 <= value <= 1.0:
+                raise PolicyError(f"{flag} must be between 0 and 1, got {value}")
+
+    def sample_options(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(SampleOptions)}
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainConfig(SampleOptions):
+    data: str | tuple[str, ...]       # folder(s) of session files (DAgger: the demonstrations and its rounds)
+    out: str
+    steps: int = option(3000, "optimizer steps (updates)")
+    batch_size: int = option(32, "the global batch (split evenly across torchrun processes)")
+    lr: float = option(3e-4, "peak learning rate (AdamW, warm-up then cosine)")
+    weight_decay: float = 0.01
+    warmup_steps: int = 100
+    seed: int = option(0, "data order and every noise draw")
+    val_every: int = option(250, "steps between validation losses")
+    val_batches: int = 4
+    ckpt_every: int = option(250, "steps between checkpoints (a killed run resumes from the last)")
+    loader_workers: int = option(1, "data loader processes")
+    stage: str = option("base", "base imitation, or the instruction-conditioning stage (needs --init)",
+                        choices=["base", "condition"])
+    # instruction-conditioning stage (stage = "condition")
+    condition_frames: int = option(1200, "frames sampled for the conditioning stage")
+    anchor_fraction: float = option(0.2, "canonical-anchor mixture of conditioning")
+    device: str = option("auto", "auto: this process's GPU where torch sees CUDA (one per torchrun process, over "
+                                 "NCCL), else the CPU (gloo)", choices=["auto", "cpu", "cuda"])
+
+    def __post_init__(self):
+        super().__post_init__()
         if self.paraphrase_fraction and self.stage == "condition":
             raise PolicyError("--paraphrase-fraction is for the base stage; conditioning shows paraphrases "
                               "with --anchor-fraction")
-
-
-def check_fractions(prior_fraction: float, paraphrase_fraction: float, word_dropout: float = 0.0) -> None:
-    for flag, value in (("--prior-fraction", prior_fraction), ("--paraphrase-fraction", paraphrase_fraction),
-                        ("--word-dropout", word_dropout)):
-        if not 0.0 <= value <= 1.0:
-            raise PolicyError(f"{flag} must be between 0 and 1, got {value}")
 
 
 class ModeFlagView(Dataset):
@@ -125,7 +145,7 @@ class ParaphraseView(StepView):
     `fraction`, shown with a paraphrase of its mode instead of its canonical instruction,
     meant to keep what conditioning taught the language path through a fine-tune of the
     whole network (on the canonical texts alone, held-out commands fell 0.878 -> 0.794;
-    with this view at 0.5 they fell too, README). Drawn per (seed, sample, step), as the
+    with this view at 0.5 they fell too, docs/experiments.md). Drawn per (seed, sample, step), as the
     other views."""
 
     def __init__(self, base: Dataset, fraction: float, seed: int, distractors: bool, word_dropout: float = 0.0):

@@ -12,7 +12,7 @@ import numpy as np
 
 from teleop.errors import DeviceError
 from teleop.sessions.events import ControlEvent, Source
-from twin.tasks import Mode
+from twin.mode import Mode
 
 ACTION_FEATURES = ("a_fwd", "a_ud", "a_lr")     # motor units per control step
 

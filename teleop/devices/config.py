@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from twin.demonstrator import DemonstratorConfig
+from twin.config import DemonstratorConfig
 
 FULL_SCALE = (60.0, 150.0, 150.0)        # the motor limits per step
 

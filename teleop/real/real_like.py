@@ -54,7 +54,7 @@ def make_real_like(phantom: str, steps: int, d: Distortion, reset_seed: int = 0)
     from twin.config import TwinConfig
     from twin.demonstrator import Demonstrator
     from twin.sim import Twin
-    from twin.tasks import Mode
+    from twin.mode import Mode
 
     base = TwinConfig()
     robot_cfg = replace(base, scope=replace(base.scope, mm_per_unit=base.scope.mm_per_unit * d.axial_scale,

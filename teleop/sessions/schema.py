@@ -17,6 +17,8 @@ MAJOR = int(FORMAT_VERSION.split(".")[0])
 ACTION_SCALE = (60.0, 150.0, 150.0)     # normalization of [a_fwd, a_ud, a_lr] (paper)
 FRAME_SHAPE = (480, 480, 3)
 STR = "str"                              # variable-length UTF-8 string
+# the frame filters a writer offers (`writer.COMPRESSORS`); the first is the default
+FRAME_COMPRESSIONS = ("blosc-lz4-bitshuffle", "blosc-zstd-bitshuffle", "lzf", "none")
 
 
 @dataclass(frozen=True)

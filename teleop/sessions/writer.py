@@ -28,7 +28,7 @@ from teleop.sessions import schema
 from teleop.errors import SessionError
 from teleop.sessions.events import LogKind, Source
 from teleop.sessions.splits import split_names
-from twin.tasks import Mode
+from twin.mode import Mode
 
 COMPRESSORS = {
     # Blosc LZ4 + bit-shuffle: ~700 frames/s on one core for tip-camera frames, ~530 KB each
@@ -49,7 +49,7 @@ def app_version() -> str:
 @dataclass(frozen=True)
 class RecorderConfig:
     frames: bool = True                         # store the 480x480 tip-camera frames
-    compression: str = "blosc-lz4-bitshuffle"   # filter for the frames (COMPRESSORS)
+    compression: str = schema.FRAME_COMPRESSIONS[0]   # filter for the frames (COMPRESSORS)
     flush_every_s: float = 1.0                  # most a crash can lose (wall-clock)
     flush_every_steps: int = 20                 # ... or this many steps, whichever first
     labels: bool = False                        # store steps/label and steps/label_other (the demonstrator's

@@ -11,7 +11,7 @@ only LoRA adapters on the attention and MLP (the policy's `LORA_MODULES`, rank 8
 embeddings frozen at their random init, as in the conditioning stage. No image: the
 question is the text path's alone.
 
-    python3 scripts/probe_language.py --learn full --steps 600 --json
+    python3 scripts/research/probe_language.py --learn full --steps 600 --json
 """
 
 from __future__ import annotations

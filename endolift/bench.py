@@ -1,4 +1,5 @@
-"""`bench policy`: the latency of one chunk (prefix once, then 20 Euler steps) at the
+"""`bench policy`, the policy layer's benchmark (`twin.bench` and `teleop.bench` hold the
+others): the latency of one chunk (prefix once, then 20 Euler steps) at the
 runtime's batch of two (the active instruction and the standby), on the runtime's one
 intra-op thread, alone and with the twin running beside it (a demonstrator episode with
 480x480 frames at the 20 Hz control rate, in its own process, as in the hand-off demo);
@@ -52,7 +53,7 @@ def _twin_beside(ready, stop, render_mode) -> None:
     from twin.calibration import default_config
     from twin.demonstrator import Demonstrator
     from twin.sim import Twin
-    from twin.tasks import Mode
+    from twin.mode import Mode
 
     with Twin("colon", render_mode.applied(default_config())) as twin:
         pace = RateKeeper(twin.cfg.physics.control_hz)
@@ -89,11 +90,10 @@ def bench_policy(checkpoint: str | None = None, runs: int = 50, batch: int = 2, 
                  beside_twin: bool = True, render_mode=None) -> dict:
     """`threads`: torch intra-op threads (the runtime's inference process uses 1);
     `render_mode` (`twin.config.RenderMode`): how the twin beside it makes its frames."""
+    from endolift.policy import Policy
     from twin.config import RenderMode
 
     render_mode = render_mode or RenderMode()
-    from endolift.policy import Policy
-
     policy, name = (Policy.load(checkpoint), checkpoint) if checkpoint else (Policy.shipped(realtime=True),
                                                                              "shipped, distilled (real-time)")
     before = torch.get_num_threads()

@@ -6,7 +6,7 @@ tile gives the path length, the achieved left/right bend, the executed left/righ
 command and the demonstrator's label for that state (`demonstrator_label`, as DAgger
 labels it) under the step's mode (PNG, one row).
 
-    python3 scripts/trial_frames.py out/closed-loop/shipped/stomach_navigation_00.h5 \\
+    python3 scripts/research/trial_frames.py out/closed-loop/shipped/stomach_navigation_00.h5 \\
         --steps 110,140,170,200 --out docs/img/stomach_trial_turn.png
 """
 
@@ -23,7 +23,7 @@ import numpy as np
 def main() -> None:
     from twin.demonstrator import demonstrator_label
     from twin.sim import make_twin
-    from twin.tasks import Mode
+    from twin.mode import Mode
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("session", help="a session file (.h5) with twin states")

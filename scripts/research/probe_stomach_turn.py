@@ -16,7 +16,7 @@ The demonstrator drives one stomach navigation (its steering knows the path). Wr
   farthest wall in the frame, least and most over the stretch; JSON, always). `--phantom colon` gives
   the same for the colon, where the path is always in view (a reference).
 
-    python3 scripts/probe_stomach_turn.py --out docs/img/stomach_j_turn.png --json out/stomach_turn.json
+    python3 scripts/research/probe_stomach_turn.py --out docs/img/stomach_j_turn.png --json out/stomach_turn.json
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from twin.route import route_cue
 STRETCHES_MM = (0, 150, 225, 260, 285, 1000)
 
 
-def drive(seed: int, phantom: str = "stomach"):
+def drive(seed: int, phantom: str = "stomach", max_steps: int = 1500):
     """The demonstrator's forward steps: path length, the frame it acted on, the previous
     action, proprioception, its action, achieved left/right bend, and the left/right
     angle (deg, right positive) of the view's deepest opening (route ignored) and of the
@@ -57,7 +57,8 @@ def drive(seed: int, phantom: str = "stomach"):
                     route=route_cue(twin.paths[obs.target], obs.tip_pos_m, obs.tip_quat_xyzw))
 
     with make_twin(phantom) as twin:
-        result = run_demonstrator_episode(twin, seed, render=True, on_step=hook, retract=False)
+        result = run_demonstrator_episode(twin, seed, max_steps=max_steps, render=True, on_step=hook,
+                                          retract=False)
     return result, rows
 
 
@@ -154,8 +155,9 @@ def main() -> None:
     p.add_argument("--json", help="the policy probe's report (omit: figure only)")
     p.add_argument("--checkpoint", help="policy folder (default: the shipped checkpoint)")
     p.add_argument("--phantom", default="stomach", help="stomach (default) or colon for a reference")
+    p.add_argument("--max-steps", type=int, default=1500, help="the drive's limit (control steps)")
     args = p.parse_args()
-    result, rows = drive(args.seed, args.phantom)
+    result, rows = drive(args.seed, args.phantom, args.max_steps)
     report = {"reached_target": result.reached_target,
               "figure": figure(rows, [float(v) for v in args.at_mm.split(",")], args.out),
               "view_agreement": view_agreement(rows)}

@@ -1,0 +1,47 @@
+"""`bench twin`: the control rate with a 480x480 frame every step (synchronous and
+pipelined), without frames, and the cost of one frame, on a demonstrator-driven episode
+(the twin layer's benchmark; `teleop.bench` and `endolift.bench` hold the others)."""
+
+from __future__ import annotations
+
+import os
+import statistics
+import time
+
+from twin.calibration import default_config
+from twin.config import RenderMode
+from twin.episode import run_demonstrator_episode
+from twin.sim import make_twin
+
+
+def bench_twin(phantom: str = "colon", *, mesh: str | None = None, centerline: str | None = None,
+               units: str = "mm", phantom_seed: int = 0, steps: int = 300, frames: int = 30,
+               renderer: str = "pybullet", seed: int = 0) -> dict:
+    def twin(render: bool, latency: int = 0):
+        return make_twin(phantom, mesh=mesh, centerline=centerline, units=units, render=render,
+                         phantom_seed=phantom_seed, config=RenderMode(latency, renderer).applied(default_config()))
+
+    def timed(tw, render: bool) -> tuple[float, list[int]]:
+        ages = []
+        t0 = time.perf_counter()
+        run_demonstrator_episode(tw, seed, max_steps=steps, on_step=lambda obs, *_: ages.append(obs.frame_latency_steps),
+                                 render=render)
+        return len(ages) / (time.perf_counter() - t0), ages
+
+    with twin(False) as tw:
+        hz_phys, _ = timed(tw, False)
+    with twin(True, latency=1) as tw:
+        hz_pipe, ages = timed(tw, True)
+    with twin(True) as tw:
+        hz_render, _ = timed(tw, True)
+        times = []
+        for _ in range(frames):
+            t0 = time.perf_counter()
+            tw.render_frame()
+            times.append((time.perf_counter() - t0) * 1e3)
+        return {"phantom": tw.phantom.name, "steps": steps,
+                "control_hz_render480": round(hz_render, 2), "control_hz_pipelined": round(hz_pipe, 2),
+                "frame_latency_steps_pipelined": max(ages), "control_hz_physics": round(hz_phys, 2),
+                "render_ms_480": round(statistics.median(times), 2), "renderer": tw.renderer_name,
+                "physics_hz": round(1.0 / tw.cfg.physics.dt, 1), "realtime": hz_render >= tw.cfg.physics.control_hz,
+                "mesa_threads": os.environ.get("LP_NUM_THREADS", "all cores")}
