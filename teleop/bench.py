@@ -11,10 +11,11 @@ from pathlib import Path
 import numpy as np
 
 from teleop.sessions.events import Source
+from teleop.sessions.schema import FRAME_COMPRESSIONS
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter, StepRow
 
 
-def bench_record(phantom: str = "colon", steps: int = 600, compression: str = "blosc-lz4-bitshuffle",
+def bench_record(phantom: str = "colon", steps: int = 600, compression: str = FRAME_COMPRESSIONS[0],
                  out_dir: str | None = None) -> dict:
     from twin.demonstrator import Demonstrator
     from twin.sim import Twin

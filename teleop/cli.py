@@ -12,7 +12,7 @@ from pathlib import Path
 
 from teleop.errors import SessionError
 from teleop.sessions.schema import FRAME_COMPRESSIONS
-from twin.cli import Command, demonstrator_args, output_args, phantom_args, render_mode_args
+from twin.cli import PHANTOMS_HELP, Command, demonstrator_args, output_args, phantom_args, render_mode_args
 from twin.flags import add_flags
 
 DEVICE_TYPES = ("keyboard", "gamepad", "script")
@@ -291,7 +291,7 @@ def _calibrate_flags(p: argparse.ArgumentParser) -> None:
 
 
 def _bench_record_flags(p: argparse.ArgumentParser) -> None:
-    phantom_args(p, lumen=False)
+    p.add_argument("--phantom", default="colon", help=PHANTOMS_HELP)
     p.add_argument("--steps", type=int, default=600)
     p.add_argument("--compression", default=FRAME_COMPRESSIONS[0], choices=FRAME_COMPRESSIONS)
     p.add_argument("--json", action="store_true", help="accepted; the output is always JSON")
@@ -299,7 +299,7 @@ def _bench_record_flags(p: argparse.ArgumentParser) -> None:
 
 
 def _bench_search_flags(p: argparse.ArgumentParser) -> None:
-    phantom_args(p, lumen=False)
+    p.add_argument("--phantom", default="colon", help=PHANTOMS_HELP)
     p.add_argument("--ticks", type=int, default=240, help="session length in 20 Hz control steps (default 240)")
     p.add_argument("--latency-ms", type=float, default=150.0)
     p.add_argument("--axial-scale", type=float, default=1.1)

@@ -79,7 +79,7 @@ def test_an_opening_in_the_wall_is_refused_saying_where(tmp_path):
 
 def test_a_ct_style_lumen_end_to_end(tmp_path, capsys):
     """docs/twin.md's example: a CT-style mesh -> snapshot -> record -> replay, as a user
-    runs it, and the recording read with plain h5py."""
+    runs it, and the recording read with plain h5py; `bench twin` times the twin in it."""
     import json
 
     import h5py
@@ -101,6 +101,9 @@ def test_a_ct_style_lumen_end_to_end(tmp_path, capsys):
     assert phantom["params"] == {"mesh": str(mesh.resolve()), "centerline": str(centerline.resolve()), "units": "mm"}
     assert main(["replay", str(session)]) == 0
     assert "ok: replay matches the recording" in capsys.readouterr().out
+    assert main(["bench", "twin", *lumen, "--steps", "20", "--frames", "2", "--json"]) == 0
+    bench = json.loads(capsys.readouterr().out)
+    assert bench["phantom"] == phantom["name"] and bench["steps"] == 20 and bench["control_hz_physics"] > 0
     mesh.rename(tmp_path / "moved.stl")          # replay needs the lumen it was recorded in
     assert main(["replay", str(session)]) == 2
     assert capsys.readouterr().err.strip() == (f"error: {session}: recorded in a user's lumen, and its file "

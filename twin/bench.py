@@ -11,15 +11,18 @@ import time
 from twin.calibration import default_config
 from twin.config import RenderMode
 from twin.episode import run_demonstrator_episode
-from twin.sim import make_twin
+from twin.phantoms.custom import LumenFiles
+from twin.sim import Twin
 
 
-def bench_twin(phantom: str = "colon", *, mesh: str | None = None, centerline: str | None = None,
-               units: str = "mm", phantom_seed: int = 0, steps: int = 300, frames: int = 30,
-               renderer: str = "pybullet", seed: int = 0) -> dict:
+def bench_twin(phantom: str = "colon", *, lumen: LumenFiles | None = None, phantom_seed: int = 0, steps: int = 300,
+               frames: int = 30, renderer: str = "pybullet", seed: int = 0) -> dict:
+    """`lumen`: a user's lumen instead of the procedural `phantom`."""
+    where = lumen.load() if lumen else phantom
+
     def twin(render: bool, latency: int = 0):
-        return make_twin(phantom, mesh=mesh, centerline=centerline, units=units, render=render,
-                         phantom_seed=phantom_seed, config=RenderMode(latency, renderer).applied(default_config()))
+        return Twin(where, RenderMode(latency, renderer).applied(default_config()), render=render,
+                    phantom_seed=phantom_seed)
 
     def timed(tw, render: bool) -> tuple[float, list[int]]:
         ages = []

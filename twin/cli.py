@@ -198,10 +198,8 @@ def demonstrator_main(args) -> int:
 def bench_twin_main(args) -> int:
     from twin.bench import bench_twin
 
-    lumen = lumen_files(args)
-    result = bench_twin(args.phantom, mesh=lumen and lumen.mesh, centerline=lumen and lumen.centerline,
-                        units=args.units, phantom_seed=args.phantom_seed, steps=args.steps, frames=args.frames,
-                        renderer=args.renderer, seed=args.seed)
+    result = bench_twin(args.phantom, lumen=lumen_files(args), phantom_seed=args.phantom_seed, steps=args.steps,
+                        frames=args.frames, renderer=args.renderer, seed=args.seed)
     print(json.dumps(result) if args.json else json.dumps(result, indent=2))
     return 0
 

@@ -31,8 +31,6 @@ def _key(session: Path, size: int) -> str:
     return hashlib.sha1(ident.encode()).hexdigest()[:16]
 
 
-
-
 def cached_frames(session: str | Path, size: int, progress: bool = True) -> np.ndarray:
     """[N, size, size, 3] uint8, memory-mapped: every frame of the session at `size` px."""
     session = Path(session)
