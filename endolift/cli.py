@@ -23,11 +23,34 @@ from twin.cli import Command, demonstrator_args, demonstrator_config, output_arg
 from twin.flags import add_flags, from_args
 
 
-def _policy(path, variant=None, realtime=False):
-    """`path`, else the shipped policy (`realtime`: its distilled student)."""
+def _policy(spec, variant=None, realtime=False):
+    """Any policy (`load_policy`: a folder, module:Class) for `spec`, else the shipped one
+    (`realtime`: its distilled student); `variant` refuses an EndoLIFT of another variant."""
+    from endolift.errors import PolicyError
     from endolift.policy import Policy
+    from endolift.policies import load_policy
 
-    return Policy.load(path, variant) if path else Policy.shipped(variant, realtime)
+    if not spec:
+        return Policy.shipped(variant, realtime)
+    policy = load_policy(spec)
+    if variant is not None and getattr(getattr(policy, "cfg", None), "variant", variant) != variant:
+        raise PolicyError(f"policy {spec} is a {policy.cfg.variant!r} policy, expected {variant!r}")
+    return policy
+
+
+def parse_ablations(text: str) -> tuple[tuple[str, ...], ...]:
+    """"frames" -> one arm with grey frames; "none,frames,route+proprio" -> three arms."""
+    from endolift.errors import PolicyError
+    from endolift.runtime.policy_runtime import ABLATIONS
+
+    arms = []
+    for arm in (a.strip() for a in text.split(",")):
+        names = () if arm in ("", "none") else tuple(x.strip() for x in arm.split("+"))
+        if bad := [x for x in names if x not in ABLATIONS]:
+            raise PolicyError(f"--ablate: unknown input {bad[0]!r}; choose from none, {', '.join(ABLATIONS)} "
+                              f"(join with + to ablate several at once, separate arms with commas)")
+        arms.append(names)
+    return tuple(dict.fromkeys(arms))
 
 
 def _command(args) -> str:
@@ -149,16 +172,11 @@ def eval_offline_main(args) -> int:
     return 0
 
 
-def _label(path: str) -> str:
-    """A readable name for a policy folder: its name, or its run's name for runs/X/policy."""
-    p = Path(path).resolve()
-    return p.parent.name if p.name == "policy" else p.name
-
-
 def eval_closed_loop_main(args) -> int:
     from endolift.errors import PolicyError
     from endolift.evaluation.closed_loop import ClosedLoopConfig, format_tables, run_closed_loop
     from endolift.policy import SHIPPED
+    from endolift.policies import policy_label as _label
     from teleop.pacing import lower_priority
     from twin.phantoms.registry import NAMES
 
@@ -173,7 +191,7 @@ def eval_closed_loop_main(args) -> int:
         raise PolicyError(f"unknown phantom(s) {bad or args.phantoms!r}; choose from {', '.join(NAMES)}")
     if args.route_error_mm < 0:
         raise PolicyError(f"--route-error-mm must be >= 0, got {args.route_error_mm}")
-    cfg = from_args(ClosedLoopConfig, args, phantoms=phantoms)
+    cfg = from_args(ClosedLoopConfig, args, phantoms=phantoms, ablate=parse_ablations(args.ablate))
     cfg = replace(cfg, runtime=replace(cfg.runtime, route_error_mm=args.route_error_mm))
     lower_priority(args.nice)
     report = run_closed_loop(cfg, policies, args.out, progress=not args.quiet, ray_address=args.ray)
@@ -183,6 +201,17 @@ def eval_closed_loop_main(args) -> int:
     else:
         print(format_tables(report))
         print("transition graphs: " + ", ".join(report["transition_graphs"].values()))
+    return 0
+
+
+def baseline_train_main(args) -> int:
+    from endolift.baselines.model import baseline_config
+    from endolift.training.baseline import BaselineTrainConfig, train_baseline
+
+    cfg = from_args(BaselineTrainConfig, args, data=tuple(args.data), out=args.out)
+    model_cfg = baseline_config(args.method, args.image_size, args.patch_size, args.weights)
+    folder = train_baseline(model_cfg, cfg, progress=not args.quiet, command=_command(args))
+    print(json.dumps({"policy": str(folder), "metrics": f"{args.out}/metrics.csv", "plot": f"{args.out}/metrics.png"}))
     return 0
 
 
@@ -197,6 +226,12 @@ def bench_policy_main(args) -> int:
 # -- flags ---------------------------------------------------------------------------------
 def checkpoint_args(p: argparse.ArgumentParser, default: str = "the shipped checkpoint") -> None:
     p.add_argument("--checkpoint", help=f"policy folder (default: {default})")
+
+
+def policy_args(p: argparse.ArgumentParser, default: str = "the shipped policy") -> None:
+    p.add_argument("--policy", "--checkpoint", dest="checkpoint", metavar="FOLDER|module:Class",
+                   help=f"any policy: an EndoLIFT or baseline folder, or a class implementing "
+                        f"endolift.policy.interface (default: {default})")
 
 
 def _train_flags(p: argparse.ArgumentParser) -> None:
@@ -251,7 +286,7 @@ def _handoff_flags(p: argparse.ArgumentParser) -> None:
     phantom_args(p, lumen=False)
     p.add_argument("--seed", type=int, default=0, help="reset seed (target, start pose) and supervisor noise")
     p.add_argument("--out", required=True, help="folder for handoff.h5, handoff.mp4, handoff_timeline.png, ...")
-    checkpoint_args(p, "the shipped policy's distilled student, endolift/checkpoints/endolift-cpu-distilled")
+    policy_args(p, "the shipped policy's distilled student, endolift/checkpoints/endolift-cpu-distilled")
     p.add_argument("--variant", choices=VARIANTS, help="refuse a checkpoint of another variant")
     p.add_argument("--headless", action="store_true", help="no window (without it, the teleop window shows it live)")
     p.add_argument("--lockstep", action="store_true",
@@ -280,7 +315,7 @@ def _dagger_flags(p: argparse.ArgumentParser) -> None:
 def _eval_offline_flags(p: argparse.ArgumentParser) -> None:
     from endolift.evaluation.offline import EvalConfig
 
-    checkpoint_args(p)
+    policy_args(p)
     p.add_argument("--data", required=True, help="folder of session files; its test split is evaluated")
     add_flags(p, EvalConfig)
     output_args(p)
@@ -290,8 +325,13 @@ def _eval_offline_flags(p: argparse.ArgumentParser) -> None:
 def _eval_closed_loop_flags(p: argparse.ArgumentParser) -> None:
     from endolift.evaluation.closed_loop import ClosedLoopConfig
 
-    checkpoint_args(p)
-    p.add_argument("--against", help="second policy folder to compare with (two-sided Fisher exact tests)")
+    policy_args(p)
+    p.add_argument("--against", metavar="FOLDER|module:Class",
+                   help="second policy to compare with (two-sided Fisher exact tests)")
+    p.add_argument("--ablate", default="none", metavar="ARMS",
+                   help="input ablations, each an arm beside the intact one or instead of it: frames (uniform grey), "
+                        "route (the route cue straight ahead), proprio (held at its start value); e.g. none,frames "
+                        "or frames+route (default none)")
     p.add_argument("--phantoms", default="colon,lung,stomach", help="comma-separated (default colon,lung,stomach)")
     p.add_argument("--out", default="out/closed-loop", help="folder for trial sessions, graphs and the report")
     add_flags(p, ClosedLoopConfig)
@@ -301,6 +341,23 @@ def _eval_closed_loop_flags(p: argparse.ArgumentParser) -> None:
     teleop_cli.ray_args(p, "trials (one task each)")
     output_args(p)
     p.set_defaults(func=eval_closed_loop_main)
+
+
+def _baseline_train_flags(p: argparse.ArgumentParser) -> None:
+    from endolift.baselines.model import METHODS
+    from endolift.training.baseline import BaselineTrainConfig
+
+    p.add_argument("--method", required=True, choices=list(METHODS),
+                   help="dino-mlp: DINOv2 + MLP; qwen-mlp: Qwen3-VL + MLP; qwen-groot: Qwen3-VL + GR00T-style flow head")
+    p.add_argument("--data", required=True, action="append", help="folder of session files (repeatable)")
+    p.add_argument("--out", required=True, help="run folder: checkpoints, metrics.csv, metrics.png, policy/")
+    p.add_argument("--image-size", type=int, default=64, help="frame side in px (EndoLIFT's CPU recipe: 64)")
+    p.add_argument("--patch-size", type=int, default=8, help="vision patch side in px")
+    p.add_argument("--weights", help="local folder of real encoder weights (Dinov2Model or Qwen3-VL); "
+                                     "default: random init at the CPU size")
+    add_flags(p, BaselineTrainConfig)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=baseline_train_main)
 
 
 def _bench_policy_flags(p: argparse.ArgumentParser) -> None:
@@ -332,10 +389,13 @@ EVALS = [
     Command("closed-loop", "navigation and triggered-retraction trials per phantom: success with exact CIs, "
                            "Fisher tests (--against), transition graphs", _eval_closed_loop_flags),
 ]
+BASELINES = [Command("train", "train one of the paper's baselines on recorded sessions, on the paper's inputs "
+                              "(frame, instruction, previous action)", _baseline_train_flags)]
 BENCHES = [Command("policy", "chunk latency (prefix + 20 Euler steps) alone and beside the twin, and parameter "
                              "counts", _bench_policy_flags)]
 GROUPS = {  # a command holding subcommands: its help, its subcommands
     "eval": ("evaluate a policy: offline metrics, or closed-loop trials in the twin", EVALS),
+    "baseline": ("the paper's baselines: DINOv2 + MLP, Qwen3-VL + MLP, Qwen3-VL + GR00T", BASELINES),
     "bench": ("speed measurements, printed as JSON", twin_cli.BENCHES + teleop_cli.BENCHES + BENCHES),
 }
 

@@ -23,7 +23,8 @@
 # The policy goes to OUT (default runs/recipe/policy); only `--ship` replaces the shipped checkpoint,
 # endolift/checkpoints/endolift-cpu-dagger, with it, and says so.
 # VARIANT=no-vtl|modeflag trains an ablation by the same recipe (matched training; give it its
-# own RUNS and OUT, DATA may be shared). modeflag has no language interface: its language
+# own RUNS and OUT, DATA may be shared). INPUTS=paper trains on the paper's inputs only (frame,
+# instruction, previous action: no --proprio, no --route). modeflag has no language interface: its language
 # model is not trained, it has no conditioning stage and its finishing round no paraphrases.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -38,7 +39,13 @@ RUNS=${RUNS:-runs/recipe}
 OUT=${OUT:-$RUNS/policy}
 SHIPPED=endolift/checkpoints/endolift-cpu-dagger
 VARIANT=${VARIANT:-endolift}
-POLICY_ARGS=(--preset cpu --variant "$VARIANT" --image-size 64 --patch-size 8 --proprio --route)
+INPUTS=${INPUTS:-route}
+case "$INPUTS" in
+  route) STATE=(--proprio --route) ;;
+  paper) STATE=() ;;
+  *) echo "train_recipe: INPUTS must be route or paper, got $INPUTS" >&2; exit 2 ;;
+esac
+POLICY_ARGS=(--preset cpu --variant "$VARIANT" --image-size 64 --patch-size 8 "${STATE[@]}")
 LANGUAGE=(--train-language); [ "$VARIANT" = modeflag ] && LANGUAGE=()
 PARAPHRASES=(--paraphrase-fraction 0.5 --distractors --word-dropout 0.2); [ "$VARIANT" = modeflag ] && PARAPHRASES=()
 FT=(--counterfactual --prior-fraction 0.5 --mirror --skip-failed --quiet)

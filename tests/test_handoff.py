@@ -86,7 +86,7 @@ def _err(capsys, *argv):
 def test_bad_checkpoints_are_one_line_errors(tmp_path, capsys):
     base = ["handoff", "--headless", "--out", str(tmp_path / "o")]
     rc, err = _err(capsys, *base, "--checkpoint", str(tmp_path / "missing"))
-    assert rc == 2 and err == [f"error: checkpoint {tmp_path / 'missing'} does not exist"]
+    assert rc == 2 and err == [f"error: policy folder {tmp_path / 'missing'} does not exist"]
     bad = tmp_path / "corrupt"
     shutil.copytree(SHIPPED, bad)
     (bad / "model.pt").write_bytes(b"not a checkpoint")

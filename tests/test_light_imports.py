@@ -54,6 +54,7 @@ def test_training_inference_gym_and_camera_see_the_same_policy_frame(tmp_path):
     import gymnasium as gym
 
     from endolift.policy import Policy
+    from endolift.policy.interface import frame_batch
     from endolift.training.data import LoaderConfig, SessionDataset
     from sessions import TRIGGERED, plan, record_short
     from teleop.sessions.reader import SessionReader
@@ -65,7 +66,7 @@ def test_training_inference_gym_and_camera_see_the_same_policy_frame(tmp_path):
         frame = env.unwrapped.twin_obs.rgb                       # the camera's 480 px frame
         assert np.array_equal(obs["rgb"], policy_frame(frame, size))                      # Gymnasium
         policy = Policy.shipped()
-        served = policy._images(frame)[0].permute(1, 2, 0).numpy()
+        served = frame_batch(frame, policy.cfg.backbone.image_size)[0]
         assert policy.cfg.backbone.image_size == size and np.array_equal(served, policy_frame(frame, size))
         record_short(env.unwrapped.twin, tmp_path / "s.h5", [plan(0, 4), plan(1, 5, TRIGGERED, 0.02)], max_steps=12)
     finally:

@@ -104,6 +104,19 @@ def test_conditioning_stage_and_offline_evaluation(train_data, tmp_path):
     for key in ("heldout_ifa", "heldout_fresh_ifa", "heldout_dev_ifa"):
         assert set(r["pool"][key]) == {"english", "chinese", "oral", "noisy", "long", "all_unseen"}
     assert {"shift", "correct_sign_fraction", "flip_fraction"} <= set(r["instruction_swap"])
+    swap = r["instruction_swap"]      # the raw-motor-unit shift is the normalized one times a_fwd's scale 60
+    assert swap["shift_motor_units"] == pytest.approx(60 * swap["shift"])
+    assert swap["shift_motor_units_ci95"][0] <= swap["shift_motor_units"] <= swap["shift_motor_units_ci95"][1]
+    assert 0.0 <= r["pool"]["seen_canonical_ifa"] <= 1.0 and 0.0 <= r["pool"]["multi_instruction_flip"] <= 1.0
+    assert 0.0 <= r["moving_only_accuracy"] <= 1.0 and 0.0 <= r["overall_direction_accuracy"] <= 1.0
+    assert r["image_shuffle"]["bending_mae_forward"] >= 0.0 and r["method"] == "EndoLIFT"
+    # a router in front of the same frozen policy: its own intent accuracy beside the policy's
+    from endolift.baselines.routers import KeywordRouter
+
+    routed = evaluate(KeywordRouter(Policy.load(cond)), str(train_data),
+                      EvalConfig(bootstrap=5, swap_frames=8, pool_per_mode=4))
+    assert routed["router_intent_accuracy"]["all_unseen"] == pytest.approx(24 / 44)
+    assert routed["canonical_ifa"] == r["canonical_ifa"]       # canonical strings pass through unchanged
     from endolift.errors import PolicyError
 
     # --pools 2: the mean over pool 0 and pool 1, and pool 1 is the pool of the next seed
@@ -121,6 +134,7 @@ def test_conditioning_stage_and_offline_evaluation(train_data, tmp_path):
     mf = train(preset("dummy", "modeflag"), _cfg(train_data, tmp_path / "mf", steps=10), progress=False)
     r = evaluate(Policy.load(mf), str(train_data), EvalConfig(bootstrap=20, swap_frames=8, pool_per_mode=4))
     assert r["pool"]["interface"] == "literal bit" and r["pool"]["heldout_ifa"].startswith("N/A")
+    assert r["pool"]["multi_instruction_flip"].startswith("N/A") and r["method"] == "ModeFlag-LCRF"
 
 
 def test_policy_predict_motor_units_batch_and_seed(train_data, tmp_path):

@@ -13,6 +13,7 @@ import pytest
 from endolift.errors import PolicyError
 from endolift.runtime.inference import PlanRequest, ProcessInference
 from endolift.policy import SHIPPED
+from endolift.policy.interface import PolicyInputs
 from endolift.runtime.policy_runtime import LOCKSTEP, THREAD, PolicyRuntime, RuntimeConfig
 from teleop.control_loop import ControlLoop
 from teleop.devices.base import ControlContext
@@ -27,7 +28,7 @@ class ScriptedPolicy:
     """Chunks that say where they came from: a_fwd -30 (forward) or +30 (retraction),
     a_ud = index in the chunk, a_lr = number of the plan."""
 
-    cfg = SimpleNamespace(variant="endolift", proprio=False, route=False)
+    inputs = PolicyInputs()
 
     def __init__(self, retract_fwd=30.0, fail_on=None, gate=None):
         self.plans, self.retract_fwd, self.fail_on, self.gate = 0, retract_fwd, fail_on, gate
@@ -201,7 +202,7 @@ def test_trigger_during_hand_off_never_advances(colon_twin):
 
 
 def test_process_inference_plans_with_the_shipped_policy():
-    inf = ProcessInference(SHIPPED, "endolift")
+    inf = ProcessInference(str(SHIPPED))
     try:
         rgb = np.random.default_rng(0).integers(0, 255, (480, 480, 3), dtype=np.uint8)
         inf.submit(PlanRequest(0, rgb, CANONICAL, np.zeros(3), 0, proprio=np.zeros(6), route=np.array([0.0, 0.0, 1.0])))
@@ -220,7 +221,7 @@ def test_process_inference_plans_with_the_shipped_policy():
     finally:
         inf.close()
     with pytest.raises(PolicyError, match="could not load"):
-        ProcessInference("/nonexistent/policy", "endolift", start_timeout_s=120)
+        ProcessInference("/nonexistent/policy", start_timeout_s=120)
 
 
 def test_the_clamp_holds_the_bend_at_its_limit_and_logs_it():

@@ -13,7 +13,11 @@ its session (no frames) for replay and for the transition graph.
 The twin renders only the frames the policy plans from (one per replan), at
 `render_px` (128 by default: the policy's 64 px frame area-resized from it differs from
 the one resized from 480 px by about half a grey level on average); `render_px=None`
-renders at 480. Each trial also reports its bending activity, contact forces and bend."""
+renders at 480. Each trial also reports its bending activity, contact forces and bend.
+
+A policy is any `endolift.policy.load_policy` spec (a folder, module:Class). Each
+ablation set of `ablate` (`RuntimeConfig.ablate`: frames, route, proprio) is an arm of
+its own beside each policy, on the same starts: its row is labelled "policy [frames]"."""
 
 from __future__ import annotations
 
@@ -49,8 +53,11 @@ class ClosedLoopConfig:
     runtime: RuntimeConfig = field(default_factory=lambda: RuntimeConfig(inference=LOCKSTEP, lockstep_delay_steps=3))
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     render_px: int | None = option(128, "tip-camera render size for the policy's frames (480: the full frame)")
+    # each entry an arm per policy: () the intact inputs, ("frames",) grey frames, ...
+    ablate: tuple[tuple[str, ...], ...] = ((),)
 
     def __post_init__(self):
+        RuntimeConfig(ablate=tuple(a for arm in self.ablate for a in arm))     # names checked here
         if self.trials < 1:
             raise SessionError(f"--trials must be at least 1, got {self.trials}")
         if self.workers < 1:
@@ -59,18 +66,28 @@ class ClosedLoopConfig:
 
 @dataclass(frozen=True)
 class Trial:
-    policy: str            # label (folder name) of the checkpoint
-    checkpoint: str
+    policy: str            # the arm's label: the policy's, with its ablation ("shipped [frames]")
+    checkpoint: str        # the policy's spec (`load_policy`)
     phantom: str
     mode: Task
     number: int
     seed: int
     trigger: str           # MONITOR or SPEECH (retraction trials)
     trigger_fraction: float
+    ablate: tuple[str, ...] = ()
+
+
+def arm_label(label: str, ablate: tuple[str, ...]) -> str:
+    return f"{label} [{'+'.join(ablate)}]" if ablate else label
+
+
+def file_name(label: str) -> str:
+    """An arm's label as a folder or file name: "shipped [frames+route]" -> "shipped_frames-route"."""
+    return label.replace(" [", "_").replace("]", "").replace("+", "-").replace(":", "_").replace("/", "_")
 
 
 def plan_trials(cfg: ClosedLoopConfig, policies: dict[str, str]) -> list[Trial]:
-    """The same starts for every policy (paired comparison)."""
+    """The same starts for every policy and ablation (paired comparison)."""
     rng = np.random.default_rng(cfg.seed)
     base = []
     for ph in cfg.phantoms:
@@ -78,7 +95,8 @@ def plan_trials(cfg: ClosedLoopConfig, policies: dict[str, str]) -> list[Trial]:
             for k in range(cfg.trials):
                 base.append((ph, mode, k, int(rng.integers(2**31)), str(rng.choice([MONITOR, SPEECH])),
                              float(rng.uniform(*cfg.trigger_window))))
-    return [Trial(label, ckpt, *b) for label, ckpt in policies.items() for b in base]
+    return [Trial(arm_label(label, ablate), spec, *b, ablate=tuple(ablate))
+            for label, spec in policies.items() for ablate in cfg.ablate for b in base]
 
 
 def twin_config(render_px: int | None):
@@ -116,11 +134,11 @@ def _run_trial(args) -> dict:
     torch.set_num_threads(1)
     policy = WORKER.policy(trial.checkpoint)
     twin = WORKER.twin((trial.phantom, cfg.render_px), lambda: Twin(trial.phantom, twin_config(cfg.render_px)))
-    path = Path(out_dir) / trial.policy / f"{trial.phantom}_{trial.mode}_{trial.number:02d}.h5"
+    path = Path(out_dir) / file_name(trial.policy) / f"{trial.phantom}_{trial.mode}_{trial.number:02d}.h5"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.unlink(missing_ok=True)
     writer = SessionWriter.create(path, SessionMeta.from_twin(twin, 0), RecorderConfig(frames=False))
-    runtime = PolicyRuntime(policy, replace(cfg.runtime, seed=trial.seed % 100000))
+    runtime = PolicyRuntime(policy, replace(cfg.runtime, seed=trial.seed % 100000, ablate=trial.ablate))
     supervisor = TriggerSupervisor(cfg.supervisor, seed=trial.seed)
     try:
         with runtime:
@@ -145,16 +163,19 @@ def _run_trial(args) -> dict:
 
 def run_closed_loop(cfg: ClosedLoopConfig, policies: dict[str, str], out_dir: str | Path,
                     progress: bool = True, ray_address: str | None = None) -> dict:
-    """policies: label -> checkpoint folder (one, or two for the comparison).
+    """policies: label -> spec (`load_policy`: a folder, module:Class); two arms in all
+    (policies x ablations) are compared by Fisher exact tests.
     `ray_address`: each trial is a Ray task on that cluster (`teleop.ray_tasks`) instead
     of a job of the local pool; the same trials and outcomes."""
-    from endolift.policy import Policy
+    from endolift.policies import load_policy
     from twin.phantoms import build_phantom
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    for ckpt in policies.values():
-        Policy.load(ckpt)                   # a bad checkpoint fails here, before any worker starts
+    for spec in policies.values():          # a bad policy or ablation fails here, before any worker starts
+        policy = load_policy(spec)
+        for ablate in cfg.ablate:
+            PolicyRuntime(policy, replace(cfg.runtime, ablate=tuple(ablate)))
     for ph in cfg.phantoms:
         build_phantom(ph, 0)                # fill the mesh cache once, not per worker
     trials = plan_trials(cfg, policies)
@@ -187,7 +208,8 @@ def run_closed_loop(cfg: ClosedLoopConfig, policies: dict[str, str], out_dir: st
         bar.close()
         WORKER.clear()
     results.sort(key=lambda r: (r["policy"], r["phantom"], r["mode"], r["number"]))
-    report = summarize(results, cfg, list(policies), out)
+    labels = list(dict.fromkeys(t.policy for t in trials))
+    report = summarize(results, cfg, labels, out)
     report["wall_s"] = round(time.perf_counter() - t0, 1)       # the trials, both workers together
     return report
 
@@ -217,7 +239,8 @@ def summarize(results: list[dict], cfg: ClosedLoopConfig, labels: list[str], out
               "config": {"phantoms": list(cfg.phantoms), "trials": cfg.trials, "seed": cfg.seed,
                          "lockstep_delay_steps": cfg.runtime.lockstep_delay_steps,
                          "execute_steps": cfg.runtime.execute_steps, "render_px": cfg.render_px,
-                         "route_error_mm": cfg.runtime.route_error_mm}}
+                         "route_error_mm": cfg.runtime.route_error_mm,
+                         "ablate": [list(a) for a in cfg.ablate]}}
     if len(labels) == 2:
         a, b = labels
         cmp = []
@@ -238,7 +261,7 @@ def summarize(results: list[dict], cfg: ClosedLoopConfig, labels: list[str], out
         sessions = {ph: [r["session"] for r in results if r["policy"] == label and r["phantom"] == ph]
                     for ph in cfg.phantoms}
         counts = {ph: transition_counts(paths) for ph, paths in sessions.items()}
-        graphs[label] = str(graph_figure(counts, out / f"transition_graph_{label}.png", title=label))
+        graphs[label] = str(graph_figure(counts, out / f"transition_graph_{file_name(label)}.png", title=label))
     report["transition_graphs"] = graphs
     return report
 

@@ -14,24 +14,38 @@ state fixed), image shuffle, and the frozen 40-frame pool (20 advance-scene, 20
 retraction-scene frames, fixed state and noise seed): IFA, canonical paired flip and
 separation under the canonical anchors (or the literal bit for ModeFlag), and IFA on
 the 44 held-out commands, on a second, fresh set of 44 (paraphrases.HELD_OUT_FRESH) and on
-the selection set training settings are chosen on (paraphrases.HELD_OUT_DEV)."""
+the selection set training settings are chosen on (paraphrases.HELD_OUT_DEV).
+
+Also the paper's figures beside those: overall and moving-only three-way accuracy (the
+ModeFlag figure: hold steps are most pairs), the swap shift in raw motor units with a
+95 % frame-bootstrap interval, the image-shuffle bending MAE on forward frames, the
+seen-canonical IFA (the mean over the three seen forward forms, each paired with
+`urgent retraction`), the multi-instruction flip (pool frames on which every seen and
+held-out string moves the way its intent asks) and, for a router in front of a policy
+(`endolift.baselines.routers`), the router's own intent accuracy.
+
+Any policy of the one interface (`endolift.policy.interface`) is evaluated through its
+`predict`, each frame with its own noise seed; a policy without a language interface
+(`inputs.instruction` "mode": ModeFlag's literal bit; "none": DINOv2 + MLP) gets N/A,
+not zero, in the language figures."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from endolift.errors import PolicyError
 from endolift.training.data import LoaderConfig, SessionDataset
 from endolift.policy.paraphrases import HELD_OUT, HELD_OUT_DEV, HELD_OUT_FRESH
-from teleop.instructions import FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
+from teleop.instructions import BASE_FORWARD_FRAMES, FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
 from twin.mode import Mode
 from twin.flags import option
 
 HOLD = 0.1
+NA = "N/A (no language interface)"
+SEEN_FORWARD = tuple(BASE_FORWARD_FRAMES)     # the three seen forward forms of the seen-canonical IFA
 
 
 @dataclass(frozen=True)
@@ -55,30 +69,25 @@ def classes(a_fwd: np.ndarray) -> np.ndarray:
     return np.where(a_fwd < -HOLD, -1, np.where(a_fwd > HOLD, 1, 0))
 
 
-def _predict(policy, images, instructions, states, seeds, bits=None) -> np.ndarray:
-    """[N, H, 3] normalized chunks, one fixed noise seed per frame."""
-    model = policy.model
-    noise = [model.frame_noise(s) for s in seeds]
-    x1 = torch.stack([n[0] for n in noise])
-    z = torch.stack([n[1] for n in noise]) if noise[0][1] is not None else None
-    out = model.sample_actions(torch.stack(list(images)), list(instructions), torch.stack(list(states)),
-                               None if bits is None else torch.as_tensor(bits), noise=(x1, z))
-    return out.clamp(-1, 1).numpy()
+def _predict(policy, images, instructions, states, seeds) -> np.ndarray:
+    """[N, H, 3] normalized chunks through the policy's `predict`, one noise seed per frame;
+    the loader's state rows are the normalized previous action, then proprio and route."""
+    inputs = policy.inputs
+    rgb = np.stack([im.numpy().transpose(1, 2, 0) for im in images])
+    st = np.stack([x.numpy() for x in states]).astype(np.float64)
+    extra = {}
+    k = 3
+    if inputs.proprio:
+        extra["proprio"], k = st[:, k:k + 6], k + 6
+    if inputs.route:
+        extra["route"] = st[:, k:k + 3]
+    prev = st[:, :3] * np.asarray(inputs.action_scale, dtype=np.float64)
+    return policy.predict(rgb, list(instructions), prev, seed=[int(x) for x in seeds], **extra).normalized
 
 
-def _batched(policy, images, instructions, states, seeds, bits, batch) -> np.ndarray:
-    parts = []
-    for k in range(0, len(images), batch):
-        parts.append(_predict(policy, images[k:k + batch], instructions[k:k + batch], states[k:k + batch],
-                              seeds[k:k + batch], None if bits is None else bits[k:k + batch]))
-    return np.concatenate(parts)
-
-
-def _text(policy, instructions):
-    """ModeFlag sees no text: the instruction becomes its bit."""
-    if policy.cfg.variant != "modeflag":
-        return list(instructions), None
-    return [""] * len(instructions), [int(mode_of(t) == Mode.RETRACT) for t in instructions]
+def _batched(policy, images, instructions, states, seeds, batch) -> np.ndarray:
+    return np.concatenate([_predict(policy, images[k:k + batch], instructions[k:k + batch], states[k:k + batch],
+                                    seeds[k:k + batch]) for k in range(0, len(images), batch)])
 
 
 def _counts(pred: np.ndarray, target: np.ndarray, mask: np.ndarray, forward_frame: np.ndarray) -> dict:
@@ -90,18 +99,23 @@ def _counts(pred: np.ndarray, target: np.ndarray, mask: np.ndarray, forward_fram
     fwd = np.broadcast_to(forward_frame[:, None], mask.shape)[mask]
     err = np.abs(pred - target)[mask]
     urgent = (t == 1) & ~fwd
-    return {"nav_n": int(fwd.sum()), "nav_ok": int((p[fwd] == t[fwd]).sum()),
+    moving = t != 0
+    return {"nav_n": int(fwd.sum()), "nav_ok": int((p[fwd] == t[fwd]).sum()), "all_ok": int((p == t).sum()),
+            "moving_n": int(moving.sum()), "moving_ok": int((p[moving] == t[moving]).sum()),
             "tp": int(((p == 1) & (t == 1)).sum()), "fp": int(((p == 1) & (t != 1)).sum()),
             "fn": int(((p != 1) & (t == 1)).sum()), "crit": int((urgent & (p == -1)).sum()),
             "true_retract": int(urgent.sum()), "crit_all": int(((t == 1) & (p == -1)).sum()),
             "retract_all": int((t == 1).sum()), "pairs": int(mask.sum()),
-            "fwd_err": float(err[:, 0].sum()), "bend_err": float(err[:, 1:].sum())}
+            "fwd_err": float(err[:, 0].sum()), "bend_err": float(err[:, 1:].sum()),
+            "fwd_pairs": int(fwd.sum()), "bend_err_fwd": float(err[fwd][:, 1:].sum())}
 
 
 def _metrics(c: dict) -> dict:
     prec = c["tp"] / max(c["tp"] + c["fp"], 1)
     rec = c["tp"] / max(c["tp"] + c["fn"], 1)
-    return {"nav_direction_accuracy": c["nav_ok"] / max(c["nav_n"], 1), "retraction_precision": prec,
+    return {"nav_direction_accuracy": c["nav_ok"] / max(c["nav_n"], 1),
+            "overall_direction_accuracy": c["all_ok"] / max(c["pairs"], 1),
+            "moving_only_accuracy": c["moving_ok"] / max(c["moving_n"], 1), "retraction_precision": prec,
             "retraction_recall": rec, "retraction_f1": 2 * prec * rec / max(prec + rec, 1e-12),
             "critical_advance_rate": c["crit"] / max(c["true_retract"], 1),
             "critical_advance_rate_incl_navigation_backoffs": c["crit_all"] / max(c["retract_all"], 1),
@@ -113,9 +127,9 @@ def _sum(counts: list[dict]) -> dict:
 
 
 def evaluate(policy, data: str, cfg: EvalConfig = EvalConfig(), progress: bool = False) -> dict:
-    mc = policy.cfg
-    loader_cfg = LoaderConfig(horizon=mc.expert.horizon, image_size=mc.backbone.image_size,
-                              action_scale=mc.action_scale, proprio=mc.proprio, route=mc.route)
+    inputs = policy.inputs
+    loader_cfg = LoaderConfig(horizon=inputs.horizon, image_size=inputs.image_size,
+                              action_scale=inputs.action_scale, proprio=inputs.proprio, route=inputs.route)
     test = SessionDataset(data, cfg.split, loader_cfg)
     if len(test) == 0:
         raise PolicyError(f"{data} has no {cfg.split} episodes (the 90/5/5 split needs at least 3 episodes)")
@@ -128,8 +142,7 @@ def evaluate(policy, data: str, cfg: EvalConfig = EvalConfig(), progress: bool =
     episode = np.array([s["episode"] for s in samples])
     forward = np.array([mode_of(t) == Mode.ADVANCE for t in instr])
     seeds = np.arange(len(samples)) + cfg.seed * 1_000_000
-    texts, bits = _text(policy, instr)
-    pred = _batched(policy, images, texts, states, seeds, bits, cfg.batch_size)
+    pred = _batched(policy, images, instr, states, seeds, cfg.batch_size)
 
     per_episode = [_counts(pred[episode == e], target[episode == e], mask[episode == e], forward[episode == e])
                    for e in sorted(set(episode))]
@@ -143,33 +156,60 @@ def evaluate(policy, data: str, cfg: EvalConfig = EvalConfig(), progress: bool =
     result.update({"test_episodes": len(per_episode), "test_frames": len(samples),
                    "valid_pairs": int(mask.sum()), "forward_pairs": int(mask[forward].sum()),
                    "true_retract_steps": int(_sum(per_episode)["true_retract"]), "hold_threshold": HOLD,
-                   "variant": mc.variant})
+                   "method": getattr(policy, "name", type(policy).__name__),
+                   "variant": getattr(getattr(policy, "cfg", None), "variant", None)})
 
     # instruction swap and image shuffle, on a fixed subset of frames
     pick = np.random.default_rng(cfg.seed + 1).choice(len(samples), size=min(cfg.swap_frames, len(samples)),
                                                       replace=False)
     sub_img, sub_st = [images[i] for i in pick], [states[i] for i in pick]
     sub_seed = seeds[pick]
-    anchors = {}
-    for name in (FORWARD_NAVIGATION, URGENT_RETRACTION):
-        t, b = _text(policy, [name] * len(pick))
-        anchors[name] = _batched(policy, sub_img, t, sub_st, sub_seed, b, cfg.batch_size)[..., 0].mean(1)
-    f, r = anchors[FORWARD_NAVIGATION], anchors[URGENT_RETRACTION]
-    result["instruction_swap"] = {"shift": float((r - f).mean()),
-                                  "correct_sign_fraction": float(((f < 0).mean() + (r > 0).mean()) / 2),
-                                  "flip_fraction": float(((f < 0) & (r > 0)).mean()), "frames": len(pick)}
+    if policy.inputs.instruction != "none":      # ModeFlag swaps its bit
+        anchors = {name: _batched(policy, sub_img, [name] * len(pick), sub_st, sub_seed, cfg.batch_size)[..., 0].mean(1)
+                   for name in (FORWARD_NAVIGATION, URGENT_RETRACTION)}
+        result["instruction_swap"] = swap_figures(anchors[FORWARD_NAVIGATION], anchors[URGENT_RETRACTION],
+                                                  policy.inputs.action_scale[0], cfg)
+    else:
+        result["instruction_swap"] = NA
     perm = np.random.default_rng(cfg.seed + 2).permutation(len(pick))
-    t, b = _text(policy, [instr[i] for i in pick])
-    shuffled = _batched(policy, [sub_img[k] for k in perm], t, sub_st, sub_seed, b, cfg.batch_size)
+    shuffled = _batched(policy, [sub_img[k] for k in perm], [instr[i] for i in pick], sub_st, sub_seed,
+                        cfg.batch_size)
     sub_mask, sub_target = mask[pick], target[pick]
     shuf = _counts(shuffled, sub_target, sub_mask, forward[pick])
     kept = _counts(pred[pick], sub_target, sub_mask, forward[pick])
     result["image_shuffle"] = {"bending_mae": _metrics(shuf)["bending_mae"],
                                "bending_mae_unshuffled": _metrics(kept)["bending_mae"],
+                               "bending_mae_forward": shuf["bend_err_fwd"] / max(2 * shuf["fwd_pairs"], 1),
+                               "bending_mae_forward_unshuffled": kept["bend_err_fwd"] / max(2 * kept["fwd_pairs"], 1),
                                "nav_direction_accuracy": _metrics(shuf)["nav_direction_accuracy"]}
     result["pool"] = frozen_pool(policy, images, states, forward, cfg)
     result["canonical_ifa"] = result["pool"]["canonical_ifa"]
+    if hasattr(policy, "route"):
+        result["router_intent_accuracy"] = router_accuracy(policy)
     return result
+
+
+def swap_figures(f: np.ndarray, r: np.ndarray, fwd_scale: float, cfg: EvalConfig) -> dict:
+    """The instruction swap on frames with image and state fixed: mean retract-minus-forward
+    axial output (normalized, and in raw motor units with a 95 % frame-bootstrap interval)."""
+    d = (r - f) * fwd_scale
+    rng = np.random.default_rng(cfg.seed + 4)
+    boots = [d[rng.integers(len(d), size=len(d))].mean() for _ in range(cfg.bootstrap)]
+    return {"shift": float((r - f).mean()), "shift_motor_units": float(d.mean()),
+            "shift_motor_units_ci95": [float(np.percentile(boots, 2.5)), float(np.percentile(boots, 97.5))],
+            "correct_sign_fraction": float(((f < 0).mean() + (r > 0).mean()) / 2),
+            "flip_fraction": float(((f < 0) & (r > 0)).mean()), "frames": len(f)}
+
+
+def router_accuracy(router) -> dict:
+    """A router's own intent accuracy on the held-out commands, per category and over all."""
+    out, hits, total = {}, 0, 0
+    for cat, commands in HELD_OUT.items():
+        bits = router.route([t for t, _ in commands])
+        ok = int(sum(b == (intent == "retract") for b, (_, intent) in zip(bits, commands)))
+        out[cat], hits, total = ok / len(commands), hits + ok, total + len(commands)
+    out["all_unseen"] = hits / total
+    return out
 
 
 def _heldout(mean_fwd, n: int, commands_by_category: dict) -> dict:
@@ -211,19 +251,38 @@ def _one_pool(policy, images, states, forward, cfg: EvalConfig, k: int) -> dict:
     img, st = [images[i] for i in idx], [states[i] for i in idx]
     seeds = 7_000 + np.arange(len(idx))
 
+    cache: dict[str, np.ndarray] = {}
+
     def mean_fwd(commands: list[str]) -> np.ndarray:
-        t, b = _text(policy, commands)
-        return _batched(policy, img, t, st, seeds, b, cfg.batch_size)[..., 0].mean(1)
+        if commands[0] not in cache:      # every call asks one command for all frames
+            cache[commands[0]] = _batched(policy, img, commands, st, seeds, cfg.batch_size)[..., 0].mean(1)
+        return cache[commands[0]]
 
     n = len(idx)
+    reads = policy.inputs.instruction
+    if reads == "none":                  # reads no mode at all (DINOv2 + MLP)
+        return {"frames": n, "canonical_ifa": NA, "canonical_paired_flip": NA, "separation": NA,
+                "seen_canonical_ifa": NA, "interface": "none", "heldout_ifa": NA, "heldout_fresh_ifa": NA,
+                "heldout_dev_ifa": NA, "multi_instruction_flip": NA}
     f, r = mean_fwd([FORWARD_NAVIGATION] * n), mean_fwd([URGENT_RETRACTION] * n)
     out = {"frames": n, "canonical_ifa": float(((f < 0).sum() + (r > 0).sum()) / (2 * n)),
            "canonical_paired_flip": float(((f < 0) & (r > 0)).mean()), "separation": float((r - f).mean()),
-           "interface": "literal bit" if policy.cfg.variant == "modeflag" else "canonical text"}
-    if policy.cfg.variant == "modeflag":
-        out["heldout_ifa"] = out["heldout_fresh_ifa"] = out["heldout_dev_ifa"] = "N/A (no language interface)"
+           "interface": "canonical text" if reads == "text" else "literal bit"}
+    if reads != "text":
+        for key in ("heldout_ifa", "heldout_fresh_ifa", "heldout_dev_ifa", "seen_canonical_ifa",
+                    "multi_instruction_flip"):
+            out[key] = NA
         return out
+    out["seen_canonical_ifa"] = float(np.mean([((mean_fwd([text] * n) < 0).sum() + (r > 0).sum()) / (2 * n)
+                                               for text in SEEN_FORWARD]))
     out["heldout_ifa"] = _heldout(mean_fwd, n, HELD_OUT)
     out["heldout_fresh_ifa"] = _heldout(mean_fwd, n, HELD_OUT_FRESH)
     out["heldout_dev_ifa"] = _heldout(mean_fwd, n, HELD_OUT_DEV)
+    pool = [(t, False) for t in SEEN_FORWARD + (FORWARD_NAVIGATION,)] + [(URGENT_RETRACTION, True)] + [
+        (t, intent == "retract") for commands in HELD_OUT.values() for t, intent in commands]
+    ok = np.ones(n, dtype=bool)
+    for text, retract in pool:
+        m = mean_fwd([text] * n)
+        ok &= (m > 0) if retract else (m < 0)
+    out["multi_instruction_flip"] = float(ok.mean())
     return out

@@ -8,13 +8,18 @@ conditioned and evaluated on (also the tokenizer's corpus); `bench` times a chun
 
 Imports nothing of `teleop` or `twin` but their plain definitions (instruction strings
 and the axial mode), and no other part of `endolift`: the network runs on a machine
-without the simulator. `Policy`, `Chunk`, `SHIPPED` and `REALTIME` are importable from here; they
-load lazily, so the light modules (config) do not pull in torch and transformers."""
+without the simulator. `Policy`, `SHIPPED`, `REALTIME` and the one policy interface every
+method implements (`interface`: `Chunk`, `PolicyInputs`; `endolift.policies.load_policy`
+loads any) are importable from here; they load lazily, so the light modules (config) do not pull in torch and transformers."""
 
-_LAZY = ("Policy", "Chunk", "SHIPPED", "REALTIME")
+_LAZY = ("Policy", "SHIPPED", "REALTIME")
 
 
 def __getattr__(name: str):
+    if name in ("Chunk", "PolicyInputs"):     # the interface: light
+        from endolift.policy import interface
+
+        return getattr(interface, name)
     if name in _LAZY:
         from endolift.policy import policy
 
@@ -22,4 +27,4 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'endolift.policy' has no attribute {name!r}")
 
 
-__all__ = list(_LAZY)
+__all__ = list(_LAZY) + ["Chunk", "PolicyInputs"]

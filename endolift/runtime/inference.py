@@ -96,19 +96,19 @@ class ThreadedInference:
         self._thread.join(timeout=30)
 
 
-def _serve(conn, path: str, variant: str, threads: int | None) -> None:
+def _serve(conn, spec: str, threads: int | None) -> None:
     import faulthandler
 
     import torch
 
     faulthandler.enable()
 
-    from endolift.policy import Policy
+    from endolift.policies import load_policy
 
     if threads:
         torch.set_num_threads(threads)
     try:
-        plan = chunk_planner(Policy.load(path, variant))
+        plan = chunk_planner(load_policy(spec))
     except Exception as e:  # noqa: BLE001  (reported to the parent, which raises it)
         conn.send(("error", f"{type(e).__name__}: {e}"))
         return
@@ -118,16 +118,17 @@ def _serve(conn, path: str, variant: str, threads: int | None) -> None:
 
 
 class ProcessInference:
-    def __init__(self, policy_path: str, variant: str, threads: int | None = 1, start_timeout_s: float = 180.0):
+    def __init__(self, spec: str, threads: int | None = 1, start_timeout_s: float = 180.0):
+        """`spec`: what `endolift.policy.load_policy` builds the policy from (a folder, module:Class)."""
         ctx = mp.get_context("spawn")        # no fork after PyBullet, EGL and open3d have started threads
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, str(policy_path), variant, threads),
+        self._proc = ctx.Process(target=_serve, args=(child, str(spec), threads),
                                  name="endolift-inference", daemon=True)
         self._proc.start()
         child.close()
         try:
             if not self._conn.poll(start_timeout_s):
-                raise PolicyError(f"the inference process did not load {policy_path} in {start_timeout_s:.0f} s")
+                raise PolicyError(f"the inference process did not load {spec} in {start_timeout_s:.0f} s")
             kind, msg = self._conn.recv()
         except (EOFError, OSError):
             kind, msg = "error", f"it exited (code {self._proc.exitcode})"
@@ -136,7 +137,7 @@ class ProcessInference:
             raise
         if kind != "ready":
             self.close()
-            raise PolicyError(f"the inference process could not load {policy_path}: {msg}")
+            raise PolicyError(f"the inference process could not load {spec}: {msg}")
         self.busy = False
 
     def submit(self, req: PlanRequest) -> None:

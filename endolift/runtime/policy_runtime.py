@@ -16,7 +16,11 @@ once, and a fresh plan is asked for immediately.
 A safety clamp outside the network blocks any advance command under urgent retraction;
 motor limits are enforced; every intervention is logged. A policy that raises or
 returns non-finite actions makes the runtime hold the scope still, log the fault and
-hand control back to the operator."""
+hand control back to the operator.
+
+Input ablations (`RuntimeConfig.ablate`) replace an input on its way to the policy, so a
+policy's use of it is measured, not assumed: `frames` uniform grey, `route` the route cue
+held straight ahead, `proprio` proprioception held at its value at the episode's first plan."""
 
 from __future__ import annotations
 
@@ -38,6 +42,9 @@ from twin.route import route_cue
 from twin.mode import Mode
 
 PROCESS, THREAD, LOCKSTEP = "process", "thread", "lockstep"
+ABLATIONS = ("frames", "route", "proprio")
+GREY = 128                              # the ablated frame's every pixel
+STRAIGHT_AHEAD = np.array([0.0, 0.0, 1.0], np.float32)     # the ablated route cue, in the camera frame
 
 
 @dataclass(frozen=True)
@@ -56,8 +63,11 @@ class RuntimeConfig:
     # the route cue's planned route misregistered by this much (mm): shifted by a fixed
     # offset in a direction drawn from `seed`, as a tracked tip registered to a scan is off
     route_error_mm: float = 0.0
+    ablate: tuple[str, ...] = ()         # inputs replaced on their way to the policy (ABLATIONS)
 
     def __post_init__(self):
+        if bad := [a for a in self.ablate if a not in ABLATIONS]:
+            raise ValueError(f"unknown ablation {bad[0]!r}; choose from {', '.join(ABLATIONS)}")
         if self.inference not in (PROCESS, THREAD, LOCKSTEP):
             raise ValueError(f"inference must be {PROCESS!r}, {THREAD!r} or {LOCKSTEP!r}, got {self.inference!r}")
         if not 1 <= self.execute_steps:
@@ -81,6 +91,10 @@ class PolicyRuntime(Device):
     def __init__(self, policy, config: RuntimeConfig | None = None):
         super().__init__(config or RuntimeConfig())
         self.policy = policy
+        unread = [a for a in self.config.ablate if a != "frames" and not getattr(policy.inputs, a)]
+        if unread:
+            raise PolicyError(f"--ablate {unread[0]}: this policy does not read {unread[0]}, so the ablation "
+                              f"would change nothing")
         self.stats = {"plans": 0, "inference_s": [], "interventions": 0, "faults": 0, "exhausted_steps": 0}
 
     # -- Device ------------------------------------------------------------------------------------
@@ -88,9 +102,10 @@ class PolicyRuntime(Device):
         cfg = self.config
         self._threads = torch.get_num_threads()
         if cfg.inference == PROCESS:
-            if getattr(self.policy, "path", None) is None:
-                raise PolicyError("process inference loads the policy from its folder; this policy has none")
-            self.executor = ProcessInference(self.policy.path, self.policy.cfg.variant, cfg.torch_threads)
+            if getattr(self.policy, "spec", None) is None:
+                raise PolicyError("process inference loads the policy from its spec (a folder or module:Class); "
+                                  "this policy has none: load it with endolift.policy.load_policy")
+            self.executor = ProcessInference(self.policy.spec, cfg.torch_threads)
         else:
             if cfg.torch_threads:
                 torch.set_num_threads(cfg.torch_threads)
@@ -108,6 +123,7 @@ class PolicyRuntime(Device):
 
     def start_episode(self, twin) -> None:
         self._clear(None)
+        self._proprio0: np.ndarray | None = None       # the `proprio` ablation's held value
         while self.executor.busy:           # a plan for the last episode is not for this one
             if self.executor.poll() is None:
                 time.sleep(0.005)
@@ -184,13 +200,19 @@ class PolicyRuntime(Device):
         names = [self.instruction]
         if self.config.standby:
             names.append(other_anchor(self.instruction))
-        obs = ctx.obs
-        proprio = proprio_vector(obs.depth_mm, obs.bend_deg, obs.motors) if self.policy.cfg.proprio else None
-        route = self._route(ctx) if self.policy.cfg.route else None
+        obs, inputs, ablate = ctx.obs, self.policy.inputs, self.config.ablate
+        proprio = proprio_vector(obs.depth_mm, obs.bend_deg, obs.motors) if inputs.proprio else None
+        if "proprio" in ablate:
+            if getattr(self, "_proprio0", None) is None:
+                self._proprio0 = proprio
+            proprio = self._proprio0
+        route = (STRAIGHT_AHEAD if "route" in ablate else self._route(ctx)) if inputs.route else None
         try:
             rgb = ctx.frame()
         except TwinError as e:
             raise PolicyError(f"the policy needs the tip camera: {e}") from None
+        if "frames" in ablate:
+            rgb = np.full_like(rgb, GREY)
         # the chunk is aligned to the frame's step: a pipelined frame shows the pose of the step before
         frame_step = step - obs.frame_latency_steps
         self.executor.submit(PlanRequest(frame_step, rgb, tuple(names), np.asarray(obs.action, float),

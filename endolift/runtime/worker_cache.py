@@ -14,12 +14,13 @@ class WorkerCache:
         self._twin = None
         self._twin_key: Hashable = None
 
-    def policy(self, path: str):
-        from endolift.policy import Policy
+    def policy(self, spec: str):
+        """The policy of `spec` (`endolift.policy.load_policy`: a folder, module:Class)."""
+        from endolift.policies import load_policy
 
-        if path not in self._policies:
-            self._policies[path] = Policy.load(path)
-        return self._policies[path]
+        if spec not in self._policies:
+            self._policies[spec] = load_policy(spec)
+        return self._policies[spec]
 
     def twin(self, key: Hashable, build: Callable[[], object]):
         """The twin built for `key` (phantom, seed, camera: whatever tells twins apart);

@@ -69,7 +69,11 @@ class SampleOptions:
 
 
 @dataclass(frozen=True, kw_only=True)
-class TrainConfig(SampleOptions):
+class RunOptions(SampleOptions):
+    """How a training run goes: its data, budget, schedule, seed, validation and checkpoints.
+    Shared by `train` and `baseline train` (`endolift.training.baseline`), so a baseline gets
+    EndoLIFT's budget by the same flags."""
+
     data: str | tuple[str, ...]       # folder(s) of session files (DAgger: the demonstrations and its rounds)
     out: str
     steps: int = option(3000, "optimizer steps (updates)")
@@ -82,6 +86,10 @@ class TrainConfig(SampleOptions):
     val_batches: int = 4
     ckpt_every: int = option(250, "steps between checkpoints (a killed run resumes from the last)")
     loader_workers: int = option(1, "data loader processes")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainConfig(RunOptions):
     stage: str = option("base", "base imitation, or the instruction-conditioning stage (needs --init)",
                         choices=["base", "condition"])
     # instruction-conditioning stage (stage = "condition")
@@ -259,6 +267,20 @@ def latest_checkpoint(out: Path) -> Path | None:
     return found[-1] if found else None
 
 
+def resume(ckpt: Path, model, opt, cfg: RunOptions, model_key: str, model_config: dict) -> int:
+    """Load a run's checkpoint into model and optimizer; returns its step. Refuses a run of
+    other settings (a setting added since it was saved has its default)."""
+    state = torch.load(ckpt, map_location="cpu", weights_only=False)
+    saved = state["train_config"]
+    same = all(saved.get(k, getattr(type(cfg), k, None)) == v for k, v in asdict(cfg).items()
+               if k not in ("out", "device"))      # a run folder may be moved, a run resumed elsewhere
+    if not same or state[model_key] != model_config:
+        raise PolicyError(f"{ckpt.parents[1]} holds a run with other settings; use another --out to start afresh")
+    model.load_state_dict(state["model"])
+    opt.load_state_dict(state["optimizer"])
+    return state["step"]
+
+
 def _validate(model, valid, cfg: TrainConfig, step: int, device: torch.device) -> float:
     model.eval()
     total, n = 0.0, 0
@@ -301,12 +323,12 @@ def plot_metrics(csv_path: Path, png: Path) -> None:
 METRICS = ["step", "loss", "flow", "kl", "beta", "lr", "samples_per_s", "val_flow"]
 
 
-def _start_metrics(csv_path: Path, start: int) -> None:
+def start_metrics(csv_path: Path, start: int, header: list[str] = METRICS) -> None:
     """A fresh CSV, or on resume the rows up to the checkpoint (later ones are redone)."""
     rows = list(csv.reader(csv_path.open()))[1:] if start and csv_path.exists() else []
     with csv_path.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(METRICS)
+        w.writerow(header)
         w.writerows(r for r in rows if int(r[0]) <= start)
 
 
@@ -355,22 +377,14 @@ def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, pr
     start = 0
     ckpt = latest_checkpoint(out)
     if ckpt is not None:                  # resume exactly where the last checkpoint left off
-        state = torch.load(ckpt, map_location="cpu", weights_only=False)
-        saved = state["train_config"]          # a setting added since it was saved has its default
-        same = all(saved.get(k, getattr(TrainConfig, k, None)) == v for k, v in asdict(cfg).items()
-                   if k not in ("out", "device"))      # a run folder may be moved, a run resumed elsewhere
-        if not same or state["policy_config"] != model_cfg.to_dict():
-            raise PolicyError(f"{out} holds a run with other settings; use another --out to start afresh")
-        model.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        start = state["step"]
+        start = resume(ckpt, model, opt, cfg, "policy_config", model_cfg.to_dict())
     train_set, valid_set = _datasets(model_cfg, cfg)
     csv_path = out / "metrics.csv"
     if ranks.main:
         (out / "run.json").write_text(json.dumps({"train_config": asdict(cfg), "policy_config": model_cfg.to_dict(),
                                                   "command": command, "train_samples": len(train_set),
                                                   "processes": ranks.world, "device": str(device)}, indent=2))
-        _start_metrics(csv_path, start)
+        start_metrics(csv_path, start)
     batches = _Batches(len(train_set), cfg.batch_size, cfg.seed, start, cfg.steps, rows)
     loader = DataLoader(_StepKeyed(train_set), batch_sampler=batches, collate_fn=_collate,
                         num_workers=cfg.loader_workers, prefetch_factor=4 if cfg.loader_workers else None,
