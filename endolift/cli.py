@@ -215,6 +215,46 @@ def baseline_train_main(args) -> int:
     return 0
 
 
+def paper_main(args) -> int:
+    from endolift.errors import PolicyError
+    from endolift.evaluation import paper_values as P
+    from endolift.evaluation.offline import EvalConfig
+    from endolift.evaluation.paper import ROUTE_CUE, PaperConfig, run_paper, shipped_methods
+    from teleop.pacing import lower_priority
+
+    if args.method:
+        methods = []
+        for m in args.method:
+            label, sep, spec = m.partition("=")
+            if not sep or not label.strip() or not spec.strip():
+                raise PolicyError(f"--method {m!r}: give LABEL=SPEC (a policy folder or module:Class)")
+            methods.append((label.strip(), spec.strip()))
+    else:
+        methods, missing = shipped_methods()
+        if missing:
+            print(f"paper: not in this checkout, so no twin row: {', '.join(missing)} "
+                  f"(their model cards say how they are made)", file=sys.stderr)
+    split = lambda text: tuple(x.strip() for x in text.split(",") if x.strip())  # noqa: E731
+    labels = [label for label, _ in methods]
+    # the defaults name the two EndoLIFT rows: those of them that are among the methods
+    ablate = split(args.ablate_frames) if args.ablate_frames is not None else tuple(
+        m for m in (P.ENDOLIFT, ROUTE_CUE) if m in labels)
+    handoff = args.handoff if args.handoff is not None else (P.ENDOLIFT if P.ENDOLIFT in labels else None)
+    cfg = from_args(PaperConfig, args, methods=tuple(methods), data=args.data, phantoms=split(args.phantoms),
+                    ablate_frames=ablate, handoff=handoff or None, eval=from_args(EvalConfig, args))
+    lower_priority(args.nice)
+    res = run_paper(cfg, args.out, progress=not args.quiet)
+    out = Path(args.out)
+    summary = {"markdown": str(out / "paper.md"), "html": str(out / "paper.html"), "json": str(out / "paper.json"),
+               "figures": res.figures, "wall_s": res.wall_s}
+    if args.screenshot:
+        from teleop.real.browser import screenshot
+
+        summary["screenshot"] = str(screenshot(out / "paper.html", out / "paper_page.png"))
+    print(json.dumps(summary))
+    return 0
+
+
 def bench_policy_main(args) -> int:
     from endolift.bench import bench_policy
 
@@ -360,6 +400,28 @@ def _baseline_train_flags(p: argparse.ArgumentParser) -> None:
     p.set_defaults(func=baseline_train_main)
 
 
+def _paper_flags(p: argparse.ArgumentParser) -> None:
+    from endolift.evaluation.offline import EvalConfig
+    from endolift.evaluation.paper import PaperConfig
+
+    p.add_argument("--out", required=True, help="folder for paper.md, paper.html, paper.json, PNGs and the trials")
+    p.add_argument("--method", action="append", metavar="LABEL=SPEC",
+                   help="a method and its policy (repeatable; a label of the paper's tables is its row, e.g. "
+                        "'EndoLIFT=FOLDER'); default: every shipped method")
+    p.add_argument("--data", help="test sessions for the offline figures (default: record them)")
+    p.add_argument("--phantoms", default="colon,lung,stomach", help="closed-loop phantoms, comma-separated")
+    p.add_argument("--ablate-frames", metavar="LABELS",
+                   help="methods also run in closed loop with uniform grey frames, comma-separated ('' none; "
+                        "default: EndoLIFT and EndoLIFT + route cue, where among the methods)")
+    p.add_argument("--handoff", help="the method of the hand-off table ('' none; default: EndoLIFT, where among them)")
+    p.add_argument("--screenshot", action="store_true", help="also paper_page.png: the page in headless Chromium")
+    add_flags(p, PaperConfig)
+    add_flags(p, EvalConfig)           # the offline figures' bootstrap, pools and split of --data
+    teleop_cli.nice_args(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=paper_main)
+
+
 def _bench_policy_flags(p: argparse.ArgumentParser) -> None:
     checkpoint_args(p, "the real-time loops' policy, the shipped one's distilled student")
     p.add_argument("--runs", type=int, default=50)
@@ -380,6 +442,8 @@ COMMANDS = [
                        "axial mode at every state (steps/label_other)", _relabel_flags),
     Command("handoff", "main demo: operator -> EndoLIFT hand-off, triggered retraction, the ex-vivo table "
                        "(session, video, timeline)", _handoff_flags),
+    Command("paper", "the paper's evaluation for every method (offline, instruction generalization, closed loop, "
+                     "hand-off), each number beside the paper's: Markdown, HTML, PNGs", _paper_flags),
     Command("dagger", "DAgger: roll the policy out in the twin, label every visited state with the demonstrator's "
                       "action, aggregate, fine-tune; per round a closed-loop result", _dagger_flags),
 ]

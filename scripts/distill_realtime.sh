@@ -11,12 +11,7 @@
 # endolift/checkpoints/endolift-cpu-distilled, with it, and says so.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-SHIP=0
-case "${1:-}" in
-  "") ;;
-  --ship) SHIP=1 ;;
-  *) echo "distill_realtime: unknown option ${1} (the only one is --ship)" >&2; exit 2 ;;
-esac
+. scripts/ship_flag.sh distill_realtime "$@"
 DATA=${DATA:-data/distill}
 RUN=${RUN:-runs/distill}
 OUT=${OUT:-$RUN/student}

@@ -28,12 +28,7 @@
 # model is not trained, it has no conditioning stage and its finishing round no paraphrases.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-SHIP=0
-case "${1:-}" in
-  "") ;;
-  --ship) SHIP=1 ;;
-  *) echo "train_recipe: unknown option ${1} (the only one is --ship)" >&2; exit 2 ;;
-esac
+. scripts/ship_flag.sh train_recipe "$@"
 DATA=${DATA:-data/colon-recipe}
 RUNS=${RUNS:-runs/recipe}
 OUT=${OUT:-$RUNS/policy}

@@ -148,3 +148,28 @@ def test_routers_fitted_on_the_five_anchors_send_canonical_strings_to_the_policy
     assert acc["all_unseen"] == pytest.approx(24 / 44)         # the paper's keyword router: 54.5 %
     assert set(acc) == {"english", "chinese", "oral", "noisy", "long", "all_unseen"}
     json.dumps(router_accuracy(tfidf))
+
+
+def test_any_policy_drives_the_gymnasium_environment(monkeypatch):
+    """The user's class as a Gym agent: it reaches the colon target from reset(seed=0), and
+    the runtime's receding horizon holds (a new chunk every 8 steps)."""
+    import gymnasium as gym
+
+    from endolift.runtime.gym_agent import GymAgent
+
+    monkeypatch.chdir(ROOT)
+    env = gym.make("EndoLIFT/Colon-v0", frame_px=64)
+    try:
+        agent = GymAgent(load_policy(FOLLOWER))
+        plans = []
+        follower_predict = agent.policy.predict
+        agent.policy.predict = lambda *a, **k: (plans.append(1), follower_predict(*a, **k))[1]
+        obs, info = env.reset(seed=0)
+        for step in range(1, 600):
+            obs, reward, terminated, truncated, info = env.step(agent.act(env, obs, info))
+            if terminated or truncated:
+                break
+        assert terminated and info["success"] and info["outcome"] == "reached target"
+        assert len(plans) == -(-step // 8)
+    finally:
+        env.close()

@@ -63,9 +63,12 @@ class RouterPolicy(ABC):
     def route(self, texts) -> np.ndarray:
         """[N] bool: True where the router reads a retraction."""
 
+    def canonical(self, texts) -> list[str]:
+        """The canonical string each instruction is routed to (what the policy is given)."""
+        return [URGENT_RETRACTION if r else FORWARD_NAVIGATION for r in self.route(texts)]
+
     def predict(self, rgb, instruction, prev_action, seed=0, proprio=None, route=None):
-        texts = [instruction] if isinstance(instruction, str) else list(instruction)
-        canonical = [URGENT_RETRACTION if r else FORWARD_NAVIGATION for r in self.route(texts)]
+        canonical = self.canonical([instruction] if isinstance(instruction, str) else list(instruction))
         return self.policy.predict(rgb, canonical[0] if isinstance(instruction, str) else canonical, prev_action,
                                    seed=seed, proprio=proprio, route=route)
 

@@ -22,6 +22,7 @@ its own beside each policy, on the same starts: its row is labelled "policy [fra
 from __future__ import annotations
 
 import multiprocessing as mp
+import re
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -82,8 +83,8 @@ def arm_label(label: str, ablate: tuple[str, ...]) -> str:
 
 
 def file_name(label: str) -> str:
-    """An arm's label as a folder or file name: "shipped [frames+route]" -> "shipped_frames-route"."""
-    return label.replace(" [", "_").replace("]", "").replace("+", "-").replace(":", "_").replace("/", "_")
+    """An arm's label as a folder or file name: "DINOv2 + MLP [frames+route]" -> "DINOv2_MLP_frames_route"."""
+    return re.sub(r"[^A-Za-z0-9.-]+", "_", label).strip("_")
 
 
 def plan_trials(cfg: ClosedLoopConfig, policies: dict[str, str]) -> list[Trial]:

@@ -53,9 +53,11 @@ class EvalConfig:
     batch_size: int = 32
     bootstrap: int = option(1000, "episode-bootstrap resamples of the 95% intervals")
     seed: int = 0
-    swap_frames: int = 256          # frames of the instruction-swap / shuffle diagnostics
-    pool_per_mode: int = 20
+    swap_frames: int = option(256, "frames of the instruction-swap and image-shuffle diagnostics")
+    pool_per_mode: int = option(20, "frames per mode of the frozen instruction-following pool (the paper: 20)")
     pools: int = option(1, "frozen 40-frame pools the instruction-following figures are averaged over")
+    heldout_sets: str = option("all", "held-out command sets of the pool: the paper's 44 commands, or also the "
+                                      "fresh set and the selection set", choices=["paper", "all"])
     split: str = option("test", "the held-out test split, or every episode (a folder recorded with another seed)",
                         choices=["test", "all"])
 
@@ -254,9 +256,11 @@ def _one_pool(policy, images, states, forward, cfg: EvalConfig, k: int) -> dict:
     cache: dict[str, np.ndarray] = {}
 
     def mean_fwd(commands: list[str]) -> np.ndarray:
-        if commands[0] not in cache:      # every call asks one command for all frames
-            cache[commands[0]] = _batched(policy, img, commands, st, seeds, cfg.batch_size)[..., 0].mean(1)
-        return cache[commands[0]]
+        # every call asks one command for all frames; a router's policy sees only its canonical string
+        key = policy.canonical(commands[:1])[0] if hasattr(policy, "canonical") else commands[0]
+        if key not in cache:
+            cache[key] = _batched(policy, img, commands, st, seeds, cfg.batch_size)[..., 0].mean(1)
+        return cache[key]
 
     n = len(idx)
     reads = policy.inputs.instruction
@@ -276,8 +280,9 @@ def _one_pool(policy, images, states, forward, cfg: EvalConfig, k: int) -> dict:
     out["seen_canonical_ifa"] = float(np.mean([((mean_fwd([text] * n) < 0).sum() + (r > 0).sum()) / (2 * n)
                                                for text in SEEN_FORWARD]))
     out["heldout_ifa"] = _heldout(mean_fwd, n, HELD_OUT)
-    out["heldout_fresh_ifa"] = _heldout(mean_fwd, n, HELD_OUT_FRESH)
-    out["heldout_dev_ifa"] = _heldout(mean_fwd, n, HELD_OUT_DEV)
+    if cfg.heldout_sets == "all":
+        out["heldout_fresh_ifa"] = _heldout(mean_fwd, n, HELD_OUT_FRESH)
+        out["heldout_dev_ifa"] = _heldout(mean_fwd, n, HELD_OUT_DEV)
     pool = [(t, False) for t in SEEN_FORWARD + (FORWARD_NAVIGATION,)] + [(URGENT_RETRACTION, True)] + [
         (t, intent == "retract") for commands in HELD_OUT.values() for t, intent in commands]
     ok = np.ones(n, dtype=bool)

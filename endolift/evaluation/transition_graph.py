@@ -32,32 +32,55 @@ def window_state(actions: np.ndarray) -> str:
     return [("Retract", "Advance"), ("Up", "Down"), ("Right", "Left")][k][int(m[k] < 0)]
 
 
-def session_states(path) -> tuple[list[str], list[tuple[str, int]]]:
-    """Window states of a session, and (entry, window) for each triggered switch."""
-    with SessionReader(path) as r:
-        a = r.column("action")
-        events = r.events()
+def _states(a: np.ndarray, switches: list[dict], first_row: int = 0) -> tuple[list[str], list[tuple[str, int]]]:
+    """Window states of rows `a` (the first at session row `first_row`), and (entry, window)
+    for each triggered switch among `switches`."""
     n = len(a) // WINDOW_STEPS
     states = [window_state(a[i * WINDOW_STEPS:(i + 1) * WINDOW_STEPS]) for i in range(n)]
     entries = []
-    for e in filter(is_triggered_switch, events):
+    for e in switches:
         cause = "Speech" if str(e["data"].get("reason", "")).startswith("speech") else "Monitor"
-        w = min(-(-e["step"] // WINDOW_STEPS), n - 1)            # first window starting at or after the switch
+        w = min(-(-(e["step"] - first_row) // WINDOW_STEPS), n - 1)     # first window starting at or after it
         if w >= 0:
             entries.append((cause, w))
     return states, entries
 
 
+def session_states(path) -> tuple[list[str], list[tuple[str, int]]]:
+    """Window states of a session, and (entry, window) for each triggered switch."""
+    with SessionReader(path) as r:
+        return _states(r.column("action"), list(filter(is_triggered_switch, r.events())))
+
+
+def _count(counts: Counter, states: list[str], entries: list[tuple[str, int]]) -> None:
+    for a, b in zip(states, states[1:]):
+        if a != b:
+            counts[(a, b)] += 1
+    for cause, w in entries:
+        counts[(cause, states[w])] += 1
+
+
 def transition_counts(paths) -> Counter:
     counts: Counter = Counter()
     for p in paths:
-        states, entries = session_states(p)
-        for a, b in zip(states, states[1:]):
-            if a != b:
-                counts[(a, b)] += 1
-        for cause, w in entries:
-            counts[(cause, states[w])] += 1
+        _count(counts, *session_states(p))
     return counts
+
+
+def instruction_counts(paths) -> dict[str, Counter]:
+    """The paper's instruction-stratified graph of recorded episodes: those with a triggered
+    switch to urgent retraction apart from the forward-navigation ones, episode by episode."""
+    groups = {"forward navigation": Counter(), "urgent retraction": Counter()}
+    for p in paths:
+        with SessionReader(p) as r:
+            a, switches = r.column("action"), list(filter(is_triggered_switch, r.events()))
+            for k in range(r.num_episodes):
+                lo, hi = r.episode_bounds(k)
+                mine = [e for e in switches if lo <= e["step"] < hi]
+                states, entries = _states(a[lo:hi], mine, lo)
+                if states:
+                    _count(groups["urgent retraction" if mine else "forward navigation"], states, entries)
+    return groups
 
 
 _POS = {"Advance": (-1.0, 0.0), "Retract": (1.0, 0.0), "Hold": (0.0, 0.0), "Up": (0.0, 0.9),

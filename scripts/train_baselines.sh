@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# The paper's baselines ("Baselines and Ablations") on the paper-input EndoLIFT's data, with its
+# split, its counterfactual labels and mirrored samples, on the paper's inputs (frame,
+# instruction, previous action), by `endolift-twin baseline train`:
+#   DINOv2 + MLP, Qwen3-VL + MLP, Qwen3-VL + GR00T-style flow head,
+# each STEPS optimizer steps at batch 32 (default 3000: the recipe's base imitation stage, the
+# stage that learns from the demonstrations alone). CPU sizes from random init: stand-ins
+# with the papers' designs, not their pretrained representations. Every run resumes where it
+# stopped. DATA is the recipe's (INPUTS=paper scripts/train_recipe.sh, stage 1-2); the
+# folders go to RUNS/<method>/policy, and only `--ship` copies them to
+# endolift/checkpoints/baseline-<method> (what `endolift-twin paper` evaluates by default).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+. scripts/ship_flag.sh train_baselines "$@"
+DATA=${DATA:-data/colon-recipe}
+RUNS=${RUNS:-runs/baselines}
+STEPS=${STEPS:-3000}
+METHODS=${METHODS:-dino-mlp qwen-mlp qwen-groot}
+if [ ! -f "$DATA/.relabelled" ]; then
+  echo "train_baselines: $DATA has no counterfactual labels yet; run INPUTS=paper scripts/train_recipe.sh" \
+       "(its stages 1-2 record and label the demonstrations) or set DATA" >&2
+  exit 1
+fi
+for m in $METHODS; do
+  t0=$(date +%s)
+  [ -d "$RUNS/$m/policy" ] || endolift-twin baseline train --method "$m" --data "$DATA" --out "$RUNS/$m" \
+      --steps "$STEPS" --counterfactual --mirror --skip-failed --val-every 1000 --ckpt-every 500 --quiet
+  echo "train_baselines: $m done in $(( ($(date +%s) - t0) / 60 )) min"
+  if ((SHIP)); then
+    echo "--ship: replacing endolift/checkpoints/baseline-$m with $RUNS/$m/policy"
+    rm -rf "endolift/checkpoints/baseline-$m" && cp -r "$RUNS/$m/policy" "endolift/checkpoints/baseline-$m"
+  fi
+done
