@@ -291,7 +291,7 @@ def _train_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--route", action="store_true",
                    help="add the route cue (the planned route's direction from the tip, twin.route) to the state; "
                         "with --init from a policy without it, its input starts at zero weight")
-    p.add_argument("--init", help="policy folder to start from (conditioning stage)")
+    p.add_argument("--init", help="policy folder to start from (conditioning stage; --stage modeflag: the EndoLIFT)")
     add_flags(p, TrainConfig)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=train_main)

@@ -214,3 +214,24 @@ def test_modeflag_refuses_either_way_of_training_the_language_interface(train_da
         train(preset("dummy", "modeflag"), _cfg(train_data, tmp_path / "p", paraphrase_fraction=0.5), progress=False)
     with pytest.raises(PolicyError, match="^instruction conditioning trains the language interface; modeflag has none$"):
         train(preset("dummy", "modeflag"), _cfg(train_data, tmp_path / "c", stage="condition"), progress=False)
+
+
+def test_modeflag_by_the_papers_protocol_learns_the_bit_from_the_frozen_endolift(train_data, tmp_path):
+    """From the EndoLIFT checkpoint, on its own chunks: the backbone (LoRA included) stays
+    the EndoLIFT's bit for bit, the expert and the new mode encoder learn."""
+    from endolift.errors import PolicyError
+
+    base = train(preset("dummy"), _cfg(train_data, tmp_path / "base", steps=6), progress=False)
+    mf = train(preset("dummy", "modeflag"), _cfg(train_data, tmp_path / "mf", epochs=0.5, stage="modeflag"),
+               init=str(base), progress=False)
+    wb, wm = (torch.load(f / "model.pt", weights_only=True) for f in (base, mf))
+    assert Policy.load(mf).cfg.variant == "modeflag"
+    meta = json.loads((mf / "metadata.json").read_text())        # half a pass over the training samples
+    assert meta["steps"] == meta["train_config"]["steps"] == -(-json.loads((tmp_path / "mf" / "run.json").read_text())[
+        "train_samples"] // 16)
+    assert all(torch.equal(wb[k], wm[k]) for k in wb if k.startswith("backbone."))
+    assert any(not torch.equal(wb[k], wm[k]) for k in wb if k.startswith("expert."))
+    assert any(k.startswith("expert.mode.") for k in wm) and not any(k.startswith("expert.mode.") for k in wb)
+    with pytest.raises(PolicyError, match="--stage modeflag trains the modeflag variant"):
+        train(preset("dummy"), _cfg(train_data, tmp_path / "bad", steps=2, stage="modeflag"), init=str(base),
+              progress=False)

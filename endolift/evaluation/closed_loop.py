@@ -15,7 +15,7 @@ The twin renders only the frames the policy plans from (one per replan), at
 the one resized from 480 px by about half a grey level on average); `render_px=None`
 renders at 480. Each trial also reports its bending activity, contact forces and bend.
 
-A policy is any `endolift.policy.load_policy` spec (a folder, module:Class). Each
+A policy is any `endolift.policies.load_policy` spec (a folder, module:Class). Each
 ablation set of `ablate` (`RuntimeConfig.ablate`: frames, route, proprio) is an arm of
 its own beside each policy, on the same starts: its row is labelled "policy [frames]"."""
 

@@ -119,7 +119,7 @@ def _serve(conn, spec: str, threads: int | None) -> None:
 
 class ProcessInference:
     def __init__(self, spec: str, threads: int | None = 1, start_timeout_s: float = 180.0):
-        """`spec`: what `endolift.policy.load_policy` builds the policy from (a folder, module:Class)."""
+        """`spec`: what `endolift.policies.load_policy` builds the policy from (a folder, module:Class)."""
         ctx = mp.get_context("spawn")        # no fork after PyBullet, EGL and open3d have started threads
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(target=_serve, args=(child, str(spec), threads),

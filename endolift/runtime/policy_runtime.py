@@ -96,6 +96,7 @@ class PolicyRuntime(Device):
             raise PolicyError(f"--ablate {unread[0]}: this policy does not read {unread[0]}, so the ablation "
                               f"would change nothing")
         self.stats = {"plans": 0, "inference_s": [], "interventions": 0, "faults": 0, "exhausted_steps": 0}
+        self._proprio0: np.ndarray | None = None       # the `proprio` ablation's held value
 
     # -- Device ------------------------------------------------------------------------------------
     def connect(self) -> None:
@@ -104,7 +105,7 @@ class PolicyRuntime(Device):
         if cfg.inference == PROCESS:
             if getattr(self.policy, "spec", None) is None:
                 raise PolicyError("process inference loads the policy from its spec (a folder or module:Class); "
-                                  "this policy has none: load it with endolift.policy.load_policy")
+                                  "this policy has none: load it with endolift.policies.load_policy")
             self.executor = ProcessInference(self.policy.spec, cfg.torch_threads)
         else:
             if cfg.torch_threads:
@@ -123,7 +124,7 @@ class PolicyRuntime(Device):
 
     def start_episode(self, twin) -> None:
         self._clear(None)
-        self._proprio0: np.ndarray | None = None       # the `proprio` ablation's held value
+        self._proprio0 = None
         while self.executor.busy:           # a plan for the last episode is not for this one
             if self.executor.poll() is None:
                 time.sleep(0.005)
@@ -203,7 +204,7 @@ class PolicyRuntime(Device):
         obs, inputs, ablate = ctx.obs, self.policy.inputs, self.config.ablate
         proprio = proprio_vector(obs.depth_mm, obs.bend_deg, obs.motors) if inputs.proprio else None
         if "proprio" in ablate:
-            if getattr(self, "_proprio0", None) is None:
+            if self._proprio0 is None:
                 self._proprio0 = proprio
             proprio = self._proprio0
         route = (STRAIGHT_AHEAD if "route" in ablate else self._route(ctx)) if inputs.route else None

@@ -15,7 +15,7 @@ class WorkerCache:
         self._twin_key: Hashable = None
 
     def policy(self, spec: str):
-        """The policy of `spec` (`endolift.policy.load_policy`: a folder, module:Class)."""
+        """The policy of `spec` (`endolift.policies.load_policy`: a folder, module:Class)."""
         from endolift.policies import load_policy
 
         if spec not in self._policies:

@@ -9,11 +9,12 @@ floating-point rounding."""
 
 from __future__ import annotations
 
+import copy
 import csv
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -90,8 +91,11 @@ class RunOptions(SampleOptions):
 
 @dataclass(frozen=True, kw_only=True)
 class TrainConfig(RunOptions):
-    stage: str = option("base", "base imitation, or the instruction-conditioning stage (needs --init)",
-                        choices=["base", "condition"])
+    epochs: float = option(0.0, "if above 0: this many passes over the training samples, instead of --steps "
+                                "(the paper's ModeFlag: 2)")
+    stage: str = option("base", "base imitation; the instruction-conditioning stage (needs --init); or ModeFlag by "
+                                "the paper's protocol (--init an EndoLIFT: its frozen chunks as targets, only the mode "
+                                "encoder and the action expert learn)", choices=["base", "condition", "modeflag"])
     # instruction-conditioning stage (stage = "condition")
     condition_frames: int = option(1200, "frames sampled for the conditioning stage")
     anchor_fraction: float = option(0.2, "canonical-anchor mixture of conditioning")
@@ -103,6 +107,35 @@ class TrainConfig(RunOptions):
         if self.paraphrase_fraction and self.stage == "condition":
             raise PolicyError("--paraphrase-fraction is for the base stage; conditioning shows paraphrases "
                               "with --anchor-fraction")
+
+
+class TeacherChunks(Dataset):
+    """The paper's ModeFlag targets: each sample's chunk replaced by the frozen teacher's
+    (the EndoLIFT it starts from) under the sample's canonical instruction, every step
+    valid. Labelled once, in batches, one fixed noise draw per sample."""
+
+    def __init__(self, base: Dataset, teacher, batch: int = 64, progress: bool = True):
+        self.base = base
+        chunks = []
+        with torch.no_grad():
+            for k in tqdm(range(0, len(base), batch), desc="teacher chunks", unit="batch", disable=not progress):
+                rows = [base[i] for i in range(k, min(k + batch, len(base)))]
+                noise = [teacher.frame_noise(k + j) for j in range(len(rows))]
+                z = torch.stack([n[1] for n in noise]) if noise[0][1] is not None else None
+                chunks.append(teacher.sample_actions(torch.stack([r["image"] for r in rows]),
+                                                     [r["instruction"] for r in rows],
+                                                     torch.stack([r["state"] for r in rows]),
+                                                     noise=(torch.stack([n[0] for n in noise]), z)).clamp(-1, 1))
+        self.chunks = torch.cat(chunks)
+
+    def __len__(self):
+        return len(self.base)
+
+    def __getitem__(self, i):
+        s = dict(self.base[i])
+        s["actions"] = self.chunks[i]
+        s["action_mask"] = torch.ones_like(s["action_mask"])
+        return s
 
 
 class ModeFlagView(Dataset):
@@ -228,7 +261,7 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
     return cfg.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(1.0, t))))
 
 
-def _datasets(model_cfg: PolicyConfig, cfg: TrainConfig):
+def _datasets(model_cfg: PolicyConfig, cfg: TrainConfig, teacher=None, progress: bool = True):
     loader_cfg = LoaderConfig(horizon=model_cfg.expert.horizon, image_size=model_cfg.backbone.image_size,
                               action_scale=model_cfg.action_scale, proprio=model_cfg.proprio, route=model_cfg.route,
                               keep_failed=not cfg.skip_failed, counterfactual=cfg.counterfactual)
@@ -249,6 +282,8 @@ def _datasets(model_cfg: PolicyConfig, cfg: TrainConfig):
                                  cfg.distractors, cfg.word_dropout)
     if cfg.paraphrase_fraction:
         train = ParaphraseView(train, cfg.paraphrase_fraction, cfg.seed, cfg.distractors, cfg.word_dropout)
+    if teacher is not None:
+        train, valid = TeacherChunks(train, teacher, progress=progress), TeacherChunks(valid, teacher, progress=False)
     if model_cfg.variant == "modeflag":
         train, valid = ModeFlagView(train), ModeFlagView(valid)
     if cfg.mirror:
@@ -346,8 +381,24 @@ def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, pr
         (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     ranks.barrier()
     torch.manual_seed(cfg.seed)
-    history = []
-    if init is not None:
+    history, teacher = [], None
+    if cfg.stage == "modeflag":
+        if init is None or model_cfg.variant != "modeflag":
+            raise PolicyError("--stage modeflag trains the modeflag variant from an EndoLIFT: --variant modeflag --init "
+                              "ENDOLIFT_DIR")
+        teacher, init_meta = load_policy_model(init)
+        if teacher.cfg.variant != "endolift":
+            raise PolicyError(f"--init {init} is a {teacher.cfg.variant} policy; ModeFlag starts from an EndoLIFT")
+        history = init_meta.get("history", []) + [init_meta.get("command", "")]
+        model_cfg = replace(teacher.cfg, variant="modeflag")
+        model = EndoLIFT(model_cfg, copy.deepcopy(teacher.backbone))
+        # the EndoLIFT's weights; the mode encoder is new (its bit replaces the instruction)
+        missing, unexpected = model.load_state_dict(teacher.state_dict(), strict=False)
+        if unexpected or any(not k.startswith("expert.mode.") for k in missing):
+            raise PolicyError(f"--init {init} does not fit a ModeFlag of its config: {(unexpected or missing)[:3]}")
+        teacher.requires_grad_(False)
+        model.train()
+    elif init is not None:
         model, init_meta = load_policy_model(init)
         history = init_meta.get("history", []) + [init_meta.get("command", "")]
         if model.cfg.variant != model_cfg.variant:
@@ -359,7 +410,11 @@ def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, pr
     else:
         model = EndoLIFT(model_cfg).train()
     model.to(device)                      # built on the CPU: the same initial weights on any device
-    if cfg.stage == "condition":
+    if cfg.stage == "modeflag":
+        # the paper's protocol: the LoRA (and the whole backbone) fixed; mode encoder and expert learn
+        for name, p in model.named_parameters():
+            p.requires_grad_(name.startswith("expert."))
+    elif cfg.stage == "condition":
         # only the language adapters learn: with the vision tower and the expert free, 1,200
         # frames are few enough to be memorized, and the policy learns to ignore the text
         for name, p in model.named_parameters():
@@ -374,11 +429,13 @@ def train(model_cfg: PolicyConfig, cfg: TrainConfig, init: str | None = None, pr
             p.requires_grad_(True)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    train_set, valid_set = _datasets(model_cfg, cfg, teacher, progress and ranks.main)
+    if cfg.epochs > 0:
+        cfg = replace(cfg, steps=math.ceil(cfg.epochs * len(train_set) / cfg.batch_size))
     start = 0
     ckpt = latest_checkpoint(out)
     if ckpt is not None:                  # resume exactly where the last checkpoint left off
         start = resume(ckpt, model, opt, cfg, "policy_config", model_cfg.to_dict())
-    train_set, valid_set = _datasets(model_cfg, cfg)
     csv_path = out / "metrics.csv"
     if ranks.main:
         (out / "run.json").write_text(json.dumps({"train_config": asdict(cfg), "policy_config": model_cfg.to_dict(),
