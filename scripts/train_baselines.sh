@@ -35,9 +35,9 @@ for m in $METHODS; do
         --steps "$STEPS" --counterfactual --mirror --skip-failed --val-every 1000 --ckpt-every 500 --quiet
   fi
   echo "train_baselines: $m done in $(( ($(date +%s) - t0) / 60 )) min"
+  SHIPPED=endolift/checkpoints/baseline-$m; [ "$m" = modeflag ] && SHIPPED=endolift/checkpoints/endolift-cpu-paper-inputs-modeflag
   if ((SHIP)); then
-    ship=baseline-$m; [ "$m" = modeflag ] && ship=endolift-cpu-paper-inputs-modeflag
-    echo "--ship: replacing endolift/checkpoints/$ship with $RUNS/$m/policy"
-    rm -rf "endolift/checkpoints/$ship" && cp -r "$RUNS/$m/policy" "endolift/checkpoints/$ship"
+    echo "--ship: replacing $SHIPPED with $RUNS/$m/policy"
+    rm -rf "$SHIPPED" && cp -r "$RUNS/$m/policy" "$SHIPPED"
   fi
 done

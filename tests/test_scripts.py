@@ -35,7 +35,7 @@ def test_only_a_ship_step_touches_the_shipped_checkpoints():
             if "$SHIPPED" in code or "${SHIPPED}" in code:
                 assert in_ship or not writes, f"{path.name}:{n} writes the shipped checkpoint outside --ship"
                 shipping.append(path.name)
-    assert sorted(set(shipping)) == ["distill_realtime.sh", "train_recipe.sh"]
+    assert sorted(set(shipping)) == ["distill_realtime.sh", "train_baselines.sh", "train_recipe.sh"]
 
 
 @pytest.mark.parametrize("script", ["train_recipe.sh", "distill_realtime.sh"])

@@ -135,6 +135,12 @@ class EndoLIFT(nn.Module):
         return (torch.randn((ec.horizon, ec.action_dim), generator=g),
                 torch.randn((ec.latent_dim,), generator=g) if ec.latent_dim > 0 else None)
 
+    def frames_noise(self, seeds) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """`frame_noise` of each seed, stacked: (x_1 [B, H, 3], z [B, latent] or None)."""
+        noise = [self.frame_noise(s) for s in seeds]
+        return torch.stack([n[0] for n in noise]), (torch.stack([n[1] for n in noise]) if noise[0][1] is not None
+                                                   else None)
+
 
 def integrate(velocity, x1: torch.Tensor, steps: int) -> torch.Tensor:
     """Euler from tau = 1 to 0: x <- x - (1 / steps) v(x, tau), since dx/dtau = u."""

@@ -86,12 +86,13 @@ class Policy:
         b = images.shape[0]
         texts = batch_texts(instruction, b)
         parts = [np.clip(broadcast_rows(prev_action, b, 3, "actions") / self.scale, -1, 1)]
-        for used, value, dim, what in ((self.cfg.proprio, proprio, PROPRIO_DIM, "proprio=proprio_vector(...)"),
-                                       (self.cfg.route, route, ROUTE_DIM, "route=route_cue(...)")):
+        for used, value, dim, name, how in ((self.cfg.proprio, proprio, PROPRIO_DIM, "proprioception",
+                                             "proprio=proprio_vector(...)"),
+                                            (self.cfg.route, route, ROUTE_DIM, "the route cue", "route=route_cue(...)")):
             if used:
                 if value is None:
-                    raise PolicyError(f"this policy was trained with {what.split('=')[0]}: pass {what}")
-                parts.append(broadcast_rows(value, b, dim, what.split("=")[0]))
+                    raise PolicyError(f"this policy was trained with {name}: pass {how}")
+                parts.append(broadcast_rows(value, b, dim, how.split("=")[0]))
         state = torch.from_numpy(np.concatenate(parts, axis=1).astype(np.float32))
         if mode_bit is None and self.cfg.variant == "modeflag":     # ModeFlag sees the mode as its bit, no text
             mode_bit = [int(mode_of(t) == Mode.RETRACT) for t in texts]
@@ -103,7 +104,5 @@ class Policy:
         if per_frame is None:
             norm = self.model.sample_actions(images, texts, state, bits, torch.Generator().manual_seed(int(seed)))
         else:
-            noise = [self.model.frame_noise(s) for s in per_frame]
-            z = torch.stack([n[1] for n in noise]) if noise[0][1] is not None else None
-            norm = self.model.sample_actions(images, texts, state, bits, noise=(torch.stack([n[0] for n in noise]), z))
+            norm = self.model.sample_actions(images, texts, state, bits, noise=self.model.frames_noise(per_frame))
         return as_chunk(norm.numpy(), self.scale, np.asarray(rgb).ndim == 3)

@@ -120,12 +120,10 @@ class TeacherChunks(Dataset):
         with torch.no_grad():
             for k in tqdm(range(0, len(base), batch), desc="teacher chunks", unit="batch", disable=not progress):
                 rows = [base[i] for i in range(k, min(k + batch, len(base)))]
-                noise = [teacher.frame_noise(k + j) for j in range(len(rows))]
-                z = torch.stack([n[1] for n in noise]) if noise[0][1] is not None else None
                 chunks.append(teacher.sample_actions(torch.stack([r["image"] for r in rows]),
                                                      [r["instruction"] for r in rows],
                                                      torch.stack([r["state"] for r in rows]),
-                                                     noise=(torch.stack([n[0] for n in noise]), z)).clamp(-1, 1))
+                                                     noise=teacher.frames_noise(range(k, k + len(rows)))).clamp(-1, 1))
         self.chunks = torch.cat(chunks)
 
     def __len__(self):
