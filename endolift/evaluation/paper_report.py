@@ -111,6 +111,8 @@ def modeflag_table(res) -> list[str]:
             rows.append([f"{label} ({pool['interface']})", _beside(_pct(pool["canonical_ifa"]), paper["ifa"]),
                          _beside(_pct(pool["canonical_paired_flip"]), paper["flip"]),
                          _beside(_f(pool["separation"], 4), paper["separation"])])
+    if not rows:
+        return ["No ModeFlag-LCRF or EndoLIFT row among the methods."]
     return _table(["Condition interface", "IFA (paper)", "Canonical paired flip (paper)", "Separation (paper)"], rows)
 
 
