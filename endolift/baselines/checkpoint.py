@@ -26,9 +26,8 @@ def save_baseline(model: BaselineModel, folder: str | Path, metadata: dict) -> P
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "baseline.json").write_text(model.cfg.to_json())
-    pretrained = model.cfg.dino.weights if model.cfg.encoder == "dino" else model.cfg.qwen.get("weights")
     state = model.state_dict()
-    if pretrained:
+    if model.cfg.pretrained:
         names = {n for n, p in model.named_parameters() if p.requires_grad}
         state = {k: v for k, v in state.items() if k in names}
     torch.save(state, folder / "model.pt")
@@ -53,8 +52,7 @@ def load_baseline(folder: str | Path) -> "BaselinePolicy":
     model = BaselineModel(cfg, tokenizer)
     try:
         state = torch.load(folder / "model.pt", map_location="cpu", weights_only=True)
-        pretrained = cfg.dino.weights if cfg.encoder == "dino" else cfg.qwen.get("weights")
-        model.load_state_dict(state, strict=not pretrained)
+        model.load_state_dict(state, strict=not cfg.pretrained)
     except Exception as e:  # noqa: BLE001  (torch raises many kinds for a damaged or mismatched file)
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise PolicyError(f"{folder}/model.pt is missing, corrupt or does not fit its baseline.json: {first}") from None

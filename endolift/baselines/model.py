@@ -51,6 +51,11 @@ class BaselineConfig:
     def image_size(self) -> int:
         return self.dino.image_size if self.encoder == "dino" else self.qwen_config().image_size
 
+    @property
+    def pretrained(self) -> str | None:
+        """The local folder of real encoder weights, if any (then only trained weights are saved)."""
+        return self.dino.weights if self.encoder == "dino" else self.qwen.get("weights")
+
     def qwen_config(self):
         return _qwen_config_class()(**self.qwen)
 

@@ -38,9 +38,11 @@ from tqdm import tqdm
 
 from endolift.errors import PolicyError
 from endolift.training.data import LoaderConfig, SessionDataset
+from endolift.policy.proprio import PROPRIO_DIM
 from endolift.policy.paraphrases import HELD_OUT, HELD_OUT_DEV, HELD_OUT_FRESH
 from teleop.instructions import BASE_FORWARD_FRAMES, FORWARD_NAVIGATION, URGENT_RETRACTION, mode_of
 from twin.mode import Mode
+from twin.route import ROUTE_DIM
 from twin.flags import option
 
 HOLD = 0.1
@@ -80,9 +82,9 @@ def _predict(policy, images, instructions, states, seeds) -> np.ndarray:
     extra = {}
     k = 3
     if inputs.proprio:
-        extra["proprio"], k = st[:, k:k + 6], k + 6
+        extra["proprio"], k = st[:, k:k + PROPRIO_DIM], k + PROPRIO_DIM
     if inputs.route:
-        extra["route"] = st[:, k:k + 3]
+        extra["route"] = st[:, k:k + ROUTE_DIM]
     prev = st[:, :3] * np.asarray(inputs.action_scale, dtype=np.float64)
     return policy.predict(rgb, list(instructions), prev, seed=[int(x) for x in seeds], **extra).normalized
 
@@ -109,7 +111,7 @@ def _counts(pred: np.ndarray, target: np.ndarray, mask: np.ndarray, forward_fram
             "true_retract": int(urgent.sum()), "crit_all": int(((t == 1) & (p == -1)).sum()),
             "retract_all": int((t == 1).sum()), "pairs": int(mask.sum()),
             "fwd_err": float(err[:, 0].sum()), "bend_err": float(err[:, 1:].sum()),
-            "fwd_pairs": int(fwd.sum()), "bend_err_fwd": float(err[fwd][:, 1:].sum())}
+            "bend_err_fwd": float(err[fwd][:, 1:].sum())}
 
 
 def _metrics(c: dict) -> dict:
@@ -181,8 +183,8 @@ def evaluate(policy, data: str, cfg: EvalConfig = EvalConfig(), progress: bool =
     kept = _counts(pred[pick], sub_target, sub_mask, forward[pick])
     result["image_shuffle"] = {"bending_mae": _metrics(shuf)["bending_mae"],
                                "bending_mae_unshuffled": _metrics(kept)["bending_mae"],
-                               "bending_mae_forward": shuf["bend_err_fwd"] / max(2 * shuf["fwd_pairs"], 1),
-                               "bending_mae_forward_unshuffled": kept["bend_err_fwd"] / max(2 * kept["fwd_pairs"], 1),
+                               "bending_mae_forward": shuf["bend_err_fwd"] / max(2 * shuf["nav_n"], 1),
+                               "bending_mae_forward_unshuffled": kept["bend_err_fwd"] / max(2 * kept["nav_n"], 1),
                                "nav_direction_accuracy": _metrics(shuf)["nav_direction_accuracy"]}
     result["pool"] = frozen_pool(policy, images, states, forward, cfg)
     result["canonical_ifa"] = result["pool"]["canonical_ifa"]
