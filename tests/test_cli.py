@@ -75,9 +75,10 @@ def test_paraphrase_cotraining_outside_the_base_stage_is_one_line(tmp_path):
 
 def test_batch_jobs_lower_their_priority_and_refuse_to_raise_it(tmp_path):
     code = ("import os; from teleop.pacing import BATCH_NICE, lower_priority; "
-            "before = os.nice(0); lower_priority(BATCH_NICE); print(os.nice(0) - before)")
+            "before = os.nice(0); lower_priority(BATCH_NICE); print(before, os.nice(0))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert r.returncode == 0 and r.stdout.strip() == "10", r.stderr
+    before, after = map(int, r.stdout.split())
+    assert r.returncode == 0 and after == min(before + 10, 19), r.stderr    # whatever the runner's own level
     for cmd in (["record", "--episodes", "1", "--out", str(tmp_path / "rec")],
                 ["eval", "closed-loop", "--trials", "1", "--out", str(tmp_path / "cl")]):
         r = _cli(*cmd, "--nice", "-5")

@@ -91,7 +91,7 @@ def test_a_ct_style_lumen_end_to_end(tmp_path, capsys):
     assert main(["snapshot", *lumen, "--out", str(tmp_path / "snapshot.png")]) == 0
     assert (tmp_path / "snapshot.png").stat().st_size > 20_000
     assert main(["record", *lumen, "--episodes", "2", "--no-frames", "--out", str(tmp_path / "rec"), "--quiet",
-                 "--json"]) == 0
+                 "--json", "--nice", "0"]) == 0        # in-process: a lowered priority would outlive the test
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["files"] == ["s-curve-2-ct_seed0_part0.h5", "s-curve-2-ct_seed0_part1.h5"]
     assert summary["success_rate"] == 1.0

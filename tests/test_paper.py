@@ -22,7 +22,7 @@ def test_a_tiny_paper_run_writes_every_table_beside_the_papers_values(train_data
             "--method", f"{P.KEYWORD}=endolift.baselines.routers:KeywordRouter={SHIPPED}",
             "--data", str(train_data), "--phantoms", "colon", "--trials", "1", "--ablate-frames", "",
             "--handoff", "", "--bootstrap", "20", "--swap-frames", "8", "--pool-per-mode", "4", "--quiet",
-            "--screenshot"]
+            "--screenshot", "--nice", "0"]        # in-process: a lowered priority would outlive the test
     assert main(argv) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     md = (out / "paper.md").read_text()
