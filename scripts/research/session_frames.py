@@ -1,11 +1,12 @@
 """Frames of a twin session recorded without them, re-rendered by exact replay, as one
 contact sheet: the tip view at chosen steps of each session's first episode, one row per
-session, with depth, bend and contact force under each frame.
+session, with depth and contact force under each frame.
 
     python scripts/research/session_frames.py OUT.png SESSION.h5 [SESSION2.h5 ...] --steps 0,300,600,1199
 """
 
 import argparse
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -32,7 +33,7 @@ def row(path: str, steps: list[int], px: int) -> np.ndarray:
         finally:
             twin.close()
     label = np.full((24, px * len(tiles), 3), 32, np.uint8)
-    cv2.putText(label, path.split("/")[-2] + "/" + path.split("/")[-1], (4, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+    cv2.putText(label, f"{Path(path).parent.name}/{Path(path).name}", (4, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
                 (255, 255, 255), 1, cv2.LINE_AA)
     return np.vstack([label, np.hstack(tiles)])
 
