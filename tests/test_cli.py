@@ -26,9 +26,11 @@ def test_bench_twin_prints_one_json_object():
     r = _cli("bench", "twin", "--phantom", "lung", "--steps", "40", "--frames", "5", "--json")
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
-    for key in ("control_hz_render480", "control_hz_physics", "render_ms_480"):
+    for key in ("control_hz_render480", "control_hz_physics", "render_ms_480", "render_ms_480_pressed_rigid",
+                "render_ms_480_pressed_yielding"):
         assert d[key] > 0
     assert d["renderer"] == "egl" and d["frame_latency_steps_pipelined"] == 1
+    assert d["pressed_contacts"] > 0        # the tip was on the wall when the yielding frames were timed
 
 
 def test_the_demonstrator_command_runs_it_and_writes_summary(tmp_path):

@@ -1,15 +1,18 @@
 """`bench twin`: the control rate with a 480x480 frame every step (synchronous and
-pipelined), without frames, and the cost of one frame, on a demonstrator-driven episode
-(the twin layer's benchmark; `teleop.bench` and `endolift.bench` hold the others)."""
+pipelined), without frames, and the cost of one frame, on a demonstrator-driven episode;
+and a frame's cost with the tip pressed on the wall, the wall drawn rigid and yielding
+(`TissueConfig.visible_dent`). The twin layer's benchmark; `teleop.bench` and
+`endolift.bench` hold the others."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import statistics
 import time
 
 from twin.calibration import default_config
-from twin.config import RenderMode
+from twin.config import RenderMode, TissueConfig
 from twin.episode import run_demonstrator_episode
 from twin.phantoms.custom import LumenFiles
 from twin.sim import Twin
@@ -20,9 +23,17 @@ def bench_twin(phantom: str = "colon", *, lumen: LumenFiles | None = None, phant
     """`lumen`: a user's lumen instead of the procedural `phantom`."""
     where = lumen.load() if lumen else phantom
 
-    def twin(render: bool, latency: int = 0):
-        return Twin(where, RenderMode(latency, renderer).applied(default_config()), render=render,
-                    phantom_seed=phantom_seed)
+    def twin(render: bool, latency: int = 0, tissue: TissueConfig = TissueConfig()):
+        cfg = dataclasses.replace(RenderMode(latency, renderer).applied(default_config()), tissue=tissue)
+        return Twin(where, cfg, render=render, phantom_seed=phantom_seed)
+
+    def frame_ms(tw) -> float:
+        times = []
+        for _ in range(frames):
+            t0 = time.perf_counter()
+            tw.render_frame()
+            times.append((time.perf_counter() - t0) * 1e3)
+        return round(statistics.median(times), 2)
 
     def timed(tw, render: bool) -> tuple[float, list[int]]:
         ages = []
@@ -35,16 +46,29 @@ def bench_twin(phantom: str = "colon", *, lumen: LumenFiles | None = None, phant
         hz_phys, _ = timed(tw, False)
     with twin(True, latency=1) as tw:
         hz_pipe, ages = timed(tw, True)
+    with twin(True, tissue=TissueConfig(visible_dent=True)) as tw:     # the tip pressed on the wall
+        force = _press(tw, seed)
+        pressed_yielding, contacts = frame_ms(tw), len(tw.dents())
     with twin(True) as tw:
+        _press(tw, seed)
+        pressed_rigid = frame_ms(tw)
         hz_render, _ = timed(tw, True)
-        times = []
-        for _ in range(frames):
-            t0 = time.perf_counter()
-            tw.render_frame()
-            times.append((time.perf_counter() - t0) * 1e3)
         return {"phantom": tw.phantom.name, "steps": steps,
                 "control_hz_render480": round(hz_render, 2), "control_hz_pipelined": round(hz_pipe, 2),
                 "frame_latency_steps_pipelined": max(ages), "control_hz_physics": round(hz_phys, 2),
-                "render_ms_480": round(statistics.median(times), 2), "renderer": tw.renderer_name,
+                "render_ms_480": frame_ms(tw), "renderer": tw.renderer_name,
+                "pressed_tip_force_n": round(force, 2), "pressed_contacts": contacts,
+                "render_ms_480_pressed_rigid": pressed_rigid, "render_ms_480_pressed_yielding": pressed_yielding,
                 "physics_hz": round(1.0 / tw.cfg.physics.dt, 1), "realtime": hz_render >= tw.cfg.physics.control_hz,
                 "mesa_threads": os.environ.get("LP_NUM_THREADS", "all cores")}
+
+
+def _press(tw: Twin, seed: int, force_n: float = 8.0) -> float:
+    """Bend the tip hard towards the wall while advancing, until it presses with `force_n`
+    (or 300 steps); returns the tip's contact force."""
+    obs = tw.reset(seed=seed)
+    for k in range(300):
+        obs = tw.step([-50.0, 120.0, 0.0] if k < 60 else [-50.0, 0.0, 0.0], render=False)
+        if k >= 60 and obs.tip_contact_force_n >= force_n:
+            break
+    return obs.tip_contact_force_n

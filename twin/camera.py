@@ -19,22 +19,27 @@ import cv2
 import numpy as np
 from twin.quiet import pybullet as pb
 
-from twin.config import CameraConfig
+from twin.config import CameraConfig, TissueConfig
 from twin.errors import TwinError
+from twin.tissue import in_view, no_dents
 
 REFERENCE_WIDTH_PX = 480      # pixel-sized settings (the depth smoothing) are given at this width
 _egl_pid: int | None = None   # the process that loaded the EGL plugin (a forked child inherits it)
 
 
 class TipCamera:
-    def __init__(self, client: int, cfg: CameraConfig, use_egl: bool = True, scene=None):
-        """`scene` (`twin.gl_renderer.GLScene`): what the "gl" renderer draws; the
-        "pybullet" renderer draws the client's own world."""
+    def __init__(self, client: int, cfg: CameraConfig, scene, tissue: TissueConfig = TissueConfig(),
+                 use_egl: bool = True):
+        """`scene` (`twin.gl_renderer.GLScene`): the lumen (both renderers) and the scope's
+        capsules (the "gl" renderer; the "pybullet" one draws the scope's bodies in the
+        client's world, and the lumen there in tiles, `twin.lumen_tiles`)."""
         self.client = client
         self.cfg = cfg
         self.renderer = pb.ER_TINY_RENDERER
         self._gl = None
         self._egl = None
+        self._tiles = None
+        self._dent_radius_m = tissue.dent_radius_mm * 1e-3
         if cfg.renderer == "gl":
             from twin.gl_renderer import GLRenderer
 
@@ -53,9 +58,14 @@ class TipCamera:
 
                 self.renderer = pb.ER_BULLET_HARDWARE_OPENGL
                 self._egl = PluginContext()      # made current again before each frame (twin.egl_context)
+        if self._gl is None:                     # after the plugin: it draws only what is loaded after it
+            from twin.lumen_tiles import TiledLumen
+
+            self._tiles = TiledLumen(client, scene.mesh, scene.texture, tissue.tile_mm)
         w, h = cfg.width_px, cfg.height_px
         self.proj = pb.computeProjectionMatrixFOV(cfg.fov_deg, w / h, cfg.near_mm * 1e-3, cfg.far_mm * 1e-3)
         self.focal_px = 0.5 * h / math.tan(math.radians(cfg.fov_deg) / 2)
+        self._corner_rad = math.atan(math.hypot(w, h) / 2 / self.focal_px)    # the view cone, to the corners
         j, i = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
         self._rx = (j + 0.5 - w / 2) / self.focal_px        # ray direction per unit depth
         self._ry = (i + 0.5 - h / 2) / self.focal_px
@@ -70,6 +80,10 @@ class TipCamera:
         if self._egl is not None:
             for _ in range(2):
                 self.render(eye, rot)
+
+    def close(self) -> None:
+        if self._tiles is not None:
+            self._tiles.close()
 
     def make_current(self) -> None:
         """This camera's EGL context current, as the plugin's next call expects (a frame, or
@@ -96,24 +110,28 @@ class TipCamera:
         scale = np.where(rd > 1e-6, ru / np.maximum(rd, 1e-6), 1.0)
         return ((x * scale) * (w / 2) + w / 2).astype(np.float32), ((y * scale) * (h / 2) + h / 2).astype(np.float32)
 
-    def render(self, eye: np.ndarray, rot: np.ndarray, scope_poses=()) -> tuple[np.ndarray, np.ndarray]:
+    def render(self, eye: np.ndarray, rot: np.ndarray, scope_poses=(), dents=None) -> tuple[np.ndarray, np.ndarray]:
         """eye [3] m; rot [3,3] camera axes in world (columns: right, down, forward);
-        `scope_poses`: the scope segments' (position, quaternion) for the "gl" renderer.
+        `scope_poses`: the scope segments' (position, quaternion) for the "gl" renderer;
+        `dents`: where the wall yields (`twin.tissue`; default none).
         Returns RGB uint8 [H, W, 3] and depth along the optical axis [H, W] in metres
         (inf where the ray escapes the lumen)."""
         cfg = self.cfg
         fwd, down = rot[:, 2], rot[:, 1]
+        dents = no_dents() if dents is None else in_view(np.asarray(dents).reshape(-1, 7), self._dent_radius_m, eye,
+                                                         fwd, self._corner_rad, cfg.far_mm * 1e-3)
         view = pb.computeViewMatrix(eye.tolist(), (eye + fwd).tolist(), (-down).tolist())
         if self._gl is not None:
-            albedo, zbuf = self._gl.render(view, self.proj, scope_poses)
+            albedo, zbuf = self._gl.render(view, self.proj, scope_poses, dents, self._dent_radius_m)
         else:
             self.make_current()
-            _, _, rgba, zbuf, _ = pb.getCameraImage(
-                cfg.width_px, cfg.height_px, view, self.proj, renderer=self.renderer,
-                flags=pb.ER_NO_SEGMENTATION_MASK, lightDirection=[0, 0, 1], shadow=0,
-                # TinyRenderer honours these (pure albedo); the EGL renderer ignores them
-                lightAmbientCoeff=1.0, lightDiffuseCoeff=0.0, lightSpecularCoeff=0.0,
-                physicsClientId=self.client)
+            with self._tiles.dented(dents, self._dent_radius_m):
+                _, _, rgba, zbuf, _ = pb.getCameraImage(
+                    cfg.width_px, cfg.height_px, view, self.proj, renderer=self.renderer,
+                    flags=pb.ER_NO_SEGMENTATION_MASK, lightDirection=[0, 0, 1], shadow=0,
+                    # TinyRenderer honours these (pure albedo); the EGL renderer ignores them
+                    lightAmbientCoeff=1.0, lightDiffuseCoeff=0.0, lightSpecularCoeff=0.0,
+                    physicsClientId=self.client)
             albedo = np.asarray(rgba, dtype=np.uint8).reshape(cfg.height_px, cfg.width_px, 4)[..., :3]
             zbuf = np.asarray(zbuf, dtype=np.float32).reshape(cfg.height_px, cfg.width_px)
         near, far = cfg.near_mm * 1e-3, cfg.far_mm * 1e-3

@@ -83,6 +83,24 @@ class WallConfig:
 
 
 @dataclass(frozen=True)
+class TissueConfig:
+    """What the camera sees of the wall's compliance (`twin.tissue`): with `visible_dent`,
+    where the scope sinks into the wall the drawn wall yields by the same indentation, over
+    a patch of radius `dent_radius_mm` with a smooth falloff. The radius is about twice the
+    5 mm scope's diameter: an elastic membrane pressed by a rounded tip tents over a few tip
+    widths. Off by default until the shipped policies are measured with it (issue 36)."""
+
+    visible_dent: bool = False
+    dent_radius_mm: float = 10.0
+    tile_mm: float = 16.0                   # PyBullet's renderer redraws the wall in tiles this size
+
+    @classmethod
+    def before_dents(cls) -> "TissueConfig":
+        """Sessions recorded before the wall could yield visibly: their frames show a rigid wall."""
+        return cls(visible_dent=False)
+
+
+@dataclass(frozen=True)
 class CameraConfig:
     """Tip camera and tip light. The light is a point source at the lens: irradiance
     falls off as 1/r^2, so the far lumen is dark and the near wall bright."""
@@ -145,6 +163,7 @@ class TaskConfig:
 class TwinConfig:
     scope: ScopeConfig = field(default_factory=ScopeConfig)
     wall: WallConfig = field(default_factory=WallConfig)
+    tissue: TissueConfig = field(default_factory=TissueConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     task: TaskConfig = field(default_factory=TaskConfig)
@@ -157,6 +176,8 @@ class TwinConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "TwinConfig":
+        if "tissue" not in d:           # a session from before the wall yielded visibly replays as recorded
+            d = {**d, "tissue": dataclasses.asdict(TissueConfig.before_dents())}
         return from_locked_dict(cls, d)
 
 

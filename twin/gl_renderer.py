@@ -27,6 +27,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from twin.tissue import LumenMesh
+
 SHEATH_RGB = (38, 38, 42)       # a black endoscope sheath under the tip light
 
 _VS = """#version 330
@@ -39,27 +41,6 @@ void main() { color = texture(tex, uv); }"""
 _FS_FLAT = """#version 330
 uniform vec3 rgb; in vec2 uv; out vec4 color;
 void main() { color = vec4(rgb, 1.0); }"""
-
-
-def read_obj(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Triangle corners of an OBJ: positions [3T, 3] and texture coordinates [3T, 2]
-    (zeros where it has none). Faces are fans, as the OBJ format allows."""
-    v, vt, corners = [], [], []
-    for line in Path(path).read_text().splitlines():
-        head, _, rest = line.partition(" ")
-        if head == "v":
-            v.append([float(x) for x in rest.split()[:3]])
-        elif head == "vt":
-            vt.append([float(x) for x in rest.split()[:2]])
-        elif head == "f":
-            refs = [(c.split("/") + [""])[:2] for c in rest.split()]
-            idx = [(int(a) - 1, int(b) - 1 if b else -1) for a, b in refs]
-            for k in range(1, len(idx) - 1):
-                corners += [idx[0], idx[k], idx[k + 1]]
-    c = np.asarray(corners, dtype=np.int64)
-    pos = np.asarray(v, np.float32)[c[:, 0]]
-    uv = np.asarray(vt, np.float32)[np.maximum(c[:, 1], 0)] if vt else np.zeros((len(c), 2), np.float32)
-    return pos, uv
 
 
 def capsule_mesh(radius: float, length: float, sides: int = 16, rings: int = 4) -> np.ndarray:
@@ -104,9 +85,12 @@ class GLRenderer:
         self.size = (width, height)
         self._textured = ctx.program(vertex_shader=_VS, fragment_shader=_FS_TEXTURE)
         self._flat = ctx.program(vertex_shader=_VS, fragment_shader=_FS_FLAT)
-        pos, uv = read_obj(mesh)
-        self._lumen = ctx.vertex_array(self._textured, [(ctx.buffer(np.hstack([pos, uv]).tobytes()), "3f 2f",
-                                                         "in_pos", "in_uv")])
+        self._mesh = LumenMesh(mesh)
+        pos, uv = self._mesh.corners()
+        self._positions = ctx.buffer(pos.tobytes())      # rewritten while the wall is dented
+        self._rest = True
+        self._lumen = ctx.vertex_array(self._textured, [(self._positions, "3f", "in_pos"),
+                                                        (ctx.buffer(uv.tobytes()), "2f", "in_uv")])
         img = np.full((1, 1, 3), 255, np.uint8) if texture is None else cv2.imread(str(texture))[..., ::-1]
         self._tex = ctx.texture((img.shape[1], img.shape[0]), 3, np.ascontiguousarray(img[::-1]).tobytes())
         self._tex.build_mipmaps()
@@ -122,13 +106,18 @@ class GLRenderer:
         self._identity = np.eye(4, dtype=np.float32).tobytes()
         self._flat["rgb"].value = tuple(c / 255 for c in SHEATH_RGB)
 
-    def render(self, view, proj, poses=()) -> tuple[np.ndarray, np.ndarray]:
+    def render(self, view, proj, poses=(), dents=(), dent_radius_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """`view`, `proj`: PyBullet's column-major matrices (16 floats each); `poses`:
-        (position, quaternion xyzw) of each capsule. Returns albedo [H, W, 3] uint8 and
-        window-space depth [H, W] float32 (1 where nothing was drawn), top row first."""
+        (position, quaternion xyzw) of each capsule; `dents`: where the wall yields
+        (`twin.tissue`). Returns albedo [H, W, 3] uint8 and window-space depth [H, W]
+        float32 (1 where nothing was drawn), top row first."""
         import moderngl
 
         ctx, w, h = self.ctx, *self.size
+        if len(dents) or not self._rest:
+            vertices = self._mesh.dented(np.asarray(dents).reshape(-1, 7), dent_radius_m)[0]
+            self._positions.write(self._mesh.corners(vertices)[0].tobytes())
+            self._rest = not len(dents)
         self._fbo.use()
         ctx.enable(moderngl.DEPTH_TEST)
         self._fbo.clear(0.7, 0.7, 0.8, 1.0, depth=1.0)

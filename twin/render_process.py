@@ -22,9 +22,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from twin.config import CameraConfig, ScopeConfig
+from twin.config import CameraConfig, ScopeConfig, TissueConfig
 from twin.errors import TwinError
 from twin.processes import stop_serving
+from twin.tissue import no_dents
 
 
 @dataclass(frozen=True)
@@ -37,8 +38,8 @@ class ScopePlacement:
     tube_length_m: float
 
 
-def _serve(conn, mesh: str, texture: str | None, camera: dict, scope: ScopePlacement, use_egl: bool,
-           threads: int) -> None:
+def _serve(conn, mesh: str, texture: str | None, camera: dict, tissue: TissueConfig, scope: ScopePlacement,
+           use_egl: bool, threads: int) -> None:
     cfg = CameraConfig(**camera)
     gl = cfg.renderer == "gl"
     # Mesa reads its rasteriser thread count when the context is made: set it first
@@ -55,17 +56,12 @@ def _serve(conn, mesh: str, texture: str | None, camera: dict, scope: ScopePlace
 
     with c_output_silenced():
         c = pb.connect(pb.DIRECT)
-        if not gl:          # PyBullet draws this world: the plugin first, then the textured lumen
-            cam = TipCamera(c, cfg, use_egl=use_egl)
-            vis = pb.createVisualShape(pb.GEOM_MESH, fileName=mesh, rgbaColor=[1, 1, 1, 1], physicsClientId=c)
-            body = pb.createMultiBody(0, -1, vis, physicsClientId=c)
-            if texture is not None:
-                tex = pb.loadTexture(texture, physicsClientId=c)
-                pb.changeVisualShape(body, -1, textureUniqueId=tex, physicsClientId=c)
+        if not gl:          # PyBullet draws this world: the plugin and the lumen first, as in the twin
+            cam = TipCamera(c, cfg, GLScene(mesh, texture, ()), tissue, use_egl=use_egl)
         tube, layout = build_scope(c, scope.cfg, np.asarray(scope.base_pos), np.asarray(scope.base_quat),
                                    scope.tube_length_m)
         if gl:
-            cam = TipCamera(c, cfg, scene=GLScene(mesh, texture, segment_capsules(scope.cfg, layout)))
+            cam = TipCamera(c, cfg, GLScene(mesh, texture, segment_capsules(scope.cfg, layout)), tissue)
         pb.resetBasePositionAndOrientation(tube, scope.base_pos, scope.base_quat, physicsClientId=c)
         joints = range(pb.getNumJoints(tube, physicsClientId=c))
         # past the EGL renderer's first frames, as the twin's own camera is (TipCamera.warm_up):
@@ -73,16 +69,17 @@ def _serve(conn, mesh: str, texture: str | None, camera: dict, scope: ScopePlace
         cam.warm_up(np.asarray(scope.base_pos, dtype=float), np.eye(3))
     conn.send(cam.renderer_name)
     while (request := conn.recv()) is not None:
-        eye, rot, q = request
+        eye, rot, q, dents = request
         for j in joints:
             pb.resetJointState(tube, j, q[j], physicsClientId=c)
-        rgb = cam.render(eye, rot, segment_poses(c, tube, layout) if gl else ())[0]
+        rgb = cam.render(eye, rot, segment_poses(c, tube, layout) if gl else (), dents)[0]
         conn.send_bytes(np.ascontiguousarray(rgb).reshape(-1).data)    # flat: a byte count, not a row count
+    cam.close()
 
 
 class RenderProcess:
     def __init__(self, phantom, camera: CameraConfig, scope: ScopePlacement, use_egl: bool = True,
-                 threads: int = 2, start_timeout_s: float = 60.0):
+                 threads: int = 2, start_timeout_s: float = 60.0, tissue: TissueConfig = TissueConfig()):
         """`phantom`: a `twin.phantoms.Phantom` (its visual mesh and texture); `threads`:
         Mesa's rasteriser threads in the render process (two: with one a frame takes
         about 1.5 times as long, and the render process is the pipeline's slow stage)."""
@@ -91,8 +88,8 @@ class RenderProcess:
         self.busy = False
         texture = str(phantom.texture_path) if phantom.texture_path is not None else None
         self._proc = ctx.Process(target=_serve, name="twin-render", daemon=True,
-                                 args=(child, str(phantom.mesh_path), texture, asdict(camera), scope, use_egl,
-                                       threads))
+                                 args=(child, str(phantom.mesh_path), texture, asdict(camera), tissue, scope,
+                                       use_egl, threads))
         self._proc.start()
         child.close()
         if not self._conn.poll(start_timeout_s):
@@ -105,10 +102,13 @@ class RenderProcess:
             raise TwinError(f"the render process exited while starting (code {self._proc.exitcode})") from None
         self._frame = np.empty((camera.height_px, camera.width_px, 3), np.uint8)
 
-    def submit(self, eye: np.ndarray, rot: np.ndarray, joints: np.ndarray) -> None:
-        """Camera position [3] m and axes [3, 3]; the scope's joint positions (Bullet order)."""
+    def submit(self, eye: np.ndarray, rot: np.ndarray, joints: np.ndarray, dents=None) -> None:
+        """Camera position [3] m and axes [3, 3]; the scope's joint positions (Bullet order);
+        where the wall yields (`twin.tissue`, default none)."""
         assert not self.busy, "one frame at a time"
-        self._conn.send((np.asarray(eye, np.float64), np.asarray(rot, np.float64), np.asarray(joints, np.float64)))
+        dents = no_dents() if dents is None else np.asarray(dents, np.float64)
+        self._conn.send((np.asarray(eye, np.float64), np.asarray(rot, np.float64), np.asarray(joints, np.float64),
+                         dents))
         self.busy = True
 
     def collect(self) -> np.ndarray:

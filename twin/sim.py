@@ -26,8 +26,10 @@ from twin.config import TwinConfig
 from twin.errors import ActionError, TwinError
 from twin.phantoms import Phantom, build_phantom, load_custom
 from twin import scope as scope_mod
+from twin.gl_renderer import GLScene
 from twin.lumen_view import LumenSighting, LumenView
 from twin.state import Observation, TwinState, bullet_file, drop_state
+from twin.tissue import no_dents
 
 
 class Twin:
@@ -52,7 +54,8 @@ class Twin:
             placement = ScopePlacement(self.cfg.scope, tuple(self.base_pos), tuple(self.base_quat),
                                        self._tube_m)
             try:
-                self._render_proc = RenderProcess(self.phantom, self.cfg.camera, placement, use_egl)
+                self._render_proc = RenderProcess(self.phantom, self.cfg.camera, placement, use_egl,
+                                                  tissue=self.cfg.tissue)
             except Exception:
                 self.close()
                 raise
@@ -68,7 +71,10 @@ class Twin:
         # the renderer plugin must be loaded before any visual shape exists; the "gl"
         # renderer draws in the render process
         gl = self.cfg.camera.renderer == "gl"
-        self.camera = TipCamera(c, self.cfg.camera, use_egl=use_egl) if self.render_enabled and not gl else None
+        self.camera = None
+        if self.render_enabled and not gl:
+            self.camera = TipCamera(c, self.cfg.camera, GLScene(str(self.phantom.mesh_path), self._texture(), ()),
+                                    self.cfg.tissue, use_egl=use_egl)
         self.wall = self._load_lumen()
         self._lumen_view = LumenView(c, self.wall)
         sc = self.cfg.scope
@@ -103,16 +109,18 @@ class Twin:
             self.camera.warm_up(*self.tip_pose())
 
     # -- set-up ----------------------------------------------------------------------------
+    def _texture(self) -> str | None:
+        return str(self.phantom.texture_path) if self.phantom.texture_path is not None else None
+
     def _load_lumen(self) -> int:
         c, w = self.client, self.cfg.wall
         col = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(self.phantom.collision_path),
                                       flags=pb.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=c)
-        vis = pb.createVisualShape(pb.GEOM_MESH, fileName=str(self.phantom.mesh_path), rgbaColor=[1, 1, 1, 1],
-                                   physicsClientId=c)
-        body = pb.createMultiBody(0, col, vis, physicsClientId=c)
-        if self.phantom.texture_path is not None:
-            tex = pb.loadTexture(str(self.phantom.texture_path), physicsClientId=c)
-            pb.changeVisualShape(body, -1, textureUniqueId=tex, physicsClientId=c)
+        # the camera draws the visual mesh (`TipCamera`); PyBullet's renderer would draw a body
+        # without a visual shape as its collision mesh, so this one has a speck out of sight
+        speck = pb.createVisualShape(pb.GEOM_SPHERE, radius=1e-6, visualFramePosition=[1e3, 1e3, 1e3],
+                                     physicsClientId=c)
+        body = pb.createMultiBody(0, col, speck, physicsClientId=c)
         # compliant (Kelvin-Voigt) contact: the wall yields F / stiffness under a push F
         pb.changeDynamics(body, -1, contactStiffness=w.stiffness_n_per_m, contactDamping=w.damping_n_s_per_m,
                           lateralFriction=w.friction, physicsClientId=c)
@@ -212,7 +220,7 @@ class Twin:
             if not render:
                 self._drop_frame()
             elif self._ahead is None and not proc.busy:     # the last step had no frame: ask for it now
-                proc.submit(*self.tip_pose(), self._joint_positions())
+                proc.submit(*self.tip_pose(), self._joint_positions(), self.dents())
         depth0 = self._achieved_depth_m()
         new, clipped, executed, depth1 = self._apply_action(action, depth0)
         self.clip_count += int(clipped)
@@ -301,6 +309,7 @@ class Twin:
 
         if self.client is not None:
             if self.camera is not None:
+                self.camera.close()
                 self.camera.make_current()
             with c_output_silenced():
                 pb.disconnect(physicsClientId=self.client)
@@ -372,6 +381,18 @@ class Twin:
                                physicsClientId=self.client)
         return np.array([s[0] for s in js])
 
+    def dents(self) -> np.ndarray:
+        """Where the scope presses into the wall now (`twin.tissue` rows: point on the wall,
+        push direction, indentation, m), as the camera draws it; none when the wall is drawn
+        rigid (`TissueConfig.visible_dent`)."""
+        if not self.cfg.tissue.visible_dent:
+            return no_dents()
+        # the penetrations of this pose (after a restore as after a step), by a query that leaves
+        # the solver's contact cache alone: refreshing the cache would change the next step
+        rows = [(*cp[6], *(-np.asarray(cp[7])), -cp[8])
+                for cp in pb.getClosestPoints(self.body, self.wall, 0.0, physicsClientId=self.client) if cp[8] < 0]
+        return np.asarray(rows, dtype=np.float64).reshape(-1, 7)
+
     def _drop_frame(self) -> None:
         """Forget the pipelined frame in flight or at hand (the pose it shows is gone)."""
         if self._render_proc.busy:
@@ -383,14 +404,16 @@ class Twin:
         before it and leaves its own pose rendering; otherwise the frame is of `pos`."""
         proc = self._render_proc
         if proc is None:
-            return (self.camera.render(pos, rot)[0] if self.camera is not None else None), 0
+            if self.camera is None:
+                return None, 0
+            return self.camera.render(pos, rot, dents=self.dents())[0], 0
         if pipelined:
             rgb = self._ahead if self._ahead is not None else proc.collect()
-            proc.submit(pos, rot, self._joint_positions())
+            proc.submit(pos, rot, self._joint_positions(), self.dents())
             self._ahead = None
             return rgb, 1
         self._drop_frame()          # reset, restore: the frame of this pose, now, from the same renderer
-        proc.submit(pos, rot, self._joint_positions())
+        proc.submit(pos, rot, self._joint_positions(), self.dents())
         self._ahead = proc.collect()
         return self._ahead, 0
 
