@@ -58,7 +58,8 @@ for ps in 0 1 2 3; do
     || true     # a failed demonstration is kept and reported in the summary; the run goes on
 done
 stage demonstrations
-[ -f "$DATA/.relabelled" ] || { endolift-twin relabel "$DATA" --quiet && touch "$DATA/.relabelled"; }
+# `;`, not `&&`: under set -e a failing command left of `&&` would not stop the script
+[ -f "$DATA/.relabelled" ] || { endolift-twin relabel "$DATA" --quiet; touch "$DATA/.relabelled"; }
 stage "counterfactual labels"
 [ -d "$RUNS/base/policy" ] || endolift-twin train --data "$DATA" --out "$RUNS/base" "${POLICY_ARGS[@]}" \
     --steps 3000 "${LANGUAGE[@]}" --val-every 1000 --ckpt-every 500 "${FT[@]}"

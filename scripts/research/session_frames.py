@@ -12,24 +12,25 @@ import cv2
 import numpy as np
 
 from teleop.sessions.reader import SessionReader
-from teleop.sessions.replay import twin_for
+from teleop.sessions.replay import replay_episode, twin_for
 
 
 def row(path: str, steps: list[int], px: int) -> np.ndarray:
+    tiles = []
     with SessionReader(path) as reader:
         ep = reader.episode(0)
+        s = ep.steps
+
+        def grab(i, obs):
+            if i in steps:
+                img = cv2.resize(obs.rgb, (px, px), interpolation=cv2.INTER_AREA)[..., ::-1].copy()
+                text = f"step {i}  {s['depth'][i]:.0f} mm  {s['contact_force'][i]:.1f} N"
+                cv2.putText(img, text, (4, px - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
+                tiles.append(img)
+
         twin = twin_for(reader, render=True)
         try:
-            twin.reset(seed=ep.seed, options=ep.reset_options)
-            obs = twin.set_state(ep.initial_state)
-            tiles, s = [], ep.steps
-            for i in range(min(max(steps) + 1, ep.length)):
-                if i in steps:
-                    img = cv2.resize(obs.rgb, (px, px), interpolation=cv2.INTER_AREA)[..., ::-1].copy()
-                    text = f"step {i}  {s['depth'][i]:.0f} mm  {s['contact_force'][i]:.1f} N"
-                    cv2.putText(img, text, (4, px - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
-                    tiles.append(img)
-                obs = twin.step(s["action"][i], render=True)
+            replay_episode(twin, reader, ep, np.inf, np.inf, frames=False, render=True, before_step=grab)
         finally:
             twin.close()
     label = np.full((24, px * len(tiles), 3), 32, np.uint8)

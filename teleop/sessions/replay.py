@@ -104,9 +104,12 @@ def twin_for(reader: SessionReader, render: bool):
 
 
 def replay_episode(twin, reader: SessionReader, ep: Episode, tolerance_mm: float, bend_tolerance_deg: float,
-                   frames: bool, bar=None, before_step=None, frame_tolerance: float = 0.0) -> EpisodeReplay:
+                   frames: bool, bar=None, before_step=None, frame_tolerance: float = 0.0,
+                   render: bool | None = None) -> EpisodeReplay:
     """`before_step(i, obs)`, if given, sees each step's state before its action is
-    replayed (e.g. to label it)."""
+    replayed (e.g. to label it). `render` (default: `frames`) renders every step's frame
+    for it without comparing, e.g. to see a session recorded without frames."""
+    render = frames if render is None else render
     twin.reset(seed=ep.seed, options=ep.reset_options)
     obs = twin.set_state(ep.initial_state)
     s = ep.steps
@@ -126,7 +129,7 @@ def replay_episode(twin, reader: SessionReader, ep: Episode, tolerance_mm: float
             check("frame", diff, frame_tolerance, "grey levels", i)
         if before_step is not None:
             before_step(i, obs)
-        obs = twin.step(s["action"][i], render=frames)
+        obs = twin.step(s["action"][i], render=render)
         tip_dev.append(np.linalg.norm(obs.tip_pos_m - s["tip_pos"][i]) * 1e3)
         bend_dev.append(float(np.abs(obs.bend_deg - s["bend"][i]).max()))
         motor_dev.append(float(np.abs(obs.motors - s["motors"][i]).max()))
