@@ -168,3 +168,26 @@ def test_sessions_from_before_the_yielding_wall_replay_with_a_rigid_one():
     assert TwinConfig.from_dict(old).tissue == TissueConfig.before_dents()
     assert TwinConfig.from_dict(dataclasses.asdict(YIELDING)).tissue == YIELDING.tissue
     assert len(no_dents()) == 0
+
+
+@pytest.mark.slow
+def test_a_session_recorded_with_a_yielding_wall_says_so_and_replays_exactly(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    import h5py
+
+    out = tmp_path / "rec"
+    cli = [sys.executable, "-m", "endolift.cli"]
+    r = subprocess.run(cli + ["record", "--phantom", "lung", "--episodes", "1", "--max-steps", "120",
+                              "--workers", "1", "--yielding-wall", "--out", str(out), "--quiet"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    (session,) = out.glob("lung_seed0_part*.h5")
+    with h5py.File(session, "r") as f:
+        assert json.loads(f.attrs["twin_config"])["tissue"]["visible_dent"] is True
+    r = subprocess.run(cli + ["replay", str(session), "--frames", "--json"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert report["ok"] and report["episodes"][0]["max_frame_dev"] == 0.0

@@ -6,13 +6,12 @@ and a frame's cost with the tip pressed on the wall, the wall drawn rigid and yi
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import statistics
 import time
 
 from twin.calibration import default_config
-from twin.config import RenderMode, TissueConfig
+from twin.config import RenderMode
 from twin.episode import run_demonstrator_episode
 from twin.phantoms.custom import LumenFiles
 from twin.sim import Twin
@@ -23,9 +22,9 @@ def bench_twin(phantom: str = "colon", *, lumen: LumenFiles | None = None, phant
     """`lumen`: a user's lumen instead of the procedural `phantom`."""
     where = lumen.load() if lumen else phantom
 
-    def twin(render: bool, latency: int = 0, tissue: TissueConfig = TissueConfig()):
-        cfg = dataclasses.replace(RenderMode(latency, renderer).applied(default_config()), tissue=tissue)
-        return Twin(where, cfg, render=render, phantom_seed=phantom_seed)
+    def twin(render: bool, latency: int = 0, dent: bool = False):
+        return Twin(where, RenderMode(latency, renderer, dent).applied(default_config()), render=render,
+                    phantom_seed=phantom_seed)
 
     def frame_ms(tw) -> float:
         times = []
@@ -46,7 +45,7 @@ def bench_twin(phantom: str = "colon", *, lumen: LumenFiles | None = None, phant
         hz_phys, _ = timed(tw, False)
     with twin(True, latency=1) as tw:
         hz_pipe, ages = timed(tw, True)
-    with twin(True, tissue=TissueConfig(visible_dent=True)) as tw:     # the tip pressed on the wall
+    with twin(True, dent=True) as tw:     # the tip pressed on the wall
         force = _press(tw, seed)
         pressed_yielding, contacts = frame_ms(tw), len(tw.dents())
     with twin(True) as tw:

@@ -66,10 +66,14 @@ def render_mode_args(p: argparse.ArgumentParser, realtime: bool = False) -> None
                    help="the tip camera's rasteriser: PyBullet's EGL plugin (every recording so far) or OpenGL "
                         "directly (the same frames to a few hundredths of a grey level, 3-4 times faster; see "
                         "docs/twin.md); default %(default)s")
+    p.add_argument("--yielding-wall", action="store_true",
+                   help="draw the wall yielding where the scope presses it, by the contact's indentation "
+                        "(docs/twin.md#walls; the physics is the same either way)")
 
 
 def render_mode(args) -> RenderMode:
-    return RenderMode(frame_latency_steps=int(args.pipelined), renderer=args.renderer)
+    return RenderMode(frame_latency_steps=int(args.pipelined), renderer=args.renderer,
+                      visible_dent=args.yielding_wall)
 
 
 def demonstrator_args(p: argparse.ArgumentParser, steering: bool = True) -> None:

@@ -183,15 +183,18 @@ class TwinConfig:
 
 @dataclass(frozen=True)
 class RenderMode:
-    """How the tip camera's frames are made, chosen per run (`--pipelined`, `--renderer`);
-    see `CameraConfig`. A session stores the result in its twin configuration."""
+    """How the tip camera's frames are made, chosen per run (`--pipelined`, `--renderer`,
+    `--yielding-wall`); see `CameraConfig` and `TissueConfig`. A session stores the result
+    in its twin configuration."""
 
     frame_latency_steps: int = 0            # 1: pipelined, frames one control step late
     renderer: str = "pybullet"              # or "gl"
+    visible_dent: bool = False              # the drawn wall yields where the scope presses it
 
     def applied(self, cfg: TwinConfig) -> TwinConfig:
         camera = dataclasses.replace(cfg.camera, frame_latency_steps=self.frame_latency_steps, renderer=self.renderer)
-        return dataclasses.replace(cfg, camera=camera)
+        tissue = dataclasses.replace(cfg.tissue, visible_dent=self.visible_dent)
+        return dataclasses.replace(cfg, camera=camera, tissue=tissue)
 
 
 # the frames of the loops that run on the wall clock (teleop, the hand-off demo): the
