@@ -13,7 +13,8 @@ from twin.protocol import DEMONSTRATION_LIMITS, TRIAL_LIMITS, EpisodeJudge, Epis
 
 
 def _obs(pos, step, a_fwd=0.0, hz=20.0):
-    return SimpleNamespace(tip_pos_m=np.asarray(pos, float), action=np.array([a_fwd, 0.0, 0.0]), step=step,
+    pos = np.asarray(pos, float)       # a still wall: the tip in the still lumen is where it is
+    return SimpleNamespace(tip_pos_m=pos, tip_rest_m=pos, action=np.array([a_fwd, 0.0, 0.0]), step=step,
                            time_s=step / hz)
 
 

@@ -18,12 +18,13 @@ from twin.sim import Twin
 
 
 def bench_twin(phantom: str = "colon", *, lumen: LumenFiles | None = None, phantom_seed: int = 0, steps: int = 300,
-               frames: int = 30, renderer: str = "pybullet", seed: int = 0) -> dict:
-    """`lumen`: a user's lumen instead of the procedural `phantom`."""
+               frames: int = 30, renderer: str = "pybullet", seed: int = 0, motion: str = "none") -> dict:
+    """`lumen`: a user's lumen instead of the procedural `phantom`; `motion`: also the rates
+    with the wall moving (`MotionConfig.kind`), beside those of the still wall."""
     where = lumen.load() if lumen else phantom
 
-    def twin(render: bool, latency: int = 0, dent: bool = False):
-        return Twin(where, RenderMode(latency, renderer, dent).applied(default_config()), render=render,
+    def twin(render: bool, latency: int = 0, dent: bool = False, moving: str = "none"):
+        return Twin(where, RenderMode(latency, renderer, dent, moving).applied(default_config()), render=render,
                     phantom_seed=phantom_seed)
 
     def frame_ms(tw) -> float:
@@ -45,6 +46,15 @@ def bench_twin(phantom: str = "colon", *, lumen: LumenFiles | None = None, phant
         hz_phys, _ = timed(tw, False)
     with twin(True, latency=1) as tw:
         hz_pipe, ages = timed(tw, True)
+    moving = {}
+    if motion != "none":
+        with twin(True, moving=motion) as tw:
+            moving["control_hz_render480_motion"] = round(timed(tw, True)[0], 2)
+        with twin(True, latency=1, moving=motion) as tw:
+            moving["control_hz_pipelined_motion"] = round(timed(tw, True)[0], 2)
+        with twin(False, moving=motion) as tw:
+            moving["control_hz_physics_motion"] = round(timed(tw, False)[0], 2)
+            moving["motion"], moving["wall_pieces"] = motion, len(tw.wall_bodies)
     with twin(True, dent=True) as tw:     # the tip pressed on the wall
         force = _press(tw, seed)
         pressed_yielding, contacts = frame_ms(tw), len(tw.dents())
@@ -59,7 +69,7 @@ def bench_twin(phantom: str = "colon", *, lumen: LumenFiles | None = None, phant
                 "pressed_tip_force_n": round(force, 2), "pressed_contacts": contacts,
                 "render_ms_480_pressed_rigid": pressed_rigid, "render_ms_480_pressed_yielding": pressed_yielding,
                 "physics_hz": round(1.0 / tw.cfg.physics.dt, 1), "realtime": hz_render >= tw.cfg.physics.control_hz,
-                "mesa_threads": os.environ.get("LP_NUM_THREADS", "all cores")}
+                "mesa_threads": os.environ.get("LP_NUM_THREADS", "all cores"), **moving}
 
 
 def _press(tw: Twin, seed: int, force_n: float = 8.0) -> float:

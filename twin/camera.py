@@ -40,10 +40,15 @@ class TipCamera:
         self._egl = None
         self._tiles = None
         self._dent_radius_m = tissue.dent_radius_mm * 1e-3
+        self._motion = None
         if cfg.renderer == "gl":
             from twin.gl_renderer import GLRenderer
 
             self._gl = GLRenderer(scene, cfg.width_px, cfg.height_px)
+            if tissue.motion.on:
+                from twin.motion import WallMotion
+
+                self._motion = WallMotion(scene.phantom, self._gl.mesh.vertices, tissue.motion)
         elif use_egl:
             global _egl_pid
             if _egl_pid is not None and _egl_pid != os.getpid():
@@ -110,10 +115,12 @@ class TipCamera:
         scale = np.where(rd > 1e-6, ru / np.maximum(rd, 1e-6), 1.0)
         return ((x * scale) * (w / 2) + w / 2).astype(np.float32), ((y * scale) * (h / 2) + h / 2).astype(np.float32)
 
-    def render(self, eye: np.ndarray, rot: np.ndarray, scope_poses=(), dents=None) -> tuple[np.ndarray, np.ndarray]:
+    def render(self, eye: np.ndarray, rot: np.ndarray, scope_poses=(), dents=None,
+               motion_t_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """eye [3] m; rot [3,3] camera axes in world (columns: right, down, forward);
         `scope_poses`: the scope segments' (position, quaternion) for the "gl" renderer;
-        `dents`: where the wall yields (`twin.tissue`; default none).
+        `dents`: where the wall yields (`twin.tissue`; default none); `motion_t_s`: the wall
+        motion's clock (`twin.motion`; gl only).
         Returns RGB uint8 [H, W, 3] and depth along the optical axis [H, W] in metres
         (inf where the ray escapes the lumen)."""
         cfg = self.cfg
@@ -122,7 +129,8 @@ class TipCamera:
                                                          fwd, self._corner_rad, cfg.far_mm * 1e-3)
         view = pb.computeViewMatrix(eye.tolist(), (eye + fwd).tolist(), (-down).tolist())
         if self._gl is not None:
-            albedo, zbuf = self._gl.render(view, self.proj, scope_poses, dents, self._dent_radius_m)
+            moved = None if self._motion is None else self._motion.moved(motion_t_s)
+            albedo, zbuf = self._gl.render(view, self.proj, scope_poses, dents, self._dent_radius_m, moved)
         else:
             self.make_current()
             with self._tiles.dented(dents, self._dent_radius_m):

@@ -69,11 +69,14 @@ def render_mode_args(p: argparse.ArgumentParser, realtime: bool = False) -> None
     p.add_argument("--yielding-wall", action="store_true",
                    help="draw the wall yielding where the scope presses it, by the contact's indentation "
                         "(docs/twin.md#walls; the physics is the same either way)")
+    p.add_argument("--motion", default="none", choices=["none", "breathing", "peristalsis", "all"],
+                   help="physiological motion of the wall: the lung's breathing, contraction waves along the "
+                        "colon or the gastric antrum, or both (with --renderer gl; docs/twin.md#walls)")
 
 
 def render_mode(args) -> RenderMode:
     return RenderMode(frame_latency_steps=int(args.pipelined), renderer=args.renderer,
-                      visible_dent=args.yielding_wall)
+                      visible_dent=args.yielding_wall, motion=args.motion)
 
 
 def demonstrator_args(p: argparse.ArgumentParser, steering: bool = True) -> None:
@@ -203,7 +206,7 @@ def bench_twin_main(args) -> int:
     from twin.bench import bench_twin
 
     result = bench_twin(args.phantom, lumen=lumen_files(args), phantom_seed=args.phantom_seed, steps=args.steps,
-                        frames=args.frames, renderer=args.renderer, seed=args.seed)
+                        frames=args.frames, renderer=args.renderer, seed=args.seed, motion=args.motion)
     print(json.dumps(result) if args.json else json.dumps(result, indent=2))
     return 0
 
@@ -235,6 +238,8 @@ def _bench_twin_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=300, help="demonstrator steps per measurement")
     p.add_argument("--frames", type=int, default=30, help="frames for render_ms_480")
     p.add_argument("--renderer", default="pybullet", choices=["pybullet", "gl"], help="the rasteriser to time")
+    p.add_argument("--motion", default="none", choices=["none", "breathing", "peristalsis", "all"],
+                   help="also time the twin with its wall moving (needs --renderer gl)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=bench_twin_main)

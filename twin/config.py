@@ -83,6 +83,33 @@ class WallConfig:
 
 
 @dataclass(frozen=True)
+class MotionConfig:
+    """Physiological motion of the wall (`twin.motion`), off by default: recordings made
+    without it replay unchanged. `kind`: "breathing" (the lung's respiratory cycle),
+    "peristalsis" (contraction waves along the main path; in a stomach the antrum's,
+    towards the pylorus), "all" (both) or "none". The phase at a reset is drawn from the
+    reset's seed; a session stores these settings and replays the same motion."""
+
+    kind: str = "none"
+    breaths_per_min: float = 15.0
+    breathing_amplitude_mm: float = 10.0    # displacement at the farthest branch end at full inspiration
+    breathing_dilation: float = 0.1         # airway calibre change at full inspiration (fraction)
+    waves_per_min: float = 3.0              # colon segmental waves, gastric antral waves
+    wave_length_mm: float = 80.0            # crest to crest along the path
+    wave_contraction: float = 0.3           # share of the radius a crest closes
+    antrum_fraction: float = 0.4            # stomach: the waves run over this last share of the path
+    collision_tile_mm: float = 12.0         # the collision wall follows the motion in rigid pieces this size
+
+    def __post_init__(self):
+        if self.kind not in ("none", "breathing", "peristalsis", "all"):
+            raise TwinError(f"motion must be none, breathing, peristalsis or all, got {self.kind!r}")
+
+    @property
+    def on(self) -> bool:
+        return self.kind != "none"
+
+
+@dataclass(frozen=True)
 class TissueConfig:
     """What the camera sees of the wall's compliance (`twin.tissue`): with `visible_dent`,
     where the scope sinks into the wall the drawn wall yields by the same indentation, over
@@ -93,6 +120,7 @@ class TissueConfig:
     visible_dent: bool = False
     dent_radius_mm: float = 10.0
     tile_mm: float = 16.0                   # PyBullet's renderer redraws the wall in tiles this size
+    motion: MotionConfig = field(default_factory=MotionConfig)
 
     @classmethod
     def before_dents(cls) -> "TissueConfig":
@@ -183,17 +211,19 @@ class TwinConfig:
 
 @dataclass(frozen=True)
 class RenderMode:
-    """How the tip camera's frames are made, chosen per run (`--pipelined`, `--renderer`,
-    `--yielding-wall`); see `CameraConfig` and `TissueConfig`. A session stores the result
-    in its twin configuration."""
+    """How the tip camera's frames are made and what the wall does, chosen per run
+    (`--pipelined`, `--renderer`, `--yielding-wall`, `--motion`); see `CameraConfig`,
+    `TissueConfig` and `MotionConfig`. A session stores the result in its twin configuration."""
 
     frame_latency_steps: int = 0            # 1: pipelined, frames one control step late
     renderer: str = "pybullet"              # or "gl"
     visible_dent: bool = False              # the drawn wall yields where the scope presses it
+    motion: str = "none"                    # MotionConfig.kind: breathing, peristalsis, all
 
     def applied(self, cfg: TwinConfig) -> TwinConfig:
         camera = dataclasses.replace(cfg.camera, frame_latency_steps=self.frame_latency_steps, renderer=self.renderer)
-        tissue = dataclasses.replace(cfg.tissue, visible_dent=self.visible_dent)
+        motion = dataclasses.replace(cfg.tissue.motion, kind=self.motion)
+        tissue = dataclasses.replace(cfg.tissue, visible_dent=self.visible_dent, motion=motion)
         return dataclasses.replace(cfg, camera=camera, tissue=tissue)
 
 

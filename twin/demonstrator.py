@@ -91,8 +91,8 @@ class Demonstrator:
     def act(self, obs: Observation, mode: Mode) -> np.ndarray:
         """The next action [a_fwd, a_ud, a_lr] in motor units for this observation."""
         if len(self.paths) > 1:         # the route the tip is on (they share their trunk)
-            self.path = min(self.paths, key=lambda p: p.project(obs.tip_pos_m)[1])
-        s, _ = self.path.project(obs.tip_pos_m)
+            self.path = min(self.paths, key=lambda p: p.project(obs.tip_rest_m)[1])
+        s, _ = self.path.project(obs.tip_rest_m)
         retract = mode == Mode.RETRACT
         if self._stuck(s, retract):
             self._start_backoff(NO_PROGRESS, self.cfg.backoff_steps)
@@ -116,7 +116,7 @@ class Demonstrator:
 
     def _aim_error(self, obs: Observation, s: float) -> np.ndarray:
         """(up, right) degrees from the optical axis to the centerline look-ahead point."""
-        v = obs.tip_rot.T @ (self._aim_point(s) - obs.tip_pos_m)     # aim point in the camera frame
+        v = obs.tip_rot.T @ (self._aim_point(s) - obs.tip_rest_m)     # aim point in the camera frame
         return np.degrees([math.atan2(-v[1], v[2]), math.atan2(v[0], v[2])])
 
     def _centerline(self, obs, s, bend, retract):
@@ -140,7 +140,7 @@ class Demonstrator:
         # of about the same depth, so the aim does not flip between them.
         toward = None
         if not retract:
-            route = self._aim_point(s) - obs.tip_pos_m
+            route = self._aim_point(s) - obs.tip_rest_m
             toward = route / (np.linalg.norm(route) + 1e-12)
             if self._last_sight is not None:
                 toward = toward + c.aim_memory * self._last_sight

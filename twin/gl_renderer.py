@@ -74,6 +74,7 @@ class GLScene:
     mesh: str                                   # the lumen's visual OBJ (with texture coordinates)
     texture: str | None                         # its PNG
     capsules: tuple[tuple[float, float], ...]   # (radius, length) m of each scope segment, in pose order
+    phantom: object = None                      # its `twin.phantoms.Phantom`: the centerlines a wall motion follows
 
 
 class GLRenderer:
@@ -85,8 +86,8 @@ class GLRenderer:
         self.size = (width, height)
         self._textured = ctx.program(vertex_shader=_VS, fragment_shader=_FS_TEXTURE)
         self._flat = ctx.program(vertex_shader=_VS, fragment_shader=_FS_FLAT)
-        self._mesh = LumenMesh(mesh)
-        pos, uv = self._mesh.corners()
+        self.mesh = LumenMesh(mesh)
+        pos, uv = self.mesh.corners()
         self._positions = ctx.buffer(pos.tobytes())      # rewritten while the wall is dented
         self._rest = True
         self._lumen = ctx.vertex_array(self._textured, [(self._positions, "3f", "in_pos"),
@@ -106,18 +107,21 @@ class GLRenderer:
         self._identity = np.eye(4, dtype=np.float32).tobytes()
         self._flat["rgb"].value = tuple(c / 255 for c in SHEATH_RGB)
 
-    def render(self, view, proj, poses=(), dents=(), dent_radius_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    def render(self, view, proj, poses=(), dents=(), dent_radius_m: float = 0.0, vertices=None
+               ) -> tuple[np.ndarray, np.ndarray]:
         """`view`, `proj`: PyBullet's column-major matrices (16 floats each); `poses`:
         (position, quaternion xyzw) of each capsule; `dents`: where the wall yields
-        (`twin.tissue`). Returns albedo [H, W, 3] uint8 and window-space depth [H, W]
-        float32 (1 where nothing was drawn), top row first."""
+        (`twin.tissue`); `vertices`: the mesh's vertices where a moving wall has them (default
+        at rest). Returns albedo [H, W, 3] uint8 and window-space depth [H, W] float32 (1
+        where nothing was drawn), top row first."""
         import moderngl
 
         ctx, w, h = self.ctx, *self.size
-        if len(dents) or not self._rest:
-            vertices = self._mesh.dented(np.asarray(dents).reshape(-1, 7), dent_radius_m)[0]
-            self._positions.write(self._mesh.corners(vertices)[0].tobytes())
-            self._rest = not len(dents)
+        still = vertices is None and not len(dents)
+        if not (still and self._rest):
+            moved = self.mesh.dented(np.asarray(dents).reshape(-1, 7), dent_radius_m, vertices)[0]
+            self._positions.write(self.mesh.corners(moved)[0].tobytes())
+            self._rest = still
         self._fbo.use()
         ctx.enable(moderngl.DEPTH_TEST)
         self._fbo.clear(0.7, 0.7, 0.8, 1.0, depth=1.0)

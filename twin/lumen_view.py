@@ -46,7 +46,8 @@ def _fan(cfg: LumenViewConfig) -> np.ndarray:
 
 
 class LumenView:
-    def __init__(self, client: int, wall: int, cfg: LumenViewConfig | None = None):
+    def __init__(self, client: int, wall: frozenset[int], cfg: LumenViewConfig | None = None):
+        """`wall`: the bodies of the wall (one, or a moving wall's pieces)."""
         self.client, self.wall = client, wall
         self.cfg = cfg or LumenViewConfig()
         self.fan = _fan(self.cfg)
@@ -70,7 +71,7 @@ class LumenView:
         # from the lumen's centre towards the lens: the wall in between means the lens was
         # pushed through it, and every ray would escape
         inside = pb.rayTest(centre.tolist(), lens.tolist(), collisionFilterMask=STATIC,
-                            physicsClientId=self.client)[0][0] != self.wall
+                            physicsClientId=self.client)[0][0] not in self.wall
         dmax = float(depth.max())
         open_ = depth >= cfg.open_fraction * dmax
         if toward is not None:

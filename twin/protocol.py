@@ -104,7 +104,7 @@ class EpisodeJudge:
         (or after `trigger_max_s`). `target`: that target only, else any of the phantom's."""
         self.task, self.limits, self.hz = Task(task), limits, hz
         self.monitor = TaskMonitor(phantom, target, task_cfg)
-        self.status = self.monitor.update(start_obs.tip_pos_m, 0.0, start_mode)
+        self.status = self.monitor.update(start_obs.tip_rest_m, 0.0, start_mode)
         self.trigger_mm = (None if trigger_fraction is None
                            else self.monitor.trigger_path_mm(self.status.path_s_mm, trigger_fraction))
         self.max_steps = limits.max_steps(self.task, hz)
@@ -122,7 +122,7 @@ class EpisodeJudge:
                 or (lim is not None and obs.time_s >= lim))
 
     def update(self, obs, mode: Mode) -> Verdict:
-        st = self.status = self.monitor.update(obs.tip_pos_m, obs.action[0], mode)
+        st = self.status = self.monitor.update(obs.tip_rest_m, obs.action[0], mode)
         step = int(obs.step)
         self.stuck_steps = self.stuck_steps + 1 if st.stuck else 0
         trigger = mode is Mode.ADVANCE and self._trigger_due(obs, st)

@@ -38,8 +38,10 @@ class ScopePlacement:
     tube_length_m: float
 
 
-def _serve(conn, mesh: str, texture: str | None, camera: dict, tissue: TissueConfig, scope: ScopePlacement,
-           use_egl: bool, threads: int) -> None:
+def _serve(conn, phantom, camera: dict, tissue: TissueConfig, scope: ScopePlacement, use_egl: bool,
+           threads: int) -> None:
+    mesh = str(phantom.mesh_path)
+    texture = str(phantom.texture_path) if phantom.texture_path is not None else None
     cfg = CameraConfig(**camera)
     gl = cfg.renderer == "gl"
     # Mesa reads its rasteriser thread count when the context is made: set it first
@@ -61,7 +63,7 @@ def _serve(conn, mesh: str, texture: str | None, camera: dict, tissue: TissueCon
         tube, layout = build_scope(c, scope.cfg, np.asarray(scope.base_pos), np.asarray(scope.base_quat),
                                    scope.tube_length_m)
         if gl:
-            cam = TipCamera(c, cfg, GLScene(mesh, texture, segment_capsules(scope.cfg, layout)), tissue)
+            cam = TipCamera(c, cfg, GLScene(mesh, texture, segment_capsules(scope.cfg, layout), phantom), tissue)
         pb.resetBasePositionAndOrientation(tube, scope.base_pos, scope.base_quat, physicsClientId=c)
         joints = range(pb.getNumJoints(tube, physicsClientId=c))
         # past the EGL renderer's first frames, as the twin's own camera is (TipCamera.warm_up):
@@ -69,10 +71,10 @@ def _serve(conn, mesh: str, texture: str | None, camera: dict, tissue: TissueCon
         cam.warm_up(np.asarray(scope.base_pos, dtype=float), np.eye(3))
     conn.send(cam.renderer_name)
     while (request := conn.recv()) is not None:
-        eye, rot, q, dents = request
+        eye, rot, q, dents, motion_t_s = request
         for j in joints:
             pb.resetJointState(tube, j, q[j], physicsClientId=c)
-        rgb = cam.render(eye, rot, segment_poses(c, tube, layout) if gl else (), dents)[0]
+        rgb = cam.render(eye, rot, segment_poses(c, tube, layout) if gl else (), dents, motion_t_s)[0]
         conn.send_bytes(np.ascontiguousarray(rgb).reshape(-1).data)    # flat: a byte count, not a row count
     cam.close()
 
@@ -86,10 +88,8 @@ class RenderProcess:
         ctx = mp.get_context("spawn")       # no fork after PyBullet and EGL have started threads
         self._conn, child = ctx.Pipe()
         self.busy = False
-        texture = str(phantom.texture_path) if phantom.texture_path is not None else None
         self._proc = ctx.Process(target=_serve, name="twin-render", daemon=True,
-                                 args=(child, str(phantom.mesh_path), texture, asdict(camera), tissue, scope,
-                                       use_egl, threads))
+                                 args=(child, phantom, asdict(camera), tissue, scope, use_egl, threads))
         self._proc.start()
         child.close()
         if not self._conn.poll(start_timeout_s):
@@ -102,13 +102,14 @@ class RenderProcess:
             raise TwinError(f"the render process exited while starting (code {self._proc.exitcode})") from None
         self._frame = np.empty((camera.height_px, camera.width_px, 3), np.uint8)
 
-    def submit(self, eye: np.ndarray, rot: np.ndarray, joints: np.ndarray, dents=None) -> None:
+    def submit(self, eye: np.ndarray, rot: np.ndarray, joints: np.ndarray, dents=None, motion_t_s: float = 0.0
+               ) -> None:
         """Camera position [3] m and axes [3, 3]; the scope's joint positions (Bullet order);
-        where the wall yields (`twin.tissue`, default none)."""
+        where the wall yields (`twin.tissue`, default none); the wall motion's clock, s."""
         assert not self.busy, "one frame at a time"
         dents = no_dents() if dents is None else np.asarray(dents, np.float64)
         self._conn.send((np.asarray(eye, np.float64), np.asarray(rot, np.float64), np.asarray(joints, np.float64),
-                         dents))
+                         dents, float(motion_t_s)))
         self.busy = True
 
     def collect(self) -> np.ndarray:

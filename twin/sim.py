@@ -29,7 +29,8 @@ from twin import scope as scope_mod
 from twin.gl_renderer import GLScene
 from twin.lumen_view import LumenSighting, LumenView
 from twin.state import Observation, TwinState, bullet_file, drop_state
-from twin.tissue import no_dents
+from twin.motion import RigidPieces, WallMotion
+from twin.tissue import LumenMesh, no_dents, tile_folder
 
 
 class Twin:
@@ -43,6 +44,8 @@ class Twin:
         self._render_proc = None       # the camera in its own process (`twin.render_process`)
         self._ahead = None             # pipelined: the frame of the current pose, when already at hand
         self._token = uuid.uuid4().hex      # tells this twin's in-process snapshots from others'
+        self._wall_motion = None       # the wall's motion (`twin.motion`), when on
+        self.motion_t0_s = 0.0         # its phase at step 0, drawn at each reset
         with c_output_silenced():      # PyBullet and Mesa print banners while setting up
             self._build(use_egl)
         # pipelined frames, and the gl renderer always, are drawn in a process of their own:
@@ -71,12 +74,15 @@ class Twin:
         # the renderer plugin must be loaded before any visual shape exists; the "gl"
         # renderer draws in the render process
         gl = self.cfg.camera.renderer == "gl"
+        if self.cfg.tissue.motion.on and self.render_enabled and not gl:
+            raise TwinError("wall motion needs the gl renderer (--renderer gl): PyBullet's would reload the whole "
+                            "lumen mesh every frame, about 270 ms")
         self.camera = None
         if self.render_enabled and not gl:
             self.camera = TipCamera(c, self.cfg.camera, GLScene(str(self.phantom.mesh_path), self._texture(), ()),
                                     self.cfg.tissue, use_egl=use_egl)
         self.wall = self._load_lumen()
-        self._lumen_view = LumenView(c, self.wall)
+        self._lumen_view = LumenView(c, self.wall_bodies)
         sc = self.cfg.scope
         paths = [self.phantom.path_to(k) for k in range(len(self.phantom.targets))]
         self.start_s = self.phantom.branches[0].centerline.project(self.phantom.start.center)[0]
@@ -114,17 +120,37 @@ class Twin:
 
     def _load_lumen(self) -> int:
         c, w = self.client, self.cfg.wall
-        col = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(self.phantom.collision_path),
-                                      flags=pb.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=c)
+        motion = self.cfg.tissue.motion
+        if motion.on:       # the collision wall in rigid pieces, each following the motion (`twin.motion`)
+            mesh = LumenMesh(self.phantom.collision_path, motion.collision_tile_mm)
+            folder = tile_folder(self.phantom.collision_path, motion.collision_tile_mm)
+            shapes = []
+            for k, faces in enumerate(mesh.faces[t] for t in mesh.tiles):
+                # from files, as the still wall: a trimesh given as vertex arrays gets a wider
+                # collision margin (contacts 1 mm off the wall)
+                path = folder / f"tile_{k:04d}.obj"
+                if not path.is_file():
+                    mesh.write_tile(k, path)
+                shapes.append((np.unique(faces), pb.createCollisionShape(
+                    pb.GEOM_MESH, fileName=str(path), flags=pb.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=c)))
+            self._wall_pieces = RigidPieces(mesh.vertices, [used for used, _ in shapes])
+            self._wall_motion = WallMotion(self.phantom, mesh.vertices, motion)
+        else:
+            shapes = [(None, pb.createCollisionShape(pb.GEOM_MESH, fileName=str(self.phantom.collision_path),
+                                                     flags=pb.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=c))]
         # the camera draws the visual mesh (`TipCamera`); PyBullet's renderer would draw a body
         # without a visual shape as its collision mesh, so this one has a speck out of sight
         speck = pb.createVisualShape(pb.GEOM_SPHERE, radius=1e-6, visualFramePosition=[1e3, 1e3, 1e3],
                                      physicsClientId=c)
-        body = pb.createMultiBody(0, col, speck, physicsClientId=c)
-        # compliant (Kelvin-Voigt) contact: the wall yields F / stiffness under a push F
-        pb.changeDynamics(body, -1, contactStiffness=w.stiffness_n_per_m, contactDamping=w.damping_n_s_per_m,
-                          lateralFriction=w.friction, physicsClientId=c)
-        return body
+        bodies = []
+        for _, col in shapes:
+            body = pb.createMultiBody(0, col, speck, physicsClientId=c)
+            # compliant (Kelvin-Voigt) contact: the wall yields F / stiffness under a push F
+            pb.changeDynamics(body, -1, contactStiffness=w.stiffness_n_per_m, contactDamping=w.damping_n_s_per_m,
+                              lateralFriction=w.friction, physicsClientId=c)
+            bodies.append(body)
+        self.wall_bodies, self._wall_order = frozenset(bodies), bodies
+        return bodies[0]
 
     # -- motors ------------------------------------------------------------------------------
     # The feeding unit drives the tube through friction rollers: M1 (and its counter-
@@ -190,6 +216,10 @@ class Twin:
                                 lr / sc.deg_per_unit, ud / sc.deg_per_unit])
         self.step_count = 0
         self.clip_count = 0
+        # the wall motion's phase: a draw of its own, so the draws above stay those of a still wall
+        self.motion_t0_s = float(opts.get("motion_t0_s", np.random.default_rng(
+            None if seed is None else [seed, 36]).uniform(0.0, 60.0)))
+        self._pose_wall(self.motion_time(0))
         with c_output_silenced():     # Mesa prints a banner on the first frames after a reset
             self._pose_scope(depth_mm * 1e-3)
             return self._observe(np.zeros(3), False, (0.0, 0.0, 0.0))
@@ -220,7 +250,8 @@ class Twin:
             if not render:
                 self._drop_frame()
             elif self._ahead is None and not proc.busy:     # the last step had no frame: ask for it now
-                proc.submit(*self.tip_pose(), self._joint_positions(), self.dents())
+                proc.submit(*self.tip_pose(), self._joint_positions(), self.dents(),
+                            self.motion_time(self.step_count))
         depth0 = self._achieved_depth_m()
         new, clipped, executed, depth1 = self._apply_action(action, depth0)
         self.clip_count += int(clipped)
@@ -228,13 +259,14 @@ class Twin:
         old = self.motors
         speed = (depth1 - depth0) * self.cfg.physics.control_hz
         self._update_guide()
+        self._pose_wall(self.motion_time(self.step_count + 1))     # where the wall is at the step's end
         force = tip_force = indent = 0.0
         for k in range(1, n_sub + 1):
             u, l = self._bend_rad(old + (new - old) * (k / n_sub))   # bend drivers ramp over the step
             scope_mod.drive(c, self.body, self.layout, sc, speed, u, l)
             scope_mod.spring_torques(c, self.body, self._passive_joints, self._stiffness)
             pb.stepSimulation(physicsClientId=c)
-            for cp in pb.getContactPoints(self.body, self.wall, physicsClientId=c):
+            for cp in self._wall_contacts():
                 force += cp[9]
                 indent = max(indent, -cp[8])
                 if cp[3] in self._tip_links:
@@ -248,7 +280,7 @@ class Twin:
         with bullet_file() as path:
             pb.saveBullet(str(path), physicsClientId=self.client)
             data = path.read_bytes()
-        state = TwinState(data, self.motors.copy(), self.step_count, self.target, self.clip_count)
+        state = TwinState(data, self.motors.copy(), self.step_count, self.target, self.clip_count, self.motion_t0_s)
         sid = pb.saveState(physicsClientId=self.client)
         state.memory = (self._token, sid)
         weakref.finalize(state, drop_state, self.client, sid)
@@ -263,6 +295,7 @@ class Twin:
                 pb.restoreState(fileName=str(path), physicsClientId=self.client)
         self.motors = state.motors.copy()
         self.step_count, self.target, self.clip_count = state.step, state.target, state.clip_count
+        self.motion_t0_s = state.motion_t0_s          # the wall's pieces came back with the world
         self._hold()
         return self._observe(np.zeros(3), False, (0.0, 0.0, 0.0))
 
@@ -293,6 +326,7 @@ class Twin:
             pb.resetJointState(self.body, j, v[j], v[n + j], physicsClientId=self.client)
         self.motors = v[2 * n:].copy()
         self.step_count = step
+        self._pose_wall(self.motion_time(step))
         self._hold()
         return self._observe(np.zeros(3), False, (0.0, 0.0, 0.0))
 
@@ -350,8 +384,9 @@ class Twin:
         """Where the tip camera sees the lumen now (`twin.lumen_view`); `toward` (world
         direction) picks among several openings."""
         pos, rot = self.tip_pose()
-        nearest = min((b.centerline for b in self.phantom.branches), key=lambda cl: cl.project(pos)[1])
-        return self._lumen_view.sight(pos, rot, nearest.point_at(nearest.project(pos)[0]), toward)
+        rest = self.rest_position(pos)          # the centerline is the still lumen's
+        nearest = min((b.centerline for b in self.phantom.branches), key=lambda cl: cl.project(rest)[1])
+        return self._lumen_view.sight(pos, rot, nearest.point_at(nearest.project(rest)[0]) + (pos - rest), toward)
 
     def link_positions(self) -> np.ndarray:
         """Joint-end positions of every tube segment, proximal to distal, plus the tip [N+1, 3]."""
@@ -388,10 +423,38 @@ class Twin:
         if not self.cfg.tissue.visible_dent:
             return no_dents()
         # the penetrations of this pose (after a restore as after a step), by a query that leaves
-        # the solver's contact cache alone: refreshing the cache would change the next step
-        rows = [(*cp[6], *(-np.asarray(cp[7])), -cp[8])
-                for cp in pb.getClosestPoints(self.body, self.wall, 0.0, physicsClientId=self.client) if cp[8] < 0]
+        # the solver's contact cache alone: refreshing the cache would change the next step. A
+        # moving wall has hundreds of pieces: there, the contacts of the step's last substep
+        points = (pb.getClosestPoints(self.body, self.wall, 0.0, physicsClientId=self.client)
+                  if self._wall_motion is None else self._wall_contacts())
+        rows = [(*cp[6], *(-np.asarray(cp[7])), -cp[8]) for cp in points if cp[8] < 0]
         return np.asarray(rows, dtype=np.float64).reshape(-1, 7)
+
+    # -- the wall's motion (`twin.motion`) ----------------------------------------------------
+    def motion_time(self, step: int) -> float:
+        """The wall motion's clock at control step `step`, s."""
+        return step / self.cfg.physics.control_hz + self.motion_t0_s
+
+    def _pose_wall(self, t_s: float) -> None:
+        """Each rigid piece of the collision wall where the motion carries it at `t_s`."""
+        if self._wall_motion is None:
+            return
+        quats, trans = self._wall_pieces.fit(self._wall_motion.moved(t_s))
+        for body, q, t in zip(self._wall_order, quats.tolist(), trans.tolist()):
+            pb.resetBasePositionAndOrientation(body, t, q, physicsClientId=self.client)
+
+    def rest_position(self, p: np.ndarray) -> np.ndarray:
+        """A point in the lumen, carried back to where it lies in the still lumen (task checks
+        and regions are set on the still phantom): the motion of the lumen's centre there."""
+        if self._wall_motion is None:
+            return np.asarray(p, dtype=np.float64)
+        return np.asarray(p, dtype=np.float64) - self._wall_motion.centre_shift(p, self.motion_time(self.step_count))
+
+    def _wall_contacts(self) -> list:
+        c = self.client
+        if self._wall_motion is None:
+            return pb.getContactPoints(self.body, self.wall, physicsClientId=c)
+        return [cp for cp in pb.getContactPoints(self.body, physicsClientId=c) if cp[2] in self.wall_bodies]
 
     def _drop_frame(self) -> None:
         """Forget the pipelined frame in flight or at hand (the pose it shows is gone)."""
@@ -407,13 +470,14 @@ class Twin:
             if self.camera is None:
                 return None, 0
             return self.camera.render(pos, rot, dents=self.dents())[0], 0
+        t = self.motion_time(self.step_count)
         if pipelined:
             rgb = self._ahead if self._ahead is not None else proc.collect()
-            proc.submit(pos, rot, self._joint_positions(), self.dents())
+            proc.submit(pos, rot, self._joint_positions(), self.dents(), t)
             self._ahead = None
             return rgb, 1
         self._drop_frame()          # reset, restore: the frame of this pose, now, from the same renderer
-        proc.submit(pos, rot, self._joint_positions(), self.dents())
+        proc.submit(pos, rot, self._joint_positions(), self.dents(), t)
         self._ahead = proc.collect()
         return self._ahead, 0
 
@@ -431,7 +495,8 @@ class Twin:
             bend_deg=np.degrees([q[1:1 + n].sum(), q[1 + n:].sum()]), motors=self.motors.copy(),
             action=np.asarray(executed, dtype=np.float64), clipped=clipped,
             contact_force_n=float(contact[0]), tip_contact_force_n=float(contact[1]),
-            wall_indent_mm=float(contact[2] * 1e3), target=self.target, frame_latency_steps=age)
+            wall_indent_mm=float(contact[2] * 1e3), target=self.target, frame_latency_steps=age,
+            tip_rest_m=self.rest_position(pos))
 
 
 def make_twin(phantom: str, *, mesh: str | None = None, centerline: str | None = None, units: str = "mm",

@@ -32,6 +32,8 @@ class Observation:
     wall_indent_mm: float            # deepest wall indentation this step
     target: int                      # index of the active target region
     frame_latency_steps: int = 0     # the frame's age: 1 when it shows the previous step's pose (pipelined)
+    tip_rest_m: np.ndarray | None = None  # [3] the tip in the still lumen, where a moving wall would be at rest
+                                          # (the task checks read it; equal to tip_pos_m without motion)
 
     @property
     def tip_rot(self) -> np.ndarray:
@@ -53,6 +55,7 @@ class TwinState:
     step: int
     target: int
     clip_count: int
+    motion_t0_s: float = 0.0        # the wall motion's phase at step 0 (`twin.motion`)
     memory: tuple[str, int] | None = field(default=None, repr=False, compare=False)  # (twin token, state id)
 
 

@@ -93,17 +93,24 @@ class LumenMesh:
         return (v[self.faces].reshape(-1, 3).astype(np.float32),
                 self.uv[self.face_uv].reshape(-1, 2))
 
-    def dented(self, dents: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-        """(vertices [V, 3] under the dents, indices of the tiles that moved)."""
+    def dented(self, dents: np.ndarray, radius: float, vertices: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """(vertices [V, 3] under the dents, indices of the tiles that moved); `vertices`:
+        where the wall is when it is not at rest (a moving wall), default the rest mesh."""
+        base = self.vertices if vertices is None else vertices
         if len(dents) == 0:
-            return self.vertices, np.zeros(0, np.int64)
-        if self._tree is None:
-            self._tree = cKDTree(self.vertices)
-        near = np.zeros(len(self.vertices), bool)
-        for idx in self._tree.query_ball_point(dents[:, :3], radius):
-            near[idx] = True
-        v = self.vertices.copy()
-        v[near] += displacement(self.vertices[near], dents, radius)
+            return base, np.zeros(0, np.int64)
+        near = np.zeros(len(base), bool)
+        if vertices is None:
+            if self._tree is None:
+                self._tree = cKDTree(self.vertices)
+            for idx in self._tree.query_ball_point(dents[:, :3], radius):
+                near[idx] = True
+        else:
+            for d in dents:
+                near |= np.linalg.norm(base - d[:3], axis=1) < radius
+        v = base.copy()
+        v[near] += displacement(base[near], dents, radius)
         moved = near[self.faces].any(1)
         return v, np.unique(self.tile_of_face[moved])
 
@@ -132,7 +139,7 @@ class LumenMesh:
 
 def tile_folder(mesh_path: Path, tile_mm: float) -> Path:
     """Where a mesh's tiles are kept: beside it (the phantom cache), else in the temp folder."""
-    folder = mesh_path.parent / f"tiles_{tile_mm:g}mm"
+    folder = mesh_path.parent / f"{mesh_path.stem}_tiles_{tile_mm:g}mm"
     try:
         folder.mkdir(exist_ok=True)
     except OSError:

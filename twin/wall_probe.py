@@ -20,7 +20,7 @@ def probe_wall(twin, force_n: float, seconds: float = 1.0) -> float:
     side /= np.linalg.norm(side)
     hit = pb.rayTest(centre.tolist(), (centre + side * 0.2).tolist(), physicsClientId=c)[0]
     # start just touching the wall (a probe thrown at it would tunnel through)
-    start = np.array(hit[3]) - side * (r + 2e-4) if hit[0] == twin.wall else centre
+    start = np.array(hit[3]) - side * (r + 2e-4) if hit[0] in twin.wall_bodies else centre
     if twin.camera is not None:      # the EGL renderer draws bodies without visuals too: the probe's
         twin.camera.make_current()   # buffers go into this twin's context, and come out of it
     shape = pb.createCollisionShape(pb.GEOM_SPHERE, radius=r, physicsClientId=c)
@@ -35,7 +35,7 @@ def probe_wall(twin, force_n: float, seconds: float = 1.0) -> float:
         at = pb.getBasePositionAndOrientation(probe, physicsClientId=c)[0]   # through the centre: no torque
         pb.applyExternalForce(probe, -1, (side * force_n).tolist(), at, pb.WORLD_FRAME, physicsClientId=c)
         pb.stepSimulation(physicsClientId=c)
-        cps = pb.getContactPoints(probe, twin.wall, physicsClientId=c)
+        cps = [cp for cp in pb.getContactPoints(probe, physicsClientId=c) if cp[2] in twin.wall_bodies]
         indent.append(max((-cp[8] for cp in cps), default=0.0))
     pb.removeBody(probe, physicsClientId=c)
     twin.restore(saved)

@@ -54,6 +54,8 @@ class ClosedLoopConfig:
     runtime: RuntimeConfig = field(default_factory=lambda: RuntimeConfig(inference=LOCKSTEP, lockstep_delay_steps=3))
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     render_px: int | None = option(128, "tip-camera render size for the policy's frames (480: the full frame)")
+    motion: str = option("none", "physiological motion of the wall in every trial (drawn by the gl renderer; "
+                                 "docs/twin.md#walls)", choices=["none", "breathing", "peristalsis", "all"])
     # each entry an arm per policy: () the intact inputs, ("frames",) grey frames, ...
     ablate: tuple[tuple[str, ...], ...] = ((),)
 
@@ -100,11 +102,15 @@ def plan_trials(cfg: ClosedLoopConfig, policies: dict[str, str]) -> list[Trial]:
             for label, spec in policies.items() for ablate in cfg.ablate for b in base]
 
 
-def twin_config(render_px: int | None):
-    """The twin of the trials: the nominal one, its camera at `render_px` when given."""
+def twin_config(render_px: int | None, motion: str = "none"):
+    """The twin of the trials: the nominal one, its camera at `render_px` when given, its
+    wall moving under `motion` (which PyBullet's renderer cannot draw: gl draws it)."""
     from twin.calibration import default_config
+    from twin.config import RenderMode
 
     cfg = default_config()
+    if motion != "none":
+        cfg = RenderMode(renderer="gl", motion=motion).applied(cfg)
     if render_px is None:
         return cfg
     return replace(cfg, camera=replace(cfg.camera, width_px=render_px, height_px=render_px))
@@ -134,7 +140,8 @@ def _run_trial(args) -> dict:
     t0 = time.perf_counter()
     torch.set_num_threads(1)
     policy = WORKER.policy(trial.checkpoint)
-    twin = WORKER.twin((trial.phantom, cfg.render_px), lambda: Twin(trial.phantom, twin_config(cfg.render_px)))
+    twin = WORKER.twin((trial.phantom, cfg.render_px, cfg.motion),
+                       lambda: Twin(trial.phantom, twin_config(cfg.render_px, cfg.motion)))
     path = Path(out_dir) / file_name(trial.policy) / f"{trial.phantom}_{trial.mode}_{trial.number:02d}.h5"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.unlink(missing_ok=True)
@@ -149,7 +156,7 @@ def _run_trial(args) -> dict:
     finally:
         writer.finalize()
     inf = runtime.stats["inference_s"]
-    tip = twin.tip_pose()[0]
+    tip = twin.rest_position(twin.tip_pose()[0])
     # which target region the tip ended in: the lung's navigation succeeds in any of its
     # eight, and `target` is the one the trial drew (a route-cue policy's planned one)
     reached = next((k for k, region in enumerate(twin.phantom.targets) if region.contains(tip)), None)

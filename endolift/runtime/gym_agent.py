@@ -49,6 +49,6 @@ class GymAgent:
 
             twin = env.unwrapped.twin
             o = env.unwrapped.twin_obs
-            extra["route"] = route_cue(twin.paths[info["target"]], o.tip_pos_m, o.tip_quat_xyzw)
+            extra["route"] = route_cue(twin.paths[info["target"]], o.tip_rest_m, o.tip_quat_xyzw)
         return self.policy.predict(obs["rgb"], info["instruction"], self._prev, seed=self.seed + self._step,
                                    **extra).motor

@@ -86,7 +86,7 @@ class _Director:
 
     def after_step(self, obs) -> None:
         t, loop, cfg = obs.time_s, self.loop, self.cfg
-        status = self.monitor.update(obs.tip_pos_m, obs.action[0], loop.mode)
+        status = self.monitor.update(obs.tip_rest_m, obs.action[0], loop.mode)
         if self.phase != "operator" and not loop.autopilot_in_control:
             self.ended = "control went back to the operator"
         elif self.phase == "operator" and loop.autopilot_in_control:

@@ -229,7 +229,7 @@ class PolicyRuntime(Device):
         direction = np.random.default_rng([self.config.seed, 7]).normal(size=3)
         offset = direction / np.linalg.norm(direction) * self.config.route_error_mm * 1e-3
         # a route shifted by +offset is seen from the tip as the true route from tip - offset
-        return route_cue(ctx.twin.paths[obs.target], obs.tip_pos_m - offset, obs.tip_quat_xyzw)
+        return route_cue(ctx.twin.paths[obs.target], obs.tip_rest_m - offset, obs.tip_quat_xyzw)
 
     def _accept(self, res: PlanResult, step: int) -> str | None:
         """Store a finished plan; returns a fault message instead if it failed."""

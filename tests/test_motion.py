@@ -1,0 +1,136 @@
+"""The wall moves on its own (`twin.motion`): the lung breathes with its set amplitude and
+period, contraction waves travel along the colon, the collision wall follows the drawn one,
+and a moving twin restores and replays exactly."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from twin.config import MotionConfig, RenderMode, TissueConfig, TwinConfig
+from twin.errors import TwinError
+from twin.motion import WallMotion
+from twin.phantoms import build_phantom
+from twin.sim import Twin
+from twin.quiet import pybullet as pb
+from twin.tissue import LumenMesh
+
+BREATHING = MotionConfig(kind="breathing")
+PERIOD_S = 60.0 / BREATHING.breaths_per_min
+
+
+def moving(kind: str, renderer: str = "gl") -> TwinConfig:
+    return RenderMode(renderer=renderer, motion=kind).applied(TwinConfig())
+
+
+@pytest.fixture(scope="module")
+def lung_motion():
+    ph = build_phantom("lung", 0)
+    return ph, WallMotion(ph, LumenMesh(ph.mesh_path).vertices, BREATHING)
+
+
+def test_the_lung_breathes_with_its_amplitude_and_period(lung_motion):
+    ph, m = lung_motion
+    assert np.abs(m.displacement(0.0)).max() == 0.0                      # end of expiration: the rest mesh
+    full = m.displacement(PERIOD_S / 2)                                  # full inspiration
+    along = full @ ph.entry_direction
+    # the periphery moves by the set amplitude (plus its dilation), the trachea hardly
+    assert along.max() == pytest.approx(BREATHING.breathing_amplitude_mm * 1e-3, rel=0.1)
+    near_entry = np.linalg.norm(m.rest - ph.entry_point, axis=1) < 0.02
+    assert np.abs(along[near_entry]).max() < 0.1 * along.max()
+    np.testing.assert_allclose(m.displacement(PERIOD_S * 3 + 0.7), m.displacement(0.7), atol=1e-12)
+    assert np.abs(m.displacement(PERIOD_S / 4)).max() < np.abs(full).max()
+
+
+def test_contraction_waves_travel_along_the_colon():
+    cfg = MotionConfig(kind="peristalsis")
+    ph = build_phantom("colon", 0)
+    m = WallMotion(ph, LumenMesh(ph.mesh_path).vertices, cfg)
+    path = ph.path_to(0)
+    s = np.array([path.project(p)[0] for p in m.rest[::20]])
+    crest = []
+    for t in (0.0, 2.0):
+        squeeze = -np.einsum("ij,ij->i", m.displacement(t)[::20], m._radial[::20])   # inward motion
+        band = (s > 0.1) & (s < 0.25)                     # one wavelength away from both ends
+        crest.append(s[band][np.argmax(squeeze[band])])
+    speed = cfg.wave_length_mm * 1e-3 * cfg.waves_per_min / 60.0
+    assert crest[1] - crest[0] == pytest.approx(2.0 * speed, abs=2e-3)  # 8 mm in 2 s, along the path
+
+
+def test_the_collision_wall_follows_the_drawn_one(lung_motion):
+    _, m = lung_motion
+    with Twin("lung", moving("breathing"), render=False) as tw:
+        path = tw.paths[0]
+        s = 0.8 * path.length
+        c, t = path.point_at(s), path.tangent_at(s)
+        side = np.cross(t, [0.0, 0.0, 1.0])
+        side /= np.linalg.norm(side)
+        hits = []
+        for t_s in (0.0, PERIOD_S / 2):
+            tw.reset(seed=0, options={"motion_t0_s": t_s})
+            start = c + m.centre_motion(c, t_s)          # the lumen's centre there, moved
+            hit = pb.rayTest(start.tolist(), (start + side * 0.05).tolist(), physicsClientId=tw.client)[0]
+            assert hit[0] in tw.wall_bodies
+            hits.append(np.array(hit[3]))
+    moved_by = hits[1] - hits[0]
+    # where the drawn wall at the rest hit point went
+    k = np.argmin(np.linalg.norm(m.rest - hits[0], axis=1))
+    drawn = m.displacement(PERIOD_S / 2)[k]
+    assert np.linalg.norm(drawn) > 5e-3                                  # the periphery moved several mm ...
+    assert np.linalg.norm(moved_by - drawn) < 1.5e-3                     # ... and its collision wall with it
+
+
+def test_the_drawn_wall_moves_with_the_period():
+    with Twin("lung", moving("breathing")) as tw:
+        rest = tw.reset(seed=0, options={"motion_t0_s": 0.0}).rgb
+        again = tw.reset(seed=0, options={"motion_t0_s": PERIOD_S}).rgb
+        held = tw.reset(seed=0, options={"motion_t0_s": PERIOD_S / 2}).rgb
+    assert np.array_equal(rest, again)
+    assert np.abs(held.astype(float) - rest).mean() > 2.0
+
+
+def test_a_restored_moving_twin_goes_on_as_before():
+    with Twin("lung", moving("breathing")) as tw:
+        tw.reset(seed=3)
+        for _ in range(10):
+            tw.step([-40.0, 0.0, 0.0])
+        saved, frame = tw.snapshot(), tw.render_frame()
+        ahead = [tw.step([-40.0, 20.0, 0.0]) for _ in range(30)]
+        back = tw.restore(saved)
+        again = [tw.step([-40.0, 20.0, 0.0]) for _ in range(30)]
+    assert np.array_equal(back.rgb, frame)
+    assert all(np.array_equal(a.tip_pos_m, b.tip_pos_m) and np.array_equal(a.rgb, b.rgb) for a, b in zip(ahead, again))
+    assert not np.array_equal(ahead[0].rgb, ahead[-1].rgb)
+
+
+def test_motion_needs_the_gl_renderer():
+    with pytest.raises(TwinError, match="gl renderer"):
+        Twin("lung", moving("breathing", renderer="pybullet"))
+
+
+def test_a_still_wall_is_the_one_without_motion():
+    """Motion off by default: no pieces, and a session from before has none."""
+    assert TwinConfig().tissue.motion.kind == "none"
+    old = dataclasses.asdict(TwinConfig())
+    del old["tissue"]["motion"]
+    assert TwinConfig.from_dict(old).tissue.motion == MotionConfig()
+    assert TissueConfig().motion.on is False
+
+
+@pytest.mark.slow
+def test_a_session_recorded_with_motion_replays_exactly(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "rec"
+    cli = [sys.executable, "-m", "endolift.cli"]
+    r = subprocess.run(cli + ["record", "--phantom", "lung", "--episodes", "1", "--max-steps", "120", "--workers",
+                              "1", "--renderer", "gl", "--motion", "breathing", "--out", str(out), "--quiet"],
+                       capture_output=True, text=True)
+    assert r.returncode in (0, 1), r.stderr          # 1: the 120-step demonstration fell short, and is kept
+    (session,) = out.glob("lung_seed0_part*.h5")
+    r = subprocess.run(cli + ["replay", str(session), "--frames", "--json"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert report["ok"] and report["episodes"][0]["max_frame_dev"] == 0.0
