@@ -111,8 +111,8 @@ def _twin(args, render: bool = True):
     from twin.sim import Twin
 
     lumen = lumen_files(args)
-    return Twin(lumen.load() if lumen else args.phantom, default_config(), render=render,
-                phantom_seed=args.phantom_seed)
+    cfg = render_mode(args).applied(default_config()) if hasattr(args, "yielding_wall") else default_config()
+    return Twin(lumen.load() if lumen else args.phantom, cfg, render=render, phantom_seed=args.phantom_seed)
 
 
 def _caption(twin, obs, mode, status) -> list[str]:
@@ -217,6 +217,7 @@ def _snapshot_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="episode seed (start pose, target)")
     p.add_argument("--fraction", type=float, default=0.5, help="how far along the path to stop (0..1)")
     p.add_argument("--max-steps", type=int, default=1500)
+    render_mode_args(p)
     p.set_defaults(func=snapshot_main)
 
 
@@ -228,6 +229,7 @@ def _demonstrator_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-video", action="store_true", help="physics only, no frames")
     demonstrator_args(p)
     p.add_argument("--sheet-every", type=int, default=60, help="steps between contact-sheet frames")
+    render_mode_args(p)
     p.add_argument("--headless", action="store_true", help="accepted for symmetry; this command never opens a window")
     output_args(p, "print the summary as one JSON line")
     p.set_defaults(func=demonstrator_main)
