@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from twin.quiet import pybullet as pb
 
-from twin.tissue import LumenMesh, tile_folder
+from twin.tissue import LumenMesh, tile_files
 
 _AWAY = (1.0e3, 1.0e3, 1.0e3)      # m: past any far plane
 _ORIGIN, _IDENTITY = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)
@@ -29,14 +29,8 @@ class TiledLumen:
     def __init__(self, client: int, mesh_path: Path, texture_path: Path | None, tile_mm: float = 16.0):
         self.client = client
         self.mesh = LumenMesh(mesh_path, tile_mm)
-        folder = tile_folder(Path(mesh_path), tile_mm)
         self._tex = pb.loadTexture(str(texture_path), physicsClientId=client) if texture_path is not None else None
-        self.bodies = []
-        for k in range(len(self.mesh.tiles)):
-            path = folder / f"tile_{k:04d}.obj"
-            if not path.is_file():
-                self.mesh.write_tile(k, path)
-            self.bodies.append(self._load(path))
+        self.bodies = [self._load(path) for path in tile_files(self.mesh, mesh_path, tile_mm)]
         self._scratch = Path(tempfile.mkdtemp(prefix="endolift-dents-"))
         self._names = itertools.count()      # PyBullet caches a mesh by file name: every copy gets a new one
         # a copy loaded after the first frame takes the wrong texture from changeVisualShape

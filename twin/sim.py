@@ -30,7 +30,7 @@ from twin.gl_renderer import GLScene
 from twin.lumen_view import LumenSighting, LumenView
 from twin.state import Observation, TwinState, bullet_file, drop_state
 from twin.motion import RigidPieces, WallMotion
-from twin.tissue import LumenMesh, no_dents, tile_folder
+from twin.tissue import LumenMesh, no_dents, tile_files
 
 
 class Twin:
@@ -123,16 +123,12 @@ class Twin:
         motion = self.cfg.tissue.motion
         if motion.on:       # the collision wall in rigid pieces, each following the motion (`twin.motion`)
             mesh = LumenMesh(self.phantom.collision_path, motion.collision_tile_mm)
-            folder = tile_folder(self.phantom.collision_path, motion.collision_tile_mm)
-            shapes = []
-            for k, faces in enumerate(mesh.faces[t] for t in mesh.tiles):
-                # from files, as the still wall: a trimesh given as vertex arrays gets a wider
-                # collision margin (contacts 1 mm off the wall)
-                path = folder / f"tile_{k:04d}.obj"
-                if not path.is_file():
-                    mesh.write_tile(k, path)
-                shapes.append((np.unique(faces), pb.createCollisionShape(
-                    pb.GEOM_MESH, fileName=str(path), flags=pb.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=c)))
+            # from files, as the still wall: a trimesh given as vertex arrays gets a wider
+            # collision margin (contacts 1 mm off the wall)
+            paths = tile_files(mesh, self.phantom.collision_path, motion.collision_tile_mm)
+            shapes = [(np.unique(mesh.faces[t]), pb.createCollisionShape(
+                pb.GEOM_MESH, fileName=str(path), flags=pb.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=c))
+                for t, path in zip(mesh.tiles, paths)]
             self._wall_pieces = RigidPieces(mesh.vertices, [used for used, _ in shapes])
             self._wall_motion = WallMotion(self.phantom, mesh.vertices, motion)
         else:

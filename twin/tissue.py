@@ -14,6 +14,8 @@ the undeformed wall, the unit direction into the tissue, the indentation."""
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -137,12 +139,28 @@ class LumenMesh:
         tmp.replace(path)           # atomic: workers building the same tiles never read half a file
 
 
-def tile_folder(mesh_path: Path, tile_mm: float) -> Path:
-    """Where a mesh's tiles are kept: beside it (the phantom cache), else in the temp folder."""
+TILING_VERSION = 1          # bump when LumenMesh's tiling or write_tile changes: cached tiles are redone
+
+
+def tile_files(mesh: LumenMesh, mesh_path: Path, tile_mm: float) -> list[Path]:
+    """One OBJ per tile of `mesh` (read from `mesh_path`), kept beside it (the phantom cache;
+    else in the temp folder) and written again when the mesh or the tiling changed."""
+    mesh_path = Path(mesh_path)
     folder = mesh_path.parent / f"{mesh_path.stem}_tiles_{tile_mm:g}mm"
     try:
         folder.mkdir(exist_ok=True)
     except OSError:
-        folder = Path(tempfile.gettempdir()) / f"endolift-tiles-{abs(hash(str(mesh_path)))}-{tile_mm:g}"
+        key = hashlib.sha1(str(mesh_path.resolve()).encode()).hexdigest()[:12]     # the same in every process
+        folder = Path(tempfile.gettempdir()) / f"endolift-tiles-{key}-{mesh_path.stem}-{tile_mm:g}mm"
         folder.mkdir(exist_ok=True)
-    return folder
+    stamp = {"mesh_sha1": hashlib.sha1(mesh_path.read_bytes()).hexdigest(), "tiles": len(mesh.tiles),
+             "version": TILING_VERSION}
+    paths = [folder / f"tile_{k:04d}.obj" for k in range(len(mesh.tiles))]
+    manifest = folder / "tiles.json"
+    if not manifest.is_file() or json.loads(manifest.read_text()) != stamp:
+        for k, path in enumerate(paths):
+            mesh.write_tile(k, path)
+        tmp = manifest.with_name(f".tiles.json.{os.getpid()}")
+        tmp.write_text(json.dumps(stamp))
+        tmp.replace(manifest)
+    return paths
