@@ -9,7 +9,7 @@
 - peristalsis: contraction rings travelling from the entry along the main path, the radius
   shrinking by `wave_contraction` at a crest, g = ((1 + cos phi) / 2)^4 with
   phi = 2 pi (f t - s / wavelength); in a stomach only over the antrum (the last
-  `antrum_fraction` of the path to the pylorus), growing towards it.
+  `antrum_fraction` of the path to the pylorus), growing towards it; side branches stay still.
 
 Each wall point is described once by the nearest centerline sample: its centre, its
 offset from it (the calibre direction), its arc length on the main path and its path
@@ -64,14 +64,14 @@ class WallMotion:
         self._reach = self._sample_reach[idx]                 # 0 at the entry, 1 at the farthest branch end
         axis = phantom.entry_direction
         self._axis = axis / np.linalg.norm(axis)
-        # on the main path, its arc length; a side branch's wall follows its branch point's
+        # the waves run along the main path: its wall points' arc length on it (side branches stay still)
         s = along[idx]
-        self._along = np.where(np.isnan(s), main_len, s)
+        self._along = np.nan_to_num(s, nan=0.0)
+        gain = np.ones(len(s))
         if phantom.name.startswith("stomach"):                # antral waves only, growing to the pylorus
             start = (1.0 - cfg.antrum_fraction) * main_len
-            self._wave_gain = np.clip((self._along - start) / (main_len - start), 0.0, 1.0)
-        else:
-            self._wave_gain = np.where(np.isnan(s), 0.0, 1.0)
+            gain = np.clip((self._along - start) / (main_len - start), 0.0, 1.0)
+        self._wave_gain = np.where(np.isnan(s), 0.0, gain)
 
     @property
     def breathing(self) -> bool:
