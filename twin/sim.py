@@ -305,9 +305,10 @@ class Twin:
 
     def get_state(self) -> np.ndarray:
         """[2 * joints + 4] float64: joint positions (m, rad), velocities (m/s, rad/s) and
-        motor targets (units). The wall is static, so this is the whole world up to the
-        contact solver's warm-start cache, which is empty when the scope rests in the
-        start region (where every episode begins)."""
+        motor targets (units). The wall is still, or moves with the step and the reset's
+        phase (`set_state` poses it), so this is the whole world up to the contact solver's
+        warm-start cache, which is empty when the scope rests in the start region (where
+        every episode begins)."""
         js = pb.getJointStates(self.body, range(pb.getNumJoints(self.body, physicsClientId=self.client)),
                                physicsClientId=self.client)
         return np.concatenate([[s[0] for s in js], [s[1] for s in js], self.motors])
