@@ -134,3 +134,11 @@ def test_a_session_recorded_with_motion_replays_exactly(tmp_path):
     assert r.returncode == 0, r.stderr
     report = json.loads(r.stdout)
     assert report["ok"] and report["episodes"][0]["max_frame_dev"] == 0.0
+
+
+def test_all_is_each_phantoms_own_motion(lung_motion):
+    ph, _ = lung_motion
+    lung = WallMotion(ph, ph.entry_point[None], MotionConfig(kind="all"))
+    colon = build_phantom("colon", 0)
+    gut = WallMotion(colon, colon.entry_point[None], MotionConfig(kind="all"))
+    assert (lung.breathing, lung.peristalsis, gut.breathing, gut.peristalsis) == (True, False, False, True)

@@ -70,8 +70,8 @@ def render_mode_args(p: argparse.ArgumentParser, realtime: bool = False) -> None
                    help="draw the wall yielding where the scope presses it, by the contact's indentation "
                         "(docs/twin.md#walls; the physics is the same either way)")
     p.add_argument("--motion", default="none", choices=["none", "breathing", "peristalsis", "all"],
-                   help="physiological motion of the wall: the lung's breathing, contraction waves along the "
-                        "colon or the gastric antrum, or both (with --renderer gl; docs/twin.md#walls)")
+                   help="physiological motion of the wall: breathing, contraction waves along the colon or the "
+                        "gastric antrum, or all: each phantom's own (with --renderer gl; docs/twin.md#walls)")
 
 
 def render_mode(args) -> RenderMode:

@@ -87,7 +87,8 @@ class MotionConfig:
     """Physiological motion of the wall (`twin.motion`), off by default: recordings made
     without it replay unchanged. `kind`: "breathing" (the lung's respiratory cycle),
     "peristalsis" (contraction waves along the main path; in a stomach the antrum's,
-    towards the pylorus), "all" (both) or "none". The phase at a reset is drawn from the
+    towards the pylorus), "all" (each phantom's own: a lung breathes, a colon or stomach
+    contracts) or "none". The phase at a reset is drawn from the
     reset's seed; a session stores these settings and replays the same motion."""
 
     kind: str = "none"

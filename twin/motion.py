@@ -56,6 +56,7 @@ class WallMotion:
 
     def __init__(self, phantom, rest: np.ndarray, cfg: MotionConfig):
         self.cfg = cfg
+        self._lung = phantom.name.startswith("lung")
         self.rest = np.asarray(rest, dtype=np.float64)
         pts, dist, along, main_len = _tree_samples(phantom)
         self._samples, self._sample_reach = cKDTree(pts), dist / dist.max()
@@ -75,11 +76,12 @@ class WallMotion:
 
     @property
     def breathing(self) -> bool:
-        return self.cfg.kind in (BREATHING, ALL)
+        """"all" is each phantom's own motion: a lung breathes, a gut contracts."""
+        return self.cfg.kind == BREATHING or (self.cfg.kind == ALL and self._lung)
 
     @property
     def peristalsis(self) -> bool:
-        return self.cfg.kind in (PERISTALSIS, ALL)
+        return self.cfg.kind == PERISTALSIS or (self.cfg.kind == ALL and not self._lung)
 
     def inspiration(self, t_s: float) -> float:
         """w(t) in [0, 1]: 0 at the end of expiration (the rest mesh)."""
