@@ -142,3 +142,19 @@ def test_all_is_each_phantoms_own_motion(lung_motion):
     colon = build_phantom("colon", 0)
     gut = WallMotion(colon, colon.entry_point[None], MotionConfig(kind="all"))
     assert (lung.breathing, lung.peristalsis, gut.breathing, gut.peristalsis) == (True, False, False, True)
+
+
+@pytest.mark.slow
+def test_the_closed_loop_runs_with_the_wall_moving(tmp_path):
+    """Two trial processes, each starting its twin's render process (the gl renderer)."""
+    from endolift.evaluation.closed_loop import ClosedLoopConfig, run_closed_loop
+    from endolift.policy import SHIPPED
+    from teleop.sessions.reader import SessionReader
+    from twin.protocol import EpisodeLimits
+
+    cfg = ClosedLoopConfig(phantoms=("lung",), trials=1, workers=2, motion="breathing",
+                           limits=EpisodeLimits(nav_max_s=2.0, trigger_max_s=1.5, retract_max_s=4.0))
+    rep = run_closed_loop(cfg, {"shipped": str(SHIPPED)}, tmp_path, progress=False)
+    assert rep["config"]["motion"] == "breathing" and len(rep["trials"]) == 2
+    with SessionReader(rep["trials"][0]["session"]) as r:
+        assert r.attrs["twin_config"]["tissue"]["motion"]["kind"] == "breathing"

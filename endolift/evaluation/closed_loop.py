@@ -24,6 +24,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import re
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -206,12 +207,17 @@ def run_closed_loop(cfg: ClosedLoopConfig, policies: dict[str, str], out_dir: st
                 results.append(_run_trial(j))
                 bar.update(1)
         else:
-            with mp.get_context("spawn").Pool(cfg.workers) as pool:
+            # not mp.Pool: its daemonic workers cannot start a twin's render process (the gl
+            # renderer, a moving wall)
+            ex = ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn"))
+            try:
                 # in phantom order, so a worker rarely rebuilds its twin
-                for res in pool.imap_unordered(_run_trial, jobs, chunksize=1):
-                    results.append(res)
+                for fut in as_completed([ex.submit(_run_trial, j) for j in jobs]):
+                    results.append(fut.result())
                     bar.update(1)
                     bar.set_postfix(ok=sum(r["success"] for r in results), refresh=False)
+            finally:
+                ex.shutdown(cancel_futures=True)
     finally:
         bar.close()
         WORKER.clear()
@@ -246,7 +252,7 @@ def summarize(results: list[dict], cfg: ClosedLoopConfig, labels: list[str], out
     report = {"cells": cells, "overall": overall, "trials": results,
               "config": {"phantoms": list(cfg.phantoms), "trials": cfg.trials, "seed": cfg.seed,
                          "lockstep_delay_steps": cfg.runtime.lockstep_delay_steps,
-                         "execute_steps": cfg.runtime.execute_steps, "render_px": cfg.render_px,
+                         "execute_steps": cfg.runtime.execute_steps, "render_px": cfg.render_px, "motion": cfg.motion,
                          "route_error_mm": cfg.runtime.route_error_mm,
                          "ablate": [list(a) for a in cfg.ablate]}}
     if len(labels) == 2:
