@@ -10,7 +10,7 @@ tiles are redrawn."""
 
 from __future__ import annotations
 
-import itertools
+import hashlib
 import shutil
 import tempfile
 from contextlib import contextmanager
@@ -32,7 +32,6 @@ class TiledLumen:
         self._tex = pb.loadTexture(str(texture_path), physicsClientId=client) if texture_path is not None else None
         self.bodies = [self._load(path) for path in tile_files(self.mesh, mesh_path, tile_mm)]
         self._scratch = Path(tempfile.mkdtemp(prefix="endolift-dents-"))
-        self._names = itertools.count()      # PyBullet caches a mesh by file name: every copy gets a new one
         # a copy loaded after the first frame takes the wrong texture from changeVisualShape
         # (the EGL plugin passes the public texture id where its renderer wants its own;
         # bullet3 PR #4805), so copies name the texture in a material of their own instead,
@@ -58,10 +57,7 @@ class TiledLumen:
         c, copies = self.client, []
         try:
             for k in tiles:
-                path = self._scratch / f"dent_{next(self._names)}.obj"
-                self.mesh.write_tile(int(k), path, vertices, self._material)
-                copies.append(self._load(path, textured=False))
-                path.unlink()
+                copies.append(self._load(self._copy(int(k), vertices), textured=False))
                 pb.resetBasePositionAndOrientation(self.bodies[k], _AWAY, _IDENTITY, physicsClientId=c)
             yield
         finally:
@@ -69,6 +65,19 @@ class TiledLumen:
                 pb.removeBody(body, physicsClientId=c)
             for k in tiles:
                 pb.resetBasePositionAndOrientation(self.bodies[k], _ORIGIN, _IDENTITY, physicsClientId=c)
+
+    def _copy(self, k: int, vertices: np.ndarray) -> Path:
+        """Tile `k` displaced, as an OBJ named by its content: PyBullet caches a mesh by file
+        name and keeps it (about 0.4 MB a copy), so a press held still loads its copies once,
+        and a changed one gets a new name."""
+        tmp = self._scratch / "copy.obj"
+        self.mesh.write_tile(k, tmp, vertices, self._material)
+        path = self._scratch / f"dent_{hashlib.sha1(tmp.read_bytes()).hexdigest()[:16]}.obj"
+        if path.is_file():
+            tmp.unlink()
+        else:
+            tmp.replace(path)
+        return path
 
     def close(self) -> None:
         shutil.rmtree(self._scratch, ignore_errors=True)
