@@ -1,7 +1,17 @@
-"""Stopping a helper process that serves requests over a pipe (the pipelined twin's
-renderer, the runtime's inference process): ask it to end, then make sure it did."""
+"""Helper processes: stopping one that serves requests over a pipe (the pipelined twin's
+renderer, the runtime's inference process), and keeping a worker's C output off stdout."""
 
 from __future__ import annotations
+
+import os
+
+
+def silence_stdout() -> None:
+    """This process says nothing on stdout (fd 1): PyBullet and Mesa print banners from C at
+    odd frames and as they close, and the parent's stdout may be --json. Errors go to stderr."""
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 1)
+    os.close(null)
 
 
 def stop_serving(proc, conn, timeout_s: float = 10.0) -> None:

@@ -24,7 +24,7 @@ import numpy as np
 
 from twin.config import CameraConfig, ScopeConfig, TissueConfig
 from twin.errors import TwinError
-from twin.processes import stop_serving
+from twin.processes import silence_stdout, stop_serving
 from twin.tissue import no_dents
 
 
@@ -46,11 +46,7 @@ def _serve(conn, phantom, camera: dict, tissue: TissueConfig, scope: ScopePlacem
     gl = cfg.renderer == "gl"
     # Mesa reads its rasteriser thread count when the context is made: set it first
     os.environ.setdefault("LP_NUM_THREADS", str(threads))
-    # PyBullet and Mesa print banners from C on stdout at odd frames; this process has
-    # nothing to say there (its errors go to stderr), and the twin's stdout may be --json
-    null = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(null, 1)
-    os.close(null)
+    silence_stdout()
     from twin.camera import TipCamera
     from twin.quiet import c_output_silenced, pybullet as pb
     from twin.gl_renderer import GLScene

@@ -32,6 +32,7 @@ import numpy as np
 from tqdm import tqdm
 
 from endolift.runtime.episode import run_protocol_episode
+from twin.processes import silence_stdout
 from endolift.runtime.policy_runtime import LOCKSTEP, PolicyRuntime, RuntimeConfig
 from endolift.runtime.worker_cache import WORKER
 from endolift.stats import clopper_pearson, fisher_exact
@@ -209,7 +210,7 @@ def run_closed_loop(cfg: ClosedLoopConfig, policies: dict[str, str], out_dir: st
         else:
             # not mp.Pool: its daemonic workers cannot start a twin's render process (the gl
             # renderer, a moving wall)
-            ex = ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn"))
+            ex = ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn"), initializer=silence_stdout)
             try:
                 # in phantom order, so a worker rarely rebuilds its twin
                 for fut in as_completed([ex.submit(_run_trial, j) for j in jobs]):
