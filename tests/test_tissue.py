@@ -12,6 +12,7 @@ import pytest
 from twin.config import RenderMode, TissueConfig, TwinConfig
 from twin.sim import Twin
 from twin.tissue import LumenMesh, displacement, falloff, no_dents
+from twin.wall_probe import press_tip
 
 PRESS_N = 8.0
 YIELDING = TwinConfig(tissue=TissueConfig(visible_dent=True))
@@ -19,12 +20,9 @@ YIELDING = TwinConfig(tissue=TissueConfig(visible_dent=True))
 
 def press(tw: Twin, force_n: float = PRESS_N):
     """Bend the tip towards the colon wall, then advance until it presses with `force_n`."""
-    obs = tw.reset(seed=1)
-    for k in range(400):
-        obs = tw.step([-50.0, 120.0, 0.0] if k < 60 else [-50.0, 0.0, 0.0], render=False)
-        if k >= 60 and obs.tip_contact_force_n >= force_n:
-            return obs
-    raise AssertionError(f"the tip never pressed with {force_n} N")
+    obs = press_tip(tw, seed=1, force_n=force_n)
+    assert obs.tip_contact_force_n >= force_n, f"the tip never pressed with {force_n} N"
+    return obs
 
 
 @pytest.fixture(scope="module")

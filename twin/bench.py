@@ -15,6 +15,7 @@ from twin.config import RenderMode
 from twin.episode import run_demonstrator_episode
 from twin.phantoms.custom import LumenFiles
 from twin.sim import Twin
+from twin.wall_probe import press_tip
 
 
 def bench_twin(phantom: str = "colon", *, lumen: LumenFiles | None = None, phantom_seed: int = 0, steps: int = 300,
@@ -56,10 +57,10 @@ def bench_twin(phantom: str = "colon", *, lumen: LumenFiles | None = None, phant
             moving["control_hz_physics_motion"] = round(timed(tw, False)[0], 2)
             moving["motion"], moving["wall_pieces"] = motion, len(tw.wall_bodies)
     with twin(True, dent=True) as tw:     # the tip pressed on the wall
-        force = _press(tw, seed)
+        force = press_tip(tw, seed, max_steps=300).tip_contact_force_n
         pressed_yielding, contacts = frame_ms(tw), len(tw.dents())
     with twin(True) as tw:
-        _press(tw, seed)
+        press_tip(tw, seed, max_steps=300)
         pressed_rigid = frame_ms(tw)
         hz_render, _ = timed(tw, True)
         return {"phantom": tw.phantom.name, "steps": steps,
@@ -70,14 +71,3 @@ def bench_twin(phantom: str = "colon", *, lumen: LumenFiles | None = None, phant
                 "render_ms_480_pressed_rigid": pressed_rigid, "render_ms_480_pressed_yielding": pressed_yielding,
                 "physics_hz": round(1.0 / tw.cfg.physics.dt, 1), "realtime": hz_render >= tw.cfg.physics.control_hz,
                 "mesa_threads": os.environ.get("LP_NUM_THREADS", "all cores"), **moving}
-
-
-def _press(tw: Twin, seed: int, force_n: float = 8.0) -> float:
-    """Bend the tip hard towards the wall while advancing, until it presses with `force_n`
-    (or 300 steps); returns the tip's contact force."""
-    obs = tw.reset(seed=seed)
-    for k in range(300):
-        obs = tw.step([-50.0, 120.0, 0.0] if k < 60 else [-50.0, 0.0, 0.0], render=False)
-        if k >= 60 and obs.tip_contact_force_n >= force_n:
-            break
-    return obs.tip_contact_force_n

@@ -111,8 +111,8 @@ def _twin(args, render: bool = True):
     from twin.sim import Twin
 
     lumen = lumen_files(args)
-    cfg = render_mode(args).applied(default_config()) if hasattr(args, "yielding_wall") else default_config()
-    return Twin(lumen.load() if lumen else args.phantom, cfg, render=render, phantom_seed=args.phantom_seed)
+    return Twin(lumen.load() if lumen else args.phantom, render_mode(args).applied(default_config()), render=render,
+                phantom_seed=args.phantom_seed)
 
 
 def _caption(twin, obs, mode, status) -> list[str]:

@@ -41,3 +41,14 @@ def probe_wall(twin, force_n: float, seconds: float = 1.0) -> float:
     twin.restore(saved)
     tail = indent[len(indent) // 2:]       # settled half
     return float(np.mean(tail) * 1e3)
+
+
+def press_tip(twin, seed: int, force_n: float = 8.0, max_steps: int = 400):
+    """Bend the tip hard towards the wall while advancing, until the bending section and tip
+    press with `force_n` (or `max_steps`); returns the last observation (frames off)."""
+    obs = twin.reset(seed=seed)
+    for k in range(max_steps):
+        obs = twin.step([-50.0, 120.0, 0.0] if k < 60 else [-50.0, 0.0, 0.0], render=False)
+        if k >= 60 and obs.tip_contact_force_n >= force_n:
+            break
+    return obs

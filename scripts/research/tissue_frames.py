@@ -18,6 +18,7 @@ from twin.config import RenderMode, TwinConfig
 from twin.demonstrator import Demonstrator
 from twin.mode import Mode
 from twin.sim import Twin
+from twin.wall_probe import press_tip
 
 
 def label(img: np.ndarray, text: str) -> np.ndarray:
@@ -28,11 +29,7 @@ def label(img: np.ndarray, text: str) -> np.ndarray:
 
 def dent_figure(out: Path, force_n: float = 8.0, px: int = 320) -> None:
     with Twin("colon", RenderMode(visible_dent=True).applied(TwinConfig())) as tw:
-        obs = tw.reset(seed=1)
-        for k in range(400):
-            obs = tw.step([-50.0, 120.0, 0.0] if k < 60 else [-50.0, 0.0, 0.0], render=False)
-            if k >= 60 and obs.tip_contact_force_n >= force_n:
-                break
+        obs = press_tip(tw, seed=1, force_n=force_n)
         eye, rot = tw.tip_pose()
         rigid = tw.camera.render(eye, rot)[0]
         yielding = tw.camera.render(eye, rot, dents=tw.dents())[0]
