@@ -134,13 +134,13 @@ def handoff_main(args) -> int:
     return 0        # a failed retraction is a result (success: false in the table and JSON), not an error
 
 
-def closed_loop_evaluator(phantom: str, trials: int, seed: int, workers: int, progress: bool):
+def closed_loop_evaluator(phantom: str, trials: int, seed: int, workers: int, progress: bool, motion: str = "none"):
     """DAgger's per-round measure: closed-loop navigation and triggered retraction in
-    `phantom`, `trials` of each, the same starts every round."""
+    `phantom`, `trials` of each, the same starts every round, the wall moving as in the rollouts."""
     from endolift.evaluation.closed_loop import ClosedLoopConfig, run_closed_loop
 
     def evaluate(policy: str, folder: Path) -> dict:
-        cfg = ClosedLoopConfig(phantoms=(phantom,), trials=trials, seed=seed, workers=workers)
+        cfg = ClosedLoopConfig(phantoms=(phantom,), trials=trials, seed=seed, workers=workers, motion=motion)
         report = run_closed_loop(cfg, {folder.name: policy}, folder / "closed_loop", progress=progress)
         (folder / "closed_loop" / "closed_loop_report.json").write_text(json.dumps(report, indent=2))
         return {f"{c['mode']}-{c['phantom']}": c["rate"] for c in report["cells"]} | {"wall_s": report["wall_s"]}
@@ -153,7 +153,8 @@ def dagger_main(args) -> int:
     seeds = tuple(int(s) for s in args.phantom_seeds.split(","))
     cfg = from_args(DaggerConfig, args, data=tuple(args.data), out=args.out, phantom_seeds=seeds,
                     demonstrator=demonstrator_config(args))
-    evaluate = (closed_loop_evaluator(args.phantom, args.eval_trials, args.seed, args.workers, not args.quiet)
+    evaluate = (closed_loop_evaluator(args.phantom, args.eval_trials, args.seed, args.workers, not args.quiet,
+                                      args.motion)
                 if args.eval_trials > 0 else None)
     summary = run_dagger(cfg, args.init, evaluate, progress=not args.quiet)
     short = {"policy": summary["policy"], "plot": summary.get("plot"),

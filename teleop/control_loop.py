@@ -66,7 +66,8 @@ class ControlLoop:
         if self.writer is not None and self.recording:
             self.episode_index = self.writer.begin_episode(
                 seed=seed, options=options, kind=kind, target=self.twin.target,
-                initial_state=self.twin.get_state(), initial_tip_pos=self.obs.tip_pos_m)
+                initial_state=self.twin.get_state(), initial_tip_pos=self.obs.tip_pos_m,
+                initial_tip_rest_pos=self.obs.tip_rest_m)
             self._log(LogKind.INSTRUCTION, {"instruction": self.instruction, "mode": self.mode.value,
                                             "reason": "episode start"})
         self._note(f"episode start (seed {seed}, target {self.twin.target})")

@@ -256,3 +256,42 @@ def test_with_label_memory_a_stuck_policy_is_labelled_with_the_demonstrators_bac
     assert np.all(fresh < 0)                                  # no history: advance, every step
     assert np.all(memory[:dcfg.stuck_steps] < 0)              # following: advance while progress may come ...
     assert np.all(memory[dcfg.stuck_steps + 1:] == dcfg.backoff_units)   # ... then the no-progress back-off
+
+
+@pytest.mark.slow
+def test_rollouts_under_a_moving_wall_are_labelled_at_the_phase_the_policy_saw(run, tmp_path):
+    """Two rollout processes in the breathing lung (each starts its twin's render process);
+    every label is the demonstrator's at the restored state and the restored phase (the
+    episode's reset draws the phase, the step number advances it)."""
+    from dataclasses import replace
+
+    from endolift.training.dagger import rollout_config
+    from twin.sim import Twin
+
+    cfg, init, _ = run
+    # the demonstrator drives (beta 1) for 4 s, deep enough for the breath to carry the tip
+    moving = DaggerConfig(**{**cfg.__dict__, "out": str(tmp_path / "run"), "phantom": "lung", "motion": "breathing",
+                             "workers": 2, "beta0": 1.0, "limits": replace(cfg.limits, nav_max_s=4.0)})
+    run_dagger(moving, str(init), progress=False)
+    paths = sorted((tmp_path / "run" / "round_01" / "sessions").glob("*.h5"))
+    assert len(paths) == 2
+    breath_s = 60.0 / rollout_config("breathing").tissue.motion.breaths_per_min
+    with Twin("lung", rollout_config("breathing"), render=False) as tw:
+        for path in paths:
+            with SessionReader(path) as r:
+                assert r.attrs["twin_config"]["tissue"]["motion"]["kind"] == "breathing"
+                ep = r.episode(0)
+            st = ep.steps
+            rest, last = ep.rest_positions(), ep.length - 1
+            tw.reset(seed=ep.seed, options=ep.reset_options)
+            t0 = tw.motion_t0_s
+            for k in (0, ep.length // 2, last):
+                obs = tw.set_state(ep.initial_state if k == 0 else st["state"][k - 1], step=k)
+                assert np.allclose(obs.tip_rest_m, rest[k], atol=1e-6)
+                assert np.allclose(demonstrator_label(tw, obs, Mode(st["mode"][k]), cfg.demonstrator),
+                                   st["label"][k], atol=1e-6), (path.name, k)
+            off = []           # the same state a quarter, a half, three quarters of a breath off
+            for quarter in (1, 2, 3):
+                tw.reset(seed=ep.seed, options={**ep.reset_options, "motion_t0_s": t0 + quarter * breath_s / 4})
+                off.append(np.linalg.norm(tw.set_state(st["state"][last - 1], step=last).tip_rest_m - rest[last]))
+            assert max(off) > 2e-4, off        # elsewhere in the still lumen: the phase matters

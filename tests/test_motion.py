@@ -152,9 +152,78 @@ def test_the_closed_loop_runs_with_the_wall_moving(tmp_path):
     from teleop.sessions.reader import SessionReader
     from twin.protocol import EpisodeLimits
 
-    cfg = ClosedLoopConfig(phantoms=("lung",), trials=1, workers=2, motion="breathing",
+    cfg = ClosedLoopConfig(phantoms=("lung",), trials=1, workers=2, motion="breathing", yielding_wall=True,
                            limits=EpisodeLimits(nav_max_s=2.0, trigger_max_s=1.5, retract_max_s=4.0))
     rep = run_closed_loop(cfg, {"shipped": str(SHIPPED)}, tmp_path, progress=False)
-    assert rep["config"]["motion"] == "breathing" and len(rep["trials"]) == 2
+    assert rep["config"]["motion"] == "breathing" and rep["config"]["yielding_wall"] and len(rep["trials"]) == 2
     with SessionReader(rep["trials"][0]["session"]) as r:
-        assert r.attrs["twin_config"]["tissue"]["motion"]["kind"] == "breathing"
+        tissue = r.attrs["twin_config"]["tissue"]
+        assert tissue["motion"]["kind"] == "breathing" and tissue["visible_dent"]
+
+
+def _drive(tw, steps: int, seed: int = 3):
+    from twin.demonstrator import Demonstrator
+    from twin.mode import Mode
+
+    obs = tw.reset(seed=seed)
+    demo = Demonstrator.for_twin(tw)
+    out = [obs]
+    for _ in range(steps):
+        out.append(tw.step(demo.act(out[-1], Mode.ADVANCE), render=False))
+    return out
+
+
+def _hold(tw, steps: int):
+    """The scope held still while the wall goes on moving."""
+    for _ in range(steps):
+        obs = tw.step([0.0, 0.0, 0.0], render=False)
+    return obs
+
+
+def test_a_moving_session_keeps_where_the_tip_is_in_the_still_lumen(tmp_path):
+    """The route cue and the task checks see the tip in the still lumen; a session of a
+    moving wall stores that position (read with plain h5py), one of a still wall does not."""
+    import h5py
+
+    from teleop.sessions.reader import SessionReader
+    from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter, StepRow
+    from twin.mode import Mode
+
+    for kind in ("breathing", "none"):
+        path = tmp_path / f"{kind}.h5"
+        with Twin("lung", moving(kind)) as tw:
+            obs = _drive(tw, 60)
+            with SessionWriter.create(path, SessionMeta.from_twin(tw), RecorderConfig(frames=False)) as w:
+                w.begin_episode(seed=3, options={}, kind="forward", target=tw.target, initial_state=tw.get_state(),
+                                initial_tip_pos=obs[0].tip_pos_m, initial_tip_rest_pos=obs[0].tip_rest_m)
+                for before, after in zip(obs, obs[1:]):
+                    w.append(StepRow.from_step(before, after, action=after.action, state=tw.get_state(),
+                                               episode_index=0, instruction="advance", mode=Mode.ADVANCE,
+                                               source="expert"))
+        with h5py.File(path, "r") as f:
+            if kind == "none":
+                assert "steps/tip_rest_pos" not in f and "episodes/initial_tip_rest_pos" not in f
+                continue
+            rest, pos = f["steps/tip_rest_pos"][:], f["steps/tip_pos"][:]
+            assert np.array_equal(rest, [o.tip_rest_m for o in obs[1:]])
+            assert np.array_equal(f["episodes/initial_tip_rest_pos"][0], obs[0].tip_rest_m)
+        shift_mm = np.linalg.norm(pos - rest, axis=1) * 1e3
+        assert shift_mm.max() > 0.3 and not np.allclose(shift_mm, shift_mm[0])   # the breath carries the tip
+        with SessionReader(path) as r:
+            assert np.array_equal(r.episode(0).rest_positions()[1:], rest)
+
+
+def test_the_demonstrators_label_at_a_restored_moving_state_sees_the_same_phase():
+    """DAgger and relabel label a state after restoring it: under motion the label must
+    come from the same phase of the breath, so the restored twin gives the same label."""
+    from twin.demonstrator import demonstrator_label
+    from twin.mode import Mode
+
+    with Twin("lung", moving("breathing")) as tw:
+        obs = _drive(tw, 50)[-1]
+        saved, label = tw.snapshot(), demonstrator_label(tw, obs, Mode.ADVANCE)
+        later = _hold(tw, 40)
+        back = tw.restore(saved)
+        assert np.array_equal(back.tip_rest_m, obs.tip_rest_m)
+        assert np.array_equal(demonstrator_label(tw, back, Mode.ADVANCE), label)
+    assert not np.array_equal(later.tip_rest_m - later.tip_pos_m, obs.tip_rest_m - obs.tip_pos_m)

@@ -79,7 +79,7 @@ def test_a_pipelined_session_records_the_frame_age_and_replays_exactly(tmp_path)
     with h5py.File(path, "r") as f:                  # as anyone opens it
         age = f["steps/frame_latency_steps"][:]
         assert json.loads(f.attrs["twin_config"])["camera"]["frame_latency_steps"] == 1
-        assert f.attrs["format_version"] == "1.3"
+        assert tuple(map(int, f.attrs["format_version"].split("."))) >= (1, 3)   # the frame age came in 1.3
         rgb = f["steps/rgb"]
         assert np.array_equal(rgb[0], rgb[1])       # the first two rows show the same (start) pose
     assert age.tolist() == [0] + [1] * 24

@@ -58,6 +58,7 @@ class ClosedLoopConfig:
     render_px: int | None = option(128, "tip-camera render size for the policy's frames (480: the full frame)")
     motion: str = option("none", "physiological motion of the wall in every trial (drawn by the gl renderer; "
                                  "docs/twin.md#walls)", choices=["none", "breathing", "peristalsis", "all"])
+    yielding_wall: bool = option(False, "the drawn wall yields where the scope presses it (docs/twin.md#walls)")
     # each entry an arm per policy: () the intact inputs, ("frames",) grey frames, ...
     ablate: tuple[tuple[str, ...], ...] = ((),)
 
@@ -104,15 +105,17 @@ def plan_trials(cfg: ClosedLoopConfig, policies: dict[str, str]) -> list[Trial]:
             for label, spec in policies.items() for ablate in cfg.ablate for b in base]
 
 
-def twin_config(render_px: int | None, motion: str = "none"):
+def twin_config(render_px: int | None, motion: str = "none", yielding_wall: bool = False):
     """The twin of the trials: the nominal one, its camera at `render_px` when given, its
-    wall moving under `motion` (which PyBullet's renderer cannot draw: gl draws it)."""
+    wall moving under `motion` (which PyBullet's renderer cannot draw: gl draws it) and
+    drawn yielding under the scope with `yielding_wall`."""
     from twin.calibration import default_config
     from twin.config import RenderMode
 
     cfg = default_config()
-    if motion != "none":
-        cfg = RenderMode(renderer="gl", motion=motion).applied(cfg)
+    if motion != "none" or yielding_wall:
+        renderer = "gl" if motion != "none" else cfg.camera.renderer
+        cfg = RenderMode(renderer=renderer, motion=motion, visible_dent=yielding_wall).applied(cfg)
     if render_px is None:
         return cfg
     return replace(cfg, camera=replace(cfg.camera, width_px=render_px, height_px=render_px))
@@ -142,8 +145,8 @@ def _run_trial(args) -> dict:
     t0 = time.perf_counter()
     torch.set_num_threads(1)
     policy = WORKER.policy(trial.checkpoint)
-    twin = WORKER.twin((trial.phantom, cfg.render_px, cfg.motion),
-                       lambda: Twin(trial.phantom, twin_config(cfg.render_px, cfg.motion)))
+    twin = WORKER.twin((trial.phantom, cfg.render_px, cfg.motion, cfg.yielding_wall),
+                       lambda: Twin(trial.phantom, twin_config(cfg.render_px, cfg.motion, cfg.yielding_wall)))
     path = Path(out_dir) / file_name(trial.policy) / f"{trial.phantom}_{trial.mode}_{trial.number:02d}.h5"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.unlink(missing_ok=True)
@@ -254,6 +257,7 @@ def summarize(results: list[dict], cfg: ClosedLoopConfig, labels: list[str], out
               "config": {"phantoms": list(cfg.phantoms), "trials": cfg.trials, "seed": cfg.seed,
                          "lockstep_delay_steps": cfg.runtime.lockstep_delay_steps,
                          "execute_steps": cfg.runtime.execute_steps, "render_px": cfg.render_px, "motion": cfg.motion,
+                         "yielding_wall": cfg.yielding_wall,
                          "route_error_mm": cfg.runtime.route_error_mm,
                          "ablate": [list(a) for a in cfg.ablate]}}
     if len(labels) == 2:
@@ -301,6 +305,10 @@ def format_tables(report: dict) -> str:
     lines = ["success % [exact 95% CI] (successes/trials)",
              "  ".join(h.ljust(w) for h, w in zip(head, widths))]
     lines += ["  ".join(str(v).ljust(w) for v, w in zip(r, widths)) for r in rows]
+    conf = report.get("config", {})
+    motion, yielding = conf.get("motion", "none"), conf.get("yielding_wall", False)
+    if motion != "none" or yielding:
+        lines.append(f"wall: motion {motion}" + (", drawn yielding" if yielding else ""))
     if "fisher" in report:
         f = report["fisher"]
         lines.append(f"two-sided Fisher exact, {f['a']} vs {f['b']}: " + ", ".join(

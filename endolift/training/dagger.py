@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor, as_completed
 import shutil
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -51,6 +52,7 @@ from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.supervision import MONITOR, SPEECH
 from twin.demonstrator import Demonstrator, DemonstratorConfig, demonstrator_label
 from twin.flags import option
+from twin.processes import silence_stdout
 from twin.protocol import TRIAL_LIMITS, EpisodeLimits, Task
 
 Evaluator = Callable[[str, Path], dict]      # (policy folder, round folder) -> {"navigation": rate, ...}
@@ -82,6 +84,9 @@ class DaggerConfig(SampleOptions):
                                        "felt, recent progress remembered), so states where the policy is stuck "
                                        "get its back-off")
     workers: int = option(2, "rollout processes")
+    motion: str = option("none", "physiological motion of the wall in every rollout (gl renderer; "
+                                 "docs/twin.md#walls): each label comes from the phase the policy saw",
+                         choices=["none", "breathing", "peristalsis", "all"])
 
     def __post_init__(self):
         super().__post_init__()       # the sample options, before any rollout
@@ -158,6 +163,15 @@ class MixedControl(Device):
         return DeviceOutput(out.action, out.events, log=out.log, label=label, label_other=other, source=Source.POLICY)
 
 
+def rollout_config(motion: str):
+    """The rollouts' twin: the nominal one, its wall moving under `motion` (drawn by gl)."""
+    from twin.calibration import default_config
+    from twin.config import RenderMode
+
+    cfg = default_config()
+    return cfg if motion == "none" else RenderMode(renderer="gl", motion=motion).applied(cfg)
+
+
 def _roll_out(args) -> dict:
     """One rollout into its own session file (a worker keeps its policy and twin between rollouts)."""
     cfg, policy_path, r, path, beta = args
@@ -166,7 +180,8 @@ def _roll_out(args) -> dict:
     from twin.sim import Twin
 
     torch.set_num_threads(1)
-    twin = WORKER.twin((cfg.phantom, r.phantom_seed), lambda: Twin(cfg.phantom, phantom_seed=r.phantom_seed))
+    twin = WORKER.twin((cfg.phantom, r.phantom_seed, cfg.motion),
+                       lambda: Twin(cfg.phantom, rollout_config(cfg.motion), phantom_seed=r.phantom_seed))
     runtime = PolicyRuntime(WORKER.policy(policy_path), replace(cfg.runtime, seed=r.seed % 100000))
     with SessionWriter.create(path, SessionMeta.from_twin(twin, r.phantom_seed),
                               RecorderConfig(frames=True, labels=True)) as writer, \
@@ -192,8 +207,10 @@ def _roll_out_round(cfg: DaggerConfig, round_: int, policy_path: str, folder: Pa
         finally:                          # this process goes on: let go of the twin
             WORKER.clear()
     else:
-        with mp.get_context("spawn").Pool(min(cfg.workers, len(jobs))) as pool:
-            results = list(tqdm(pool.imap_unordered(_roll_out, jobs), **bar))
+        # not mp.Pool: its daemonic workers cannot start a twin's render process (a moving wall)
+        with ProcessPoolExecutor(min(cfg.workers, len(jobs)), mp_context=mp.get_context("spawn"),
+                                 initializer=silence_stdout) as ex:
+            results = [f.result() for f in tqdm(as_completed([ex.submit(_roll_out, j) for j in jobs]), **bar)]
     return sorted(results, key=lambda r: r["number"])
 
 

@@ -297,6 +297,6 @@ def _episode_route(reader: SessionReader, ep, paths: dict) -> np.ndarray:
         except (TwinError, KeyError, IndexError) as e:
             raise SessionError(f"{reader.path}: cannot rebuild its phantom for the route cue ({e})") from None
     st = ep.steps
-    pos = np.concatenate([ep.initial_tip_pos[None], st["tip_pos"][:-1]])
+    pos = ep.rest_positions()[:-1]        # where the runtime sees the tip: in the still lumen
     quat = np.concatenate([st["tip_quat"][:1], st["tip_quat"][:-1]])
     return route_cue(paths[key], pos, quat)

@@ -49,11 +49,11 @@ def breath_figure(out: Path, px: int = 240, shots: int = 5) -> None:
             obs = tw.step(demo.act(obs, Mode.ADVANCE), render=False)
         period = 60.0 / cfg.tissue.motion.breaths_per_min
         every = int(round(period * tw.cfg.physics.control_hz / (shots - 1)))
-        row = []
+        row, t0 = [], tw.motion_time(tw.step_count)
         for k in range(shots):
             t = tw.motion_time(tw.step_count)
             row.append(label(cv2.resize(tw.render_frame(), (px, px), interpolation=cv2.INTER_AREA),
-                             f"t {t % period:.1f} s, inspiration {(1 - math.cos(2 * math.pi * t / period)) / 2:.2f}"))
+                             f"+{t - t0:.1f} s, inspiration {(1 - math.cos(2 * math.pi * t / period)) / 2:.2f}"))
             for _ in range(every if k < shots - 1 else 0):
                 tw.step([0.0, 0.0, 0.0], render=False)
     cv2.imwrite(str(out / "tissue_breath.png"), np.hstack(row))

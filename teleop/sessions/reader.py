@@ -32,6 +32,14 @@ class Episode:
     initial_state: np.ndarray
     initial_tip_pos: np.ndarray
     steps: dict[str, np.ndarray]    # name -> [length, ...] (strings decoded)
+    initial_tip_rest_pos: np.ndarray | None = None     # sessions of a moving wall
+
+    def rest_positions(self) -> np.ndarray:
+        """[length + 1, 3] the tip in the still lumen before the first step and after each
+        (the recorded positions, where the wall stood still)."""
+        if "tip_rest_pos" in self.steps:
+            return np.concatenate([self.initial_tip_rest_pos[None], self.steps["tip_rest_pos"]])
+        return np.concatenate([self.initial_tip_pos[None], self.steps["tip_pos"]])
 
     @property
     def name(self) -> str:
@@ -150,7 +158,8 @@ class SessionReader:
         ep = self._f["episodes"]
         return Episode(index, a, b - a, int(ep["seed"][index]), json.loads(ep["reset_options"][index]),
                        ep["kind"][index].decode(), int(ep["target"][index]), ep["initial_state"][index],
-                       ep["initial_tip_pos"][index], steps)
+                       ep["initial_tip_pos"][index], steps,
+                       ep["initial_tip_rest_pos"][index] if "initial_tip_rest_pos" in ep else None)
 
     def column(self, name: str) -> np.ndarray:
         """A whole per-step dataset (not frames), strings decoded."""

@@ -10,8 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 FORMAT_NAME = "endolift-twin-session"
-FORMAT_VERSION = "1.3"          # 1.1: steps/label (DAgger rounds); 1.2: steps/label_other;
-                                # 1.3: steps/frame_latency_steps
+FORMAT_VERSION = "1.4"          # 1.1: steps/label (DAgger rounds); 1.2: steps/label_other;
+                                # 1.3: steps/frame_latency_steps; 1.4: steps/tip_rest_pos (a moving wall)
 MAJOR = int(FORMAT_VERSION.split(".")[0])
 
 ACTION_SCALE = (60.0, 150.0, 150.0)     # normalization of [a_fwd, a_ud, a_lr] (paper)
@@ -45,6 +45,9 @@ STEPS = (
     Entry("steps/clipped", "bool", (), "-", "the commanded action was beyond a motor limit"),
     Entry("steps/motors", "float64", (4,), "motor units", "M1..M4 targets after the step (M2 = -M1)"),
     Entry("steps/tip_pos", "float64", (3,), "m", "camera position after the step, phantom frame"),
+    Entry("steps/tip_rest_pos", "float64", (3,), "m", "camera position carried back to the still lumen (the motion "
+          "of the lumen's centre there removed): where task checks, the demonstrator and the route cue see the tip; "
+          "written when the wall moves (twin_config tissue.motion), else it is tip_pos", optional=True),
     Entry("steps/tip_quat", "float64", (4,), "- (x, y, z, w)", "camera orientation (x right, y down, z forward)"),
     Entry("steps/depth", "float64", (), "mm", "achieved insertion depth (0: start region centre)"),
     Entry("steps/bend", "float64", (2,), "deg", "achieved bend (up/down, left/right)"),
@@ -77,6 +80,8 @@ EPISODES = (
     Entry("episodes/target", "int32", (), "-", "index of the target region"),
     Entry("episodes/initial_state", "float64", ("S",), "SI, units", "twin state before the first step"),
     Entry("episodes/initial_tip_pos", "float64", (3,), "m", "camera position before the first step"),
+    Entry("episodes/initial_tip_rest_pos", "float64", (3,), "m", "the same in the still lumen; written when the wall "
+          "moves, like steps/tip_rest_pos", optional=True),
     Entry("episodes/start_wall_time", "float64", (), "s (Unix)", "when the episode began"),
 )
 

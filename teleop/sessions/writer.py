@@ -81,6 +81,11 @@ class SessionMeta:
                    "mesh_sha256": phantom_digest(twin.phantom)}
         return cls(phantom, twin.cfg.to_dict(), twin.state_names(), twin.cfg.physics.control_hz, calib)
 
+    @property
+    def wall_moves(self) -> bool:
+        """The twin's wall moves on its own: the session keeps the tip's rest positions too."""
+        return (self.twin_config.get("tissue") or {}).get("motion", {}).get("kind", "none") != "none"
+
 
 def phantom_digest(phantom) -> str:
     """SHA-256 of the collision mesh: replay is exact only on the same wall."""
@@ -116,6 +121,7 @@ class StepRow:
     rgb: np.ndarray | None = field(default=None, repr=False)
     label: np.ndarray | None = None     # the demonstrator's action at this state (sessions with labels)
     label_other: np.ndarray | None = None   # ... and under the other axial mode
+    tip_rest_pos: np.ndarray | None = None  # the tip in the still lumen (sessions of a moving wall)
 
     @classmethod
     def from_step(cls, before, after, *, action, state, episode_index: int, instruction: str, mode: Mode,
@@ -130,7 +136,8 @@ class StepRow:
                    bend=after.bend_deg, contact_force=after.contact_force_n,
                    tip_contact_force=after.tip_contact_force_n, wall_indent=after.wall_indent_mm,
                    state=state, instruction=instruction, mode=Mode(mode).value, source=Source(source).value,
-                   human_takeover=human_takeover, frame_latency_steps=before.frame_latency_steps, rgb=before.rgb)
+                   human_takeover=human_takeover, frame_latency_steps=before.frame_latency_steps, rgb=before.rgb,
+                   tip_rest_pos=after.tip_rest_m)
 
 
 def _shape(entry: schema.Entry, n_state: int) -> tuple:
@@ -139,6 +146,7 @@ def _shape(entry: schema.Entry, n_state: int) -> tuple:
 
 
 LABELS = ("steps/label", "steps/label_other")      # stored together, only with RecorderConfig.labels
+REST = ("steps/tip_rest_pos", "episodes/initial_tip_rest_pos")    # only when the wall moves
 
 # the array fields of a StepRow, validated against the schema's shapes (the frame on its own)
 _ARRAY_STEPS = [(e.name.split("/", 1)[1], e) for e in schema.STEPS
@@ -202,7 +210,8 @@ class SessionWriter:
         a["frame_compression"] = cfg.compression if cfg.frames else "none"
         n_state = len(meta.state_names)
         for e in schema.ALL:
-            if (e.name == "steps/rgb" and not cfg.frames) or (e.name in LABELS and not cfg.labels):
+            if ((e.name == "steps/rgb" and not cfg.frames) or (e.name in LABELS and not cfg.labels)
+                    or (e.name in REST and not meta.wall_moves)):
                 continue
             shape = _shape(e, n_state)
             dtype = h5py.string_dtype() if e.dtype == schema.STR else np.dtype(e.dtype)
@@ -225,7 +234,7 @@ class SessionWriter:
 
     def begin_episode(self, *, seed: int, options: dict | None, kind: str, target: int,
                       initial_state: np.ndarray, initial_tip_pos: np.ndarray,
-                      wall_time: float | None = None) -> int:
+                      initial_tip_rest_pos: np.ndarray | None = None, wall_time: float | None = None) -> int:
         self._check_open()
         state = np.asarray(initial_state, dtype=np.float64)
         if state.shape != (self._n_state,):
@@ -234,6 +243,8 @@ class SessionWriter:
         self._episode_rows.append(dict(seed=int(seed), reset_options=json.dumps(options or {}), kind=kind,
                                        target=int(target), initial_state=state,
                                        initial_tip_pos=np.asarray(initial_tip_pos, dtype=np.float64),
+                                       initial_tip_rest_pos=np.asarray(initial_tip_pos if initial_tip_rest_pos is None
+                                                                       else initial_tip_rest_pos, dtype=np.float64),
                                        start_wall_time=time.time() if wall_time is None else wall_time))
         self.num_episodes += 1
         self.log(LogKind.EPISODE_START, {"episode": idx, "kind": kind, "seed": int(seed), "target": int(target)})
@@ -273,6 +284,10 @@ class SessionWriter:
                 raise SessionError(f"step field {name} is not finite: {v.tolist()}")
         if not row.instruction:
             raise SessionError("step has an empty instruction")
+        if self.meta.wall_moves:
+            v = None if row.tip_rest_pos is None else np.asarray(row.tip_rest_pos, dtype=np.float64)
+            if v is None or v.shape != (3,) or not np.all(np.isfinite(v)):
+                raise SessionError(f"this session's wall moves: each step needs a finite [3] tip_rest_pos, got {v}")
         if self.cfg.labels:
             for name in (e.split("/", 1)[1] for e in LABELS):
                 v = getattr(row, name)
