@@ -43,6 +43,26 @@ def test_the_demonstrator_command_runs_it_and_writes_summary(tmp_path):
     assert old.returncode == 0 and "the demonstrator (the scripted driver" in old.stdout
 
 
+def test_snapshot_and_demonstrator_draw_a_moving_wall(tmp_path):
+    """--motion alone takes the gl renderer (which draws the moving wall); PyBullet's, named, is refused."""
+    shots = {}
+    for name, flags in (("still", ["--renderer", "gl"]), ("breathing", ["--motion", "breathing"])):
+        shots[name] = tmp_path / f"{name}.png"
+        r = _cli("snapshot", "--phantom", "lung", "--fraction", "0.4", "--out", str(shots[name]), *flags)
+        assert r.returncode == 0, r.stderr
+    still, moving = (cv2.imread(str(shots[k]))[:480, :480].astype(int) for k in ("still", "breathing"))
+    assert abs(moving - still).mean() > 1.0
+    r = _cli("demonstrator", "--phantom", "lung", "--motion", "breathing", "--max-steps", "40", "--out",
+             str(tmp_path / "demo"), "--json", "--quiet")
+    d = json.loads(r.stdout)
+    assert d["motion"] == "breathing" and d["yielding_wall"] is False and d["steps_forward"] == 40
+    video = cv2.VideoCapture(d["video"])
+    assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) >= 40
+    r = _cli("snapshot", "--phantom", "lung", "--motion", "breathing", "--renderer", "pybullet", "--out",
+             str(tmp_path / "x.png"))
+    assert r.returncode == 2 and r.stderr.strip().startswith("error: wall motion needs the gl renderer")
+
+
 def test_unknown_phantom_is_one_line_without_traceback(tmp_path):
     r = _cli("snapshot", "--phantom", "pancreas", "--out", str(tmp_path / "x.png"))
     assert r.returncode == 2

@@ -104,6 +104,32 @@ def test_keyboard_drives_the_scope_in_a_real_window_and_the_session_replays(x_di
     assert report.ok and report.max_tip_dev_mm == 0.0
 
 
+def test_the_teleop_window_shows_the_lung_breathing_and_the_session_replays(x_display, tmp_path):
+    """No key is pressed: the scope stays where it starts, the airway moves in the tip view."""
+    rec = tmp_path / "breathing.h5"
+    proc = subprocess.Popen(_cli("teleop", "--phantom", "lung", "--motion", "breathing", "--record", str(rec)),
+                            env=x_display.env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        window = x_display.wait_window(proc)
+        x_display.focus(window)
+        time.sleep(1.0)
+        first = x_display.screenshot(tmp_path / "breathing_0.png", window)
+        time.sleep(1.5)                          # over a third of a 4 s breath
+        later = x_display.screenshot(tmp_path / "breathing_1.png", window)
+        x_display.xdotool("key", "Escape")
+    finally:
+        _finish(proc)
+    _looks_like_the_window(later)
+    assert np.abs(first[:, :480].astype(int) - later[:, :480]).mean() > 1.0
+    with SessionReader(rec) as s:
+        assert s.attrs["twin_config"]["tissue"]["motion"]["kind"] == "breathing"
+        assert np.all(s.column("action") == 0.0) and s.num_steps > 20
+        depth = s.column("depth")
+    assert np.ptp(depth) < 0.5                   # mm: the scope stayed where it was
+    report = replay_session(rec, frames=True)
+    assert report.ok and report.max_tip_dev_mm == 0.0 and report.episodes[0].max_frame_dev == 0.0
+
+
 def test_handoff_demo_runs_live_in_a_real_window(x_display, tmp_path):
     out_dir = tmp_path / "handoff"
     proc = subprocess.Popen(_cli("handoff", "--phantom", "colon", "--out", str(out_dir), "--json"),

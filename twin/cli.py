@@ -62,20 +62,24 @@ def render_mode_args(p: argparse.ArgumentParser, realtime: bool = False) -> None
                    help="render each frame in a process of its own while the physics computes the next step: "
                         "frames one control step late (recorded per step as frame_latency_steps), replay still "
                         "exact; default %(default)s")
-    p.add_argument("--renderer", default=default.renderer, choices=["pybullet", "gl"],
+    p.add_argument("--renderer", default=None, choices=["pybullet", "gl"],
                    help="the tip camera's rasteriser: PyBullet's EGL plugin (every recording so far) or OpenGL "
                         "directly (the same frames to a few hundredths of a grey level, 3-4 times faster; see "
-                        "docs/twin.md); default %(default)s")
+                        f"docs/twin.md); default {default.renderer}, gl with --motion")
+    p.set_defaults(default_renderer=default.renderer)
     p.add_argument("--yielding-wall", action="store_true",
                    help="draw the wall yielding where the scope presses it, by the contact's indentation "
                         "(docs/twin.md#walls; the physics is the same either way)")
     p.add_argument("--motion", default="none", choices=["none", "breathing", "peristalsis", "all"],
                    help="physiological motion of the wall: breathing, contraction waves along the colon or the "
-                        "gastric antrum, or all: each phantom's own (with --renderer gl; docs/twin.md#walls)")
+                        "gastric antrum, or all: each phantom's own (drawn by the gl renderer; docs/twin.md#walls)")
 
 
 def render_mode(args) -> RenderMode:
-    return RenderMode(frame_latency_steps=int(args.pipelined), renderer=args.renderer,
+    """The flags' render mode; a moving wall takes the gl renderer unless one is named
+    (PyBullet's, named, is refused with the reason)."""
+    renderer = args.renderer or ("gl" if args.motion != "none" else args.default_renderer)
+    return RenderMode(frame_latency_steps=int(args.pipelined), renderer=renderer,
                       visible_dent=args.yielding_wall, motion=args.motion)
 
 
@@ -195,7 +199,8 @@ def demonstrator_main(args) -> int:
                 sheet += [np.zeros_like(sheet[0])] * (-len(sheet) % cols)
                 rows = [np.hstack(sheet[i:i + cols]) for i in range(0, len(sheet), cols)]
                 cv2.imwrite(str(out / "demonstrator_sheet.png"), np.vstack(rows))
-    summary = {"phantom": twin.phantom.name, "seed": args.seed, **result.to_dict(),
+    summary = {"phantom": twin.phantom.name, "seed": args.seed, "motion": twin.cfg.tissue.motion.kind,
+               "yielding_wall": twin.cfg.tissue.visible_dent, **result.to_dict(),
                "video": str(out / "demonstrator.mp4") if not args.no_video else None}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary, indent=None if args.json else 2))
