@@ -265,7 +265,7 @@ def test_rollouts_under_a_moving_wall_are_labelled_at_the_phase_the_policy_saw(r
     episode's reset draws the phase, the step number advances it)."""
     from dataclasses import replace
 
-    from endolift.training.dagger import rollout_config
+    from twin.config import TwinConfig, with_wall
     from twin.sim import Twin
 
     cfg, init, _ = run
@@ -275,8 +275,9 @@ def test_rollouts_under_a_moving_wall_are_labelled_at_the_phase_the_policy_saw(r
     run_dagger(moving, str(init), progress=False)
     paths = sorted((tmp_path / "run" / "round_01" / "sessions").glob("*.h5"))
     assert len(paths) == 2
-    breath_s = 60.0 / rollout_config("breathing").tissue.motion.breaths_per_min
-    with Twin("lung", rollout_config("breathing"), render=False) as tw:
+    breathing = with_wall(TwinConfig(), "breathing")
+    breath_s = 60.0 / breathing.tissue.motion.breaths_per_min
+    with Twin("lung", breathing, render=False) as tw:
         for path in paths:
             with SessionReader(path) as r:
                 assert r.attrs["twin_config"]["tissue"]["motion"]["kind"] == "breathing"

@@ -228,6 +228,15 @@ class RenderMode:
         return dataclasses.replace(cfg, camera=camera, tissue=tissue)
 
 
+def with_wall(cfg: TwinConfig, motion: str = "none", yielding: bool = False) -> TwinConfig:
+    """`cfg` with its wall moving under `motion` (drawn by the gl renderer, the one that can
+    draw it) and drawn yielding under the scope with `yielding`; its frame timing kept."""
+    if motion == "none" and not yielding:
+        return cfg
+    renderer = "gl" if motion != "none" else cfg.camera.renderer
+    return RenderMode(cfg.camera.frame_latency_steps, renderer, yielding, motion).applied(cfg)
+
+
 # the frames of the loops that run on the wall clock (teleop, the hand-off demo): the
 # physics of a step overlaps the previous frame's rasterisation, which a recording or a
 # planner beside them would otherwise push past the 50 ms step

@@ -110,12 +110,9 @@ def twin_config(render_px: int | None, motion: str = "none", yielding_wall: bool
     wall moving under `motion` (which PyBullet's renderer cannot draw: gl draws it) and
     drawn yielding under the scope with `yielding_wall`."""
     from twin.calibration import default_config
-    from twin.config import RenderMode
+    from twin.config import with_wall
 
-    cfg = default_config()
-    if motion != "none" or yielding_wall:
-        renderer = "gl" if motion != "none" else cfg.camera.renderer
-        cfg = RenderMode(renderer=renderer, motion=motion, visible_dent=yielding_wall).applied(cfg)
+    cfg = with_wall(default_config(), motion, yielding_wall)
     if render_px is None:
         return cfg
     return replace(cfg, camera=replace(cfg.camera, width_px=render_px, height_px=render_px))

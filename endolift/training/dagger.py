@@ -163,25 +163,18 @@ class MixedControl(Device):
         return DeviceOutput(out.action, out.events, log=out.log, label=label, label_other=other, source=Source.POLICY)
 
 
-def rollout_config(motion: str):
-    """The rollouts' twin: the nominal one, its wall moving under `motion` (drawn by gl)."""
-    from twin.calibration import default_config
-    from twin.config import RenderMode
-
-    cfg = default_config()
-    return cfg if motion == "none" else RenderMode(renderer="gl", motion=motion).applied(cfg)
-
-
 def _roll_out(args) -> dict:
     """One rollout into its own session file (a worker keeps its policy and twin between rollouts)."""
     cfg, policy_path, r, path, beta = args
     import torch
 
+    from twin.calibration import default_config
+    from twin.config import with_wall
     from twin.sim import Twin
 
     torch.set_num_threads(1)
     twin = WORKER.twin((cfg.phantom, r.phantom_seed, cfg.motion),
-                       lambda: Twin(cfg.phantom, rollout_config(cfg.motion), phantom_seed=r.phantom_seed))
+                       lambda: Twin(cfg.phantom, with_wall(default_config(), cfg.motion), phantom_seed=r.phantom_seed))
     runtime = PolicyRuntime(WORKER.policy(policy_path), replace(cfg.runtime, seed=r.seed % 100000))
     with SessionWriter.create(path, SessionMeta.from_twin(twin, r.phantom_seed),
                               RecorderConfig(frames=True, labels=True)) as writer, \
