@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import queue as queue_mod
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -36,6 +37,7 @@ from twin.phantoms.custom import LumenFiles
 from twin.episode import bend_at_limit
 from twin.protocol import DEMONSTRATION_LIMITS, EpisodeLimits, Task
 from twin.flags import option
+from twin.processes import silence_stdout
 
 FORWARD, TRIGGERED = "forward", "triggered_retraction"
 
@@ -207,17 +209,20 @@ def record(cfg: RecordConfig, out_dir: str | Path, progress: bool = True, ray_ad
             results = _worker(cfg, shares[0], str(paths[0]), report)
         else:
             ctx = mp.get_context("spawn")       # no fork after open3d's threads
-            with ctx.Manager() as manager, ctx.Pool(len(paths)) as pool:
+            # not mp.Pool: its daemonic workers cannot start a twin's render process (the gl
+            # renderer, --pipelined, a moving wall)
+            with ctx.Manager() as manager, ProcessPoolExecutor(len(paths), mp_context=ctx,
+                                                               initializer=silence_stdout) as ex:
                 queue = manager.Queue()
-                jobs = [pool.apply_async(_worker, (cfg, share, str(p), queue)) for share, p in zip(shares, paths)]
-                while not all(j.ready() for j in jobs):     # a worker that fails ends the wait
+                jobs = [ex.submit(_worker, cfg, share, str(p), queue) for share, p in zip(shares, paths)]
+                while not all(j.done() for j in jobs):      # a worker that fails ends the wait
                     try:
                         report.put(queue.get(timeout=0.5))
                     except queue_mod.Empty:
                         pass
                 while not queue.empty():
                     report.put(queue.get())
-                results = [r for j in jobs for r in j.get()]
+                results = [r for j in jobs for r in j.result()]
     finally:
         bar.close()
     total_steps = sum(r["steps"] for r in results)

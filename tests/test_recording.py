@@ -66,3 +66,26 @@ def test_record_command_two_workers(tmp_path):
     r = subprocess.run([sys.executable, "-m", "endolift.cli", "record", "--phantom", "stomach", "--episodes", "3",
                         "--workers", "2", "--no-frames", "--out", str(out), "--seed", "2"], capture_output=True, text=True)
     assert r.returncode == 2 and "refusing to overwrite" in r.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("flags", [["--renderer", "gl"], ["--pipelined"]], ids=["gl", "pipelined"])
+def test_two_workers_record_with_a_render_process_and_the_parts_replay_exactly(flags, tmp_path):
+    """The gl renderer and the pipelined twin start a render process in each worker (which
+    mp.Pool's daemonic workers could not); the frames replay with the renderer that made them."""
+    from teleop.sessions.replay import replay_session
+
+    out = tmp_path / "rec"
+    r = subprocess.run([sys.executable, "-m", "endolift.cli", "record", "--phantom", "lung", "--episodes", "2",
+                        "--max-steps", "40", "--workers", "2", *flags, "--out", str(out), "--json", "--quiet"],
+                       capture_output=True, text=True)
+    assert r.returncode in (0, 1), r.stderr          # 1: a 40-step demonstration falls short, and is kept
+    short = json.loads(r.stdout)
+    assert short["episodes"] == 2 and len(short["files"]) == 2
+    for name in short["files"]:
+        with SessionReader(out / name) as s:
+            camera = s.attrs["twin_config"]["camera"]
+            assert 0 < s.num_steps <= 40 and s.has_frames
+        assert (camera["renderer"], camera["frame_latency_steps"]) == (("gl", 0) if "gl" in flags else ("pybullet", 1))
+        report = replay_session(out / name, frames=True)
+        assert report.ok and report.episodes[0].max_frame_dev == 0.0

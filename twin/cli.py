@@ -65,7 +65,7 @@ def render_mode_args(p: argparse.ArgumentParser, realtime: bool = False) -> None
     p.add_argument("--renderer", default=None, choices=["pybullet", "gl"],
                    help="the tip camera's rasteriser: PyBullet's EGL plugin (every recording so far) or OpenGL "
                         "directly (the same frames to a few hundredths of a grey level, 3-4 times faster; see "
-                        f"docs/twin.md); default {default.renderer}, gl with --motion")
+                        f"docs/twin.md); default {default.renderer}, gl with --motion or --yielding-wall")
     p.set_defaults(default_renderer=default.renderer)
     p.add_argument("--yielding-wall", action="store_true",
                    help="draw the wall yielding where the scope presses it, by the contact's indentation "
@@ -76,9 +76,10 @@ def render_mode_args(p: argparse.ArgumentParser, realtime: bool = False) -> None
 
 
 def render_mode(args) -> RenderMode:
-    """The flags' render mode; a moving wall takes the gl renderer unless one is named
-    (PyBullet's, named, is refused with the reason)."""
-    renderer = args.renderer or ("gl" if args.motion != "none" else args.default_renderer)
+    """The flags' render mode; a wall that moves or yields takes the gl renderer unless one
+    is named (`with_wall`; PyBullet's, named, is refused for a moving wall with the reason)."""
+    wall = args.motion != "none" or args.yielding_wall
+    renderer = args.renderer or ("gl" if wall else args.default_renderer)
     return RenderMode(frame_latency_steps=int(args.pipelined), renderer=renderer,
                       visible_dent=args.yielding_wall, motion=args.motion)
 

@@ -229,12 +229,12 @@ class RenderMode:
 
 
 def with_wall(cfg: TwinConfig, motion: str = "none", yielding: bool = False) -> TwinConfig:
-    """`cfg` with its wall moving under `motion` (drawn by the gl renderer, the one that can
-    draw it) and drawn yielding under the scope with `yielding`; its frame timing kept."""
+    """`cfg` with its wall moving under `motion` and drawn yielding under the scope with
+    `yielding`, both drawn by the gl renderer (the one that can draw a moving wall, and
+    whose yielding wall neither slows the frame threefold nor grows); its frame timing kept."""
     if motion == "none" and not yielding:
         return cfg
-    renderer = "gl" if motion != "none" else cfg.camera.renderer
-    return RenderMode(cfg.camera.frame_latency_steps, renderer, yielding, motion).applied(cfg)
+    return RenderMode(cfg.camera.frame_latency_steps, "gl", yielding, motion).applied(cfg)
 
 
 # the frames of the loops that run on the wall clock (teleop, the hand-off demo): the
