@@ -60,6 +60,43 @@ def test_a_lumen_the_scope_cannot_pass_is_refused_saying_where(shape, why, tmp_p
         load_custom(mesh, centerline)
 
 
+def test_a_target_beyond_the_scopes_reach_is_refused_before_driving(tmp_path):
+    import subprocess
+    import sys
+
+    from twin.config import ScopeConfig, scope_length_mm
+
+    mesh, centerline = make("long", "cad", tmp_path)          # its target 600-odd mm in
+    out = tmp_path / "demo"
+    r = subprocess.run([sys.executable, "-m", "endolift.cli", "demonstrator", "--mesh", str(mesh), "--centerline",
+                        str(centerline), "--scope-length-mm", "500", "--out", str(out), "--no-video", "--json"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and not out.exists()
+    assert re.fullmatch(r"error: target 0 lies 6\d\d mm along the lumen from its entry, and the scope reaches "
+                        r"500 mm \(--scope-length-mm; ScopeConfig.working_length_mm\)", r.stderr.strip()), r.stderr
+    assert scope_length_mm(ScopeConfig(), "custom") == 1330.0      # a user's lumen: a colonoscope's length
+    with Twin(load_custom(mesh, centerline), render=False) as twin:  # which reaches it
+        assert twin.layout.tube_length_m > twin.paths[0].project(twin.phantom.targets[0].center)[0]
+
+
+def test_a_lumen_longer_than_one_pybullet_body_holds_is_refused(tmp_path):
+    """PyBullet's createMultiBody keeps 127 links and drops the rest silently: the twin says so."""
+    from twin.errors import TwinError
+
+    ph = load_custom(*make("long-1m", "cad", tmp_path))
+    with pytest.raises(TwinError, match=r"^the lumen needs 10\d\d mm of tube inside it: 1\d\d links, and PyBullet "
+                                        r"builds at most 127 per body \(912 mm of tube at 16 mm links\)$"):
+        Twin(ph, render=False)
+
+
+def test_the_scope_length_follows_the_kind_of_lumen():
+    from twin.config import ScopeConfig, scope_length_mm
+
+    assert [scope_length_mm(ScopeConfig(), n) for n in ("colon", "colon-wide", "stomach", "lung")] == \
+        [1330.0, 1330.0, 1030.0, 600.0]
+    assert scope_length_mm(ScopeConfig(working_length_mm=750.0), "colon") == 750.0
+
+
 def test_an_opening_in_the_wall_is_refused_saying_where(tmp_path):
     from twin.phantoms.user_like import SHAPES, swept_mesh, write_centerline, write_mesh
 

@@ -73,6 +73,10 @@ def render_mode_args(p: argparse.ArgumentParser, realtime: bool = False) -> None
     p.add_argument("--motion", default="none", choices=["none", "breathing", "peristalsis", "all"],
                    help="physiological motion of the wall: breathing, contraction waves along the colon or the "
                         "gastric antrum, or all: each phantom's own (drawn by the gl renderer; docs/twin.md#walls)")
+    p.add_argument("--scope-length-mm", type=float, default=None,
+                   help="the scope's working length: how far along the lumen the tip can reach (default the "
+                        "phantom kind's scope: colon 1330, stomach 1030, lung 600, a user's lumen 1330; "
+                        "docs/twin.md#scope); a target beyond it is refused")
 
 
 def render_mode(args) -> RenderMode:
@@ -80,8 +84,10 @@ def render_mode(args) -> RenderMode:
     is named (`with_wall`; PyBullet's, named, is refused for a moving wall with the reason)."""
     wall = args.motion != "none" or args.yielding_wall
     renderer = args.renderer or ("gl" if wall else args.default_renderer)
+    if args.scope_length_mm is not None and args.scope_length_mm <= 0:
+        raise TwinError(f"--scope-length-mm must be positive, got {args.scope_length_mm:g}")
     return RenderMode(frame_latency_steps=int(args.pipelined), renderer=renderer,
-                      visible_dent=args.yielding_wall, motion=args.motion)
+                      visible_dent=args.yielding_wall, motion=args.motion, scope_length_mm=args.scope_length_mm)
 
 
 def demonstrator_args(p: argparse.ArgumentParser, steering: bool = True) -> None:
@@ -169,8 +175,8 @@ def demonstrator_main(args) -> int:
     from twin.outside_view import OutsideView, side_by_side
 
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    with _twin(args) as twin:
+    with _twin(args) as twin:         # a lumen the scope cannot drive is refused before anything is written
+        out.mkdir(parents=True, exist_ok=True)
         outside = OutsideView(twin.phantom)
         video: list = []      # opened with the first frame, at its size
         bar = tqdm(total=args.max_steps, desc=f"demonstrator in {twin.phantom.name}", unit="step", disable=args.quiet)

@@ -17,6 +17,21 @@ from typing import Any
 from twin.errors import TwinError
 
 
+# working lengths of the clinical scopes for each kind of lumen, mm: an adult colonoscope
+# (e.g. Olympus CF-HQ190L, 1330; the long ones 1680), a gastroscope (GIF-H190, 1030), a
+# bronchoscope (BF-H190, 600); a user's lumen gets the colonoscope's
+SCOPE_LENGTH_MM = {"colon": 1330.0, "stomach": 1030.0, "lung": 600.0}
+USER_LUMEN_SCOPE_LENGTH_MM = 1330.0
+
+
+def scope_length_mm(scope: "ScopeConfig", phantom_name: str) -> float:
+    """The working length the twin gives the scope in the phantom named `phantom_name`."""
+    if scope.working_length_mm is not None:
+        return float(scope.working_length_mm)
+    kind = next((k for k in SCOPE_LENGTH_MM if phantom_name.startswith(k)), None)
+    return SCOPE_LENGTH_MM[kind] if kind else USER_LUMEN_SCOPE_LENGTH_MM
+
+
 @dataclass(frozen=True)
 class ScopeConfig:
     """Insertion tube, bending section and the four motors.
@@ -32,7 +47,9 @@ class ScopeConfig:
     bending_links: int = 8                  # links of the distal bending section
     bending_link_length_mm: float = 5.0     # 8 x 5 mm = 40 mm bending section
     tip_length_mm: float = 8.0              # rigid distal tip carrying camera and light
-    working_length_mm: float = 600.0        # longest tube the twin will simulate
+    # the insertion tube's working length: how far along the lumen the tip can reach (None:
+    # the phantom kind's scope, `SCOPE_LENGTH_MM`); the twin builds only what the lumen needs
+    working_length_mm: float | None = None
     link_mass_g: float = 2.0                # per passive link (tube ~0.125 g/mm)
     # Rotational inertia of every link, inflated ~1000x over a 2 g, 16 mm capsule: the
     # solver converges on a long chain only when neighbouring inertias are not tiny. The
@@ -212,20 +229,24 @@ class TwinConfig:
 
 @dataclass(frozen=True)
 class RenderMode:
-    """How the tip camera's frames are made and what the wall does, chosen per run
-    (`--pipelined`, `--renderer`, `--yielding-wall`, `--motion`); see `CameraConfig`,
-    `TissueConfig` and `MotionConfig`. A session stores the result in its twin configuration."""
+    """How the tip camera's frames are made, what the wall does and how long the scope is,
+    chosen per run (`--pipelined`, `--renderer`, `--yielding-wall`, `--motion`,
+    `--scope-length-mm`); see `CameraConfig`, `TissueConfig`, `MotionConfig` and
+    `ScopeConfig`. A session stores the result in its twin configuration."""
 
     frame_latency_steps: int = 0            # 1: pipelined, frames one control step late
     renderer: str = "pybullet"              # or "gl"
     visible_dent: bool = False              # the drawn wall yields where the scope presses it
     motion: str = "none"                    # MotionConfig.kind: breathing, peristalsis, all
+    scope_length_mm: float | None = None    # ScopeConfig.working_length_mm (--scope-length-mm); None: cfg's
 
     def applied(self, cfg: TwinConfig) -> TwinConfig:
         camera = dataclasses.replace(cfg.camera, frame_latency_steps=self.frame_latency_steps, renderer=self.renderer)
         motion = dataclasses.replace(cfg.tissue.motion, kind=self.motion)
         tissue = dataclasses.replace(cfg.tissue, visible_dent=self.visible_dent, motion=motion)
-        return dataclasses.replace(cfg, camera=camera, tissue=tissue)
+        scope = cfg.scope if self.scope_length_mm is None else dataclasses.replace(
+            cfg.scope, working_length_mm=float(self.scope_length_mm))
+        return dataclasses.replace(cfg, camera=camera, tissue=tissue, scope=scope)
 
 
 def with_wall(cfg: TwinConfig, motion: str = "none", yielding: bool = False) -> TwinConfig:

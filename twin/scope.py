@@ -21,6 +21,7 @@ import numpy as np
 from twin.quiet import pybullet as pb
 
 from twin.config import ScopeConfig
+from twin.errors import TwinError
 
 
 @dataclass(frozen=True)
@@ -67,12 +68,52 @@ def quat_from_matrix(m: np.ndarray) -> np.ndarray:
     return np.array(q)
 
 
+# PyBullet's createMultiBody keeps at most this many links and drops the rest without a
+# word (measured: 88 links at 0.6 m of tube, and 127 for every tube from 1.0 m up)
+MAX_LINKS = 127
+
+
+def _passive_links(cfg: ScopeConfig, tube_length_m: float) -> int:
+    L, Lb, Lt = cfg.passive_link_length_mm * 1e-3, cfg.bending_link_length_mm * 1e-3, cfg.tip_length_mm * 1e-3
+    return max(1, math.ceil((tube_length_m - cfg.bending_links * Lb - Lt) / L))
+
+
+def link_count(cfg: ScopeConfig, tube_length_m: float) -> int:
+    """Links of the multibody: the feeder, two per segment (a universal joint), the tip."""
+    return 2 + 2 * (_passive_links(cfg, tube_length_m) + cfg.bending_links)
+
+
+def longest_tube_m(cfg: ScopeConfig) -> float:
+    """The longest tube PyBullet builds whole (912 mm at the default 16 mm links)."""
+    n_passive = (MAX_LINKS - 2) // 2 - cfg.bending_links
+    return (n_passive * cfg.passive_link_length_mm + cfg.bending_links * cfg.bending_link_length_mm
+            + cfg.tip_length_mm) * 1e-3
+
+
+def check_link_count(cfg: ScopeConfig, tube_length_m: float) -> None:
+    """Refuse a tube PyBullet would build short (it drops links past `MAX_LINKS`)."""
+    n = link_count(cfg, tube_length_m)
+    if n > MAX_LINKS:
+        raise TwinError(f"the lumen needs {tube_length_m * 1e3:.0f} mm of tube inside it: {n} links, and PyBullet "
+                        f"builds at most {MAX_LINKS} per body ({longest_tube_m(cfg) * 1e3:.0f} mm of tube at "
+                        f"{cfg.passive_link_length_mm:g} mm links)")
+
+
+def check_reach(phantom, paths, reach_m: float) -> None:
+    """Refuse, before driving, a lumen with a target beyond the scope's working length."""
+    for k, (region, path) in enumerate(zip(phantom.targets, paths)):
+        along = path.project(region.center)[0]
+        if along > reach_m - 0.004:           # the carriage stops 4 mm short of the entry port
+            raise TwinError(f"target {k} lies {along * 1e3:.0f} mm along the lumen from its entry, and the scope "
+                            f"reaches {reach_m * 1e3:.0f} mm (--scope-length-mm; ScopeConfig.working_length_mm)")
+
+
 def build_scope(client: int, cfg: ScopeConfig, base_pos: np.ndarray, base_quat: np.ndarray,
                 tube_length_m: float) -> tuple[int, ScopeLayout]:
     """Create the multibody with enough passive links for `tube_length_m` of tube."""
     r = cfg.radius_m
     L, Lb, Lt = cfg.passive_link_length_mm * 1e-3, cfg.bending_link_length_mm * 1e-3, cfg.tip_length_mm * 1e-3
-    n_passive = max(1, math.ceil((tube_length_m - cfg.bending_links * Lb - Lt) / L))
+    n_passive = _passive_links(cfg, tube_length_m)
 
     def capsule(length):
         return pb.createCollisionShape(pb.GEOM_CAPSULE, radius=r, height=max(1e-4, length - 2 * r),

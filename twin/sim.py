@@ -22,7 +22,7 @@ from twin.quiet import c_output_silenced, pybullet as pb
 
 from twin.camera import TipCamera
 from twin.calibration import default_config
-from twin.config import TwinConfig
+from twin.config import TwinConfig, scope_length_mm
 from twin.errors import ActionError, TwinError
 from twin.phantoms import Phantom, build_phantom, load_custom
 from twin import scope as scope_mod
@@ -86,8 +86,11 @@ class Twin:
         sc = self.cfg.scope
         paths = [self.phantom.path_to(k) for k in range(len(self.phantom.targets))]
         self.start_s = self.phantom.branches[0].centerline.project(self.phantom.start.center)[0]
+        reach = scope_length_mm(sc, self.phantom.name) * 1e-3
+        scope_mod.check_reach(self.phantom, paths, reach)
         need = max(p.length for p in paths) + 0.06     # slack for a loop in the shaft
-        tube = min(sc.working_length_mm * 1e-3, need)
+        tube = min(reach, need)
+        scope_mod.check_link_count(sc, tube)
         self.entry = self.phantom.entry_point
         self.axis = self.phantom.entry_direction
         self.base_quat = scope_mod.rotation_to(self.axis)

@@ -76,6 +76,10 @@ SHAPES = {
     "s-curve-3": LumenShape(amplitude_mm=18.0),
     "stenosis": LumenShape(amplitude_mm=8.0, stenosis=0.35),
     "bifurcation": LumenShape(length_mm=180.0, branch_deg=30.0),
+    # longer than the phantoms: 620 mm (a scope of 600 mm cannot reach its end), and 1 m
+    # (more tube than one PyBullet body holds, `twin.scope.MAX_LINKS`)
+    "long": LumenShape(length_mm=620.0),
+    "long-1m": LumenShape(length_mm=1000.0),
     # lumens the scope cannot pass
     "too-narrow": LumenShape(stenosis=0.7),
     "kink": LumenShape(radius_mm=5.0, kink_deg=90.0, kink_radius_mm=4.0),
