@@ -69,7 +69,9 @@ def quat_from_matrix(m: np.ndarray) -> np.ndarray:
 
 
 # PyBullet's createMultiBody keeps at most this many links and drops the rest without a
-# word (measured: 88 links at 0.6 m of tube, and 127 for every tube from 1.0 m up)
+# word (measured: 88 links at 0.6 m of tube, and 127 for every tube from 1.0 m up); a
+# body loaded from URDF keeps more (300 measured), but then getLinkState and
+# getJointState fail on every link of it (146 links measured): one body, 127 links at most
 MAX_LINKS = 127
 
 
