@@ -309,6 +309,26 @@ def _bench_search_flags(p: argparse.ArgumentParser) -> None:
     p.set_defaults(func=bench_search_main)
 
 
+def export_main(args) -> int:
+    from teleop.sessions.lerobot import export_lerobot
+
+    files = [p for s in args.sessions for p in (sorted(Path(s).glob("*.h5")) if Path(s).is_dir() else [Path(s)])]
+    info = export_lerobot(files, args.out, progress=not args.quiet)
+    short = {"out": args.out, "format": f"lerobot {info['codebase_version']}", "episodes": info["total_episodes"],
+             "frames": info["total_frames"], "tasks": info["total_tasks"], "fps": info["fps"]}
+    print(json.dumps(short) if args.json else json.dumps(short, indent=2))
+    return 0
+
+
+def _export_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("sessions", nargs="+", help="session files (.h5), or folders of them, in the order to export")
+    p.add_argument("--format", required=True, choices=["lerobot"],
+                   help="lerobot: a LeRobotDataset v3 folder (parquet, AV1 MP4, meta/; docs/session_format.md)")
+    p.add_argument("--out", required=True, help="the dataset folder to write (new or empty)")
+    output_args(p)
+    p.set_defaults(func=export_main)
+
+
 COMMANDS = [
     Command("teleop", "drive the twin in a window (keyboard, gamepad or input script), optionally recording",
             _teleop_flags),
@@ -324,6 +344,8 @@ COMMANDS = [
                        "latency and scale", _compare_flags),
     Command("calibrate", "fit mm/deg per motor unit and latency to real sessions; writes a calibration file for "
                          "--calibration", _calibrate_flags),
+    Command("export", "sessions out to the field's tools: --format lerobot writes a LeRobotDataset v3 folder",
+            _export_flags),
 ]
 BENCHES = [
     Command("record", "recorder write rate with 480x480 frames (frames_per_s, mb_per_min)", _bench_record_flags),

@@ -1,0 +1,100 @@
+"""Sessions out as a LeRobotDataset v3 folder, read back as LeRobot's readers read it
+(pyarrow for the parquet files, PyAV for the video) against the HDF5 it came from: every
+scalar equal, every frame within the AV1 codec's error, the instruction switch per frame."""
+
+import json
+import subprocess
+import sys
+
+import av
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from sessions import TRIGGERED, plan, record_short
+from teleop.errors import SessionError
+from teleop.sessions.lerobot import CAMERA, export_lerobot
+from teleop.sessions.reader import SessionReader
+
+
+@pytest.fixture(scope="module")
+def exported(colon_twin, tmp_path_factory):
+    root = tmp_path_factory.mktemp("lerobot")
+    record_short(colon_twin, root / "a.h5", [plan(0, 1), plan(1, 2, TRIGGERED, trigger_fraction=0.02)], max_steps=25)
+    record_short(colon_twin, root / "b.h5", [plan(2, 3)], max_steps=15)
+    r = subprocess.run([sys.executable, "-m", "endolift.cli", "export", str(root / "a.h5"), str(root / "b.h5"),
+                        "--format", "lerobot", "--out", str(root / "ds"), "--json", "--quiet"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return root, json.loads(r.stdout)
+
+
+def _sessions(root):
+    out = []
+    for name in ("a.h5", "b.h5"):
+        with SessionReader(root / name) as r:
+            out += [(r.episode(e), [r.frame(i) for i in range(*r.episode_bounds(e))]) for e in range(r.num_episodes)]
+    return out
+
+
+def test_info_and_tasks_say_what_the_dataset_holds(exported):
+    root, short = exported
+    info = json.loads((root / "ds" / "meta" / "info.json").read_text())
+    assert short == {"out": str(root / "ds"), "format": "lerobot v3.0", "episodes": 3, "frames": 65, "tasks": 2,
+                     "fps": 20.0}
+    assert info["codebase_version"] == "v3.0" and info["fps"] == 20.0 and info["total_frames"] == 65
+    f = info["features"]
+    assert f[CAMERA]["dtype"] == "video" and f[CAMERA]["shape"] == [480, 480, 3]
+    assert f["action"] == {"dtype": "float32", "shape": [3], "names": ["a_fwd", "a_ud", "a_lr"]}
+    assert {"timestamp", "frame_index", "episode_index", "index", "task_index"} <= set(f)
+    tasks = pq.read_table(root / "ds" / "meta" / "tasks.parquet")
+    assert tasks.to_pydict() == {"task_index": [0, 1], "task": ["normal navigation", "urgent retraction"]}
+    assert json.loads(tasks.schema.metadata[b"pandas"])["index_columns"] == ["task"]   # pandas' index: the task
+
+
+def test_every_scalar_reads_back_equal_and_the_switch_stays_per_frame(exported):
+    root, _ = exported
+    data = pq.read_table(root / "ds" / "data" / "chunk-000" / "file-000.parquet").to_pydict()
+    episodes = pq.read_table(root / "ds" / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pylist()
+    tasks = ["normal navigation", "urgent retraction"]
+    for k, (ep, _) in enumerate(_sessions(root)):
+        e = episodes[k]
+        rows = slice(e["dataset_from_index"], e["dataset_to_index"])
+        st = ep.steps
+        assert e["length"] == ep.length and data["episode_index"][rows] == [k] * ep.length
+        assert np.array_equal(data["action"][rows], st["action"].astype(np.float32))
+        assert np.array_equal(data["observation.tip_pose"][rows],
+                              np.column_stack([st["tip_pos"], st["tip_quat"]]).astype(np.float32))
+        assert np.array_equal(np.array(data["observation.state"][rows])[:, 0], st["depth"].astype(np.float32))
+        assert np.array_equal(np.array(data["observation.contact_force"][rows])[:, 0],
+                              st["contact_force"].astype(np.float32))
+        assert [tasks[i] for i in data["task_index"][rows]] == list(st["instruction"])
+        assert np.allclose(data["timestamp"][rows], st["frame_index"] / 20.0)
+        assert data["human_takeover"][rows] == list(st["human_takeover"])
+        modes = np.array(data["observation.mode"][rows])
+        assert np.array_equal(modes == 1, st["mode"] == "retract")
+        assert e["tasks"] == list(dict.fromkeys(st["instruction"]))
+    assert episodes[1]["tasks"] == tasks                       # the triggered episode holds both
+    assert data["index"] == list(range(65))
+
+
+def test_every_frame_is_within_the_codecs_error(exported):
+    root, _ = exported
+    video = av.open(str(root / "ds" / "videos" / CAMERA / "chunk-000" / "file-000.mp4"))
+    decoded = [f.to_ndarray(format="rgb24") for f in video.decode(video=0)]
+    frames = [f for _, fs in _sessions(root) for f in fs]
+    assert len(decoded) == len(frames) == 65
+    err = np.array([np.abs(a.astype(int) - b).mean() for a, b in zip(decoded, frames)])
+    psnr = np.array([10 * np.log10(255 ** 2 / np.mean((a.astype(float) - b) ** 2)) for a, b in zip(decoded, frames)])
+    assert err.max() < 4.0 and psnr.min() > 33.0, (err.max(), psnr.min())     # AV1 at crf 30: about 2.3 levels
+    episodes = pq.read_table(root / "ds" / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pylist()
+    assert [e[f"videos/{CAMERA}/from_timestamp"] for e in episodes] == [0.0, 1.25, 2.5]
+    stats = json.loads((root / "ds" / "meta" / "stats.json").read_text())
+    mean = np.mean([f.reshape(-1, 3).mean(0) for f in frames], axis=0) / 255
+    assert np.allclose(np.array(stats[CAMERA]["mean"]).ravel(), mean, atol=1e-6)
+
+
+def test_a_folder_is_never_written_over(exported, tmp_path):
+    root, _ = exported
+    with pytest.raises(SessionError, match="is not empty; refusing to write a dataset over it"):
+        export_lerobot([root / "a.h5"], root / "ds", progress=False)
