@@ -70,11 +70,15 @@ def _columns(st: dict) -> dict[str, np.ndarray]:
     return cols
 
 
+QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)      # LeRobot's DEFAULT_QUANTILES, keys q01 ... q99
+
+
 def _stats(x: np.ndarray) -> dict:
-    """LeRobot's per-feature statistics over the frame axis."""
+    """LeRobot's per-feature statistics over the frame axis (compute_stats.py)."""
     x = np.asarray(x, dtype=np.float64)
-    return {"min": x.min(0).tolist(), "max": x.max(0).tolist(), "mean": x.mean(0).tolist(),
-            "std": x.std(0).tolist(), "count": [len(x)]}
+    out = {"min": x.min(0).tolist(), "max": x.max(0).tolist(), "mean": x.mean(0).tolist(),
+           "std": x.std(0).tolist(), "count": [len(x)]}
+    return out | {f"q{int(q * 100):02d}": np.quantile(x, q, axis=0).tolist() for q in QUANTILES}
 
 
 class _PixelStats:
@@ -84,12 +88,14 @@ class _PixelStats:
     def __init__(self):
         self.sum, self.sq, self.n, self.frames = np.zeros(3), np.zeros(3), 0, 0
         self.lo, self.hi = np.ones(3), np.zeros(3)
+        self.sample: list[np.ndarray] = []       # every 97th pixel, for the quantiles
 
     def add(self, rgb: np.ndarray) -> None:
         x = rgb.reshape(-1, 3) / 255.0
         self.sum += x.sum(0)
         self.sq += (x ** 2).sum(0)
         self.lo, self.hi = np.minimum(self.lo, x.min(0)), np.maximum(self.hi, x.max(0))
+        self.sample.append(x[::97])
         self.n += len(x)
         self.frames += 1
 
@@ -97,8 +103,10 @@ class _PixelStats:
         mean = self.sum / self.n
         std = np.sqrt(np.maximum(self.sq / self.n - mean ** 2, 0.0))
         chan = lambda v: [[[float(c)]] for c in v]
+        sample = np.concatenate(self.sample)
         return {"min": chan(self.lo), "max": chan(self.hi), "mean": chan(mean), "std": chan(std),
-                "count": [self.frames]}
+                "count": [self.frames]} | {f"q{int(q * 100):02d}": chan(np.quantile(sample, q, axis=0))
+                                           for q in QUANTILES}
 
 
 class _Video:
@@ -225,7 +233,7 @@ def _write(readers, out: Path, cfg: LeRobotExportConfig, fps: float, with_video:
         stats[CAMERA] = pixels.stats()
     info = {"codebase_version": CODEBASE_VERSION, "robot_type": cfg.robot_type, "total_episodes": len(episodes),
             "total_frames": total, "total_tasks": len(tasks), "chunks_size": cfg.chunks_size,
-            "data_files_size_in_mb": 100, "video_files_size_in_mb": 500, "fps": fps,
+            "data_files_size_in_mb": 100, "video_files_size_in_mb": 200, "fps": fps,
             "splits": {"train": f"0:{len(episodes)}"}, "data_path": DATA_PATH,
             "video_path": VIDEO_PATH if with_video else None, "features": features}
     (out / "meta" / "info.json").write_text(json.dumps(info, indent=4))
