@@ -280,7 +280,8 @@ def _train_flags(p: argparse.ArgumentParser) -> None:
     from endolift.training.trainer import TrainConfig
 
     p.add_argument("--data", required=True, action="append",
-                   help="folder of session files (with frames); repeat it to train on several")
+                   help="folder of session files (with frames); repeat it to train on several; or one "
+                        "LeRobotDataset v3 folder (docs/teleop.md#from-a-lerobotdataset-folder)")
     p.add_argument("--out", required=True, help="run folder: checkpoints, metrics.csv, metrics.png, policy/")
     p.add_argument("--preset", default="cpu", choices=["cpu", "paper", "dummy"])
     p.add_argument("--variant", default="endolift", choices=VARIANTS)

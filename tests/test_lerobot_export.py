@@ -10,6 +10,7 @@ import av
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+import torch
 
 from sessions import TRIGGERED, plan, record_short
 from teleop.errors import SessionError
@@ -98,3 +99,42 @@ def test_a_folder_is_never_written_over(exported, tmp_path):
     root, _ = exported
     with pytest.raises(SessionError, match="is not empty; refusing to write a dataset over it"):
         export_lerobot([root / "a.h5"], root / "ds", progress=False)
+
+
+@pytest.fixture
+def own_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("ENDOLIFT_TWIN_CACHE", str(tmp_path / "cache"))
+
+
+def test_a_lerobot_folder_gives_the_samples_its_sessions_give(exported, own_cache):
+    from endolift.training.data import LoaderConfig, SessionDataset
+    from endolift.training.lerobot_data import LeRobotFolderDataset
+
+    root, _ = exported
+    cfg = LoaderConfig(horizon=8, image_size=64)
+    for split in ("all", "train"):
+        h5 = SessionDataset([root / "a.h5", root / "b.h5"], split, cfg)
+        lr = LeRobotFolderDataset(root / "ds", split, cfg)
+        assert len(h5) == len(lr) > 0 and [r.key for r in h5.episodes] == lr.keys_of
+    for i in range(len(h5)):
+        a, b = h5[i], lr[i]
+        assert (a["instruction"], a["episode"], a["frame_index"]) == (b["instruction"], b["episode"], b["frame_index"])
+        assert torch.allclose(a["state"], b["state"], atol=1e-6) and torch.equal(a["action_mask"], b["action_mask"])
+        assert torch.allclose(a["actions"], b["actions"], atol=1e-6)            # float32 in the parquet file
+        assert (a["image"].float() - b["image"].float()).abs().mean() < 3.0     # the codec's error, resized
+
+
+def test_endolift_trains_from_a_lerobot_folder(exported, own_cache, tmp_path):
+    from endolift.policy.config import preset
+    from endolift.training.trainer import TrainConfig, train
+
+    root, _ = exported
+    out = tmp_path / "run"
+    train(preset("dummy"), TrainConfig(data=str(root / "ds"), out=str(out), steps=3, batch_size=4, warmup_steps=1,
+                                       val_every=3, ckpt_every=3, loader_workers=0, val_batches=1), progress=False)
+    assert (out / "policy" / "model.pt").exists()
+    with pytest.raises(SessionError, match="proprioception and the route cue come from twin sessions only"):
+        from endolift.training.data import LoaderConfig
+        from endolift.training.lerobot_data import LeRobotFolderDataset
+
+        LeRobotFolderDataset(root / "ds", "train", LoaderConfig(proprio=True))

@@ -28,6 +28,7 @@ from endolift.policy.config import PolicyConfig
 from endolift.policy.paraphrases import instruction_variant
 from endolift.training import distributed
 from endolift.training.color_jitter import ColorJitterView
+from endolift.training.lerobot_data import LeRobotFolderDataset, is_lerobot_folder
 from endolift.training.data import LoaderConfig, SessionDataset, StepView, find_sessions, sample_at
 from endolift.training.mirror import MirrorView
 from endolift.errors import PolicyError
@@ -263,8 +264,14 @@ def _datasets(model_cfg: PolicyConfig, cfg: TrainConfig, teacher=None, progress:
     loader_cfg = LoaderConfig(horizon=model_cfg.expert.horizon, image_size=model_cfg.backbone.image_size,
                               action_scale=model_cfg.action_scale, proprio=model_cfg.proprio, route=model_cfg.route,
                               keep_failed=not cfg.skip_failed, counterfactual=cfg.counterfactual)
-    files = [f for folder in ((cfg.data,) if isinstance(cfg.data, str) else cfg.data) for f in find_sessions(folder)]
-    train, valid = SessionDataset(files, "train", loader_cfg), SessionDataset(files, "valid", loader_cfg)
+    folders = (cfg.data,) if isinstance(cfg.data, str) else tuple(cfg.data)
+    if any(is_lerobot_folder(f) for f in folders):
+        if len(folders) > 1:
+            raise PolicyError("--data: one LeRobotDataset folder at a time, not mixed with other folders")
+        train, valid = (LeRobotFolderDataset(folders[0], s, loader_cfg) for s in ("train", "valid"))
+    else:
+        files = [f for folder in folders for f in find_sessions(folder)]
+        train, valid = SessionDataset(files, "train", loader_cfg), SessionDataset(files, "valid", loader_cfg)
     train.warm_cache()
     valid.warm_cache()
     if len(valid) == 0:
