@@ -3,6 +3,7 @@
 scalar equal, every frame within the AV1 codec's error, the instruction switch per frame."""
 
 import json
+from pathlib import Path
 import subprocess
 import sys
 
@@ -138,3 +139,25 @@ def test_endolift_trains_from_a_lerobot_folder(exported, own_cache, tmp_path):
         from endolift.training.lerobot_data import LeRobotFolderDataset
 
         LeRobotFolderDataset(root / "ds", "train", LoaderConfig(proprio=True))
+
+
+BY_LEROBOT = Path(__file__).parent / "data" / "lerobot_v30_by_lerobot"    # written by LeRobot 0.4.4 itself
+
+
+def test_a_dataset_lerobot_wrote_gives_samples_here(own_cache):
+    """Another platform's dataset (its own camera key and robot type, a 48x64 video, an
+    instruction switch in episode 1 at frame 12), as LeRobot's writer laid it out."""
+    from endolift.training.data import LoaderConfig
+    from endolift.training.lerobot_data import LeRobotFolderDataset, LeRobotKeys
+
+    keys = LeRobotKeys(camera="observation.images.endoscope", action="action", prev_action=None)
+    ds = LeRobotFolderDataset(BY_LEROBOT, "all", LoaderConfig(horizon=8, image_size=32), keys)
+    assert len(ds) == 74 and ds.keys_of == ["episode_000000", "episode_000001", "episode_000002"]
+    before, at = ds[24 + 11], ds[24 + 12]
+    assert (before["instruction"], at["instruction"]) == ("forward navigation", "urgent retraction")
+    assert ds[24 + 8]["action_mask"].tolist() == [True] * 4 + [False] * 4     # the chunk ends at the switch
+    assert before["actions"][0, 0].item() == pytest.approx(-0.5) and at["actions"][0, 0].item() == pytest.approx(0.5)
+    assert ds[24]["state"].tolist() == [0.0, 0.0, 0.0]                          # no previous action at a start
+    assert tuple(at["image"].shape) == (3, 32, 32) and at["image"].float().std() > 10   # a lumen, not a blank
+    with pytest.raises(SessionError, match="has no feature 'observation.images.tip'"):
+        LeRobotFolderDataset(BY_LEROBOT, "all", LoaderConfig(image_size=32))
