@@ -54,6 +54,30 @@ def bench_record(phantom: str = "colon", steps: int = 600, compression: str = FR
             "frame_kb": round(per_step / 1e3, 1), "raw_frame_kb": round(np.prod((480, 480, 3)) / 1e3, 1)}
 
 
+def bench_record_episodes(phantom: str = "colon", episodes: int = 2, seed: int = 0) -> dict:
+    """`bench record --episodes N`: `record` itself (one worker, so one session file) with
+    each renderer in the same run: steps per second of wall time, and per CPU second (the
+    worker and its render process together), the rate a core gives."""
+    import os
+
+    from teleop.recording import RecordConfig, record
+    from twin.config import RenderMode
+
+    out = {"phantom": phantom, "episodes": episodes, "seed": seed}
+    for name, mode in (("pybullet", RenderMode()), ("gl", RenderMode(renderer="gl")),
+                       ("gl_pipelined", RenderMode(frame_latency_steps=1, renderer="gl"))):
+        with tempfile.TemporaryDirectory() as tmp:
+            cfg = RecordConfig(phantom=phantom, episodes=episodes, seed=seed, workers=1, render_mode=mode)
+            cpu0, t0 = os.times(), time.perf_counter()
+            summary = record(cfg, tmp, progress=False)
+            wall, cpu1 = time.perf_counter() - t0, os.times()
+        cpu = sum(cpu1[:4]) - sum(cpu0[:4])          # user + system, this process and its finished children
+        out[name] = {"steps": summary["steps"], "success_rate": summary["success_rate"], "wall_s": round(wall, 1),
+                     "steps_per_s": round(summary["steps"] / wall, 1),
+                     "steps_per_cpu_s": round(summary["steps"] / cpu, 1)}
+    return out
+
+
 def bench_search(phantom: str = "colon", ticks: int = 240, latency_ms: float = 150.0, axial_scale: float = 1.1,
                  bend_scale: float = 0.95, seed: int = 0) -> dict:
     """`bench search`: the latency/scale search of `compare` and `calibrate` on a twin-made

@@ -174,9 +174,12 @@ def calibrate_main(args) -> int:
 
 
 def bench_record_main(args) -> int:
-    from teleop.bench import bench_record
+    from teleop.bench import bench_record, bench_record_episodes
 
-    print(json.dumps(bench_record(args.phantom, args.steps, args.compression)))
+    if args.episodes:
+        print(json.dumps(bench_record_episodes(args.phantom, args.episodes, args.seed)))
+    else:
+        print(json.dumps(bench_record(args.phantom, args.steps, args.compression)))
     return 0
 
 
@@ -294,6 +297,10 @@ def _bench_record_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--phantom", default="colon", help=PHANTOMS_HELP)
     p.add_argument("--steps", type=int, default=600)
     p.add_argument("--compression", default=FRAME_COMPRESSIONS[0], choices=FRAME_COMPRESSIONS)
+    p.add_argument("--episodes", type=int, default=0,
+                   help="instead: run `record` itself for this many episodes with each renderer (PyBullet's, gl, "
+                        "gl pipelined) on one worker, and report steps per second and per CPU second")
+    p.add_argument("--seed", type=int, default=0, help="with --episodes: the recording's seed")
     p.add_argument("--json", action="store_true", help="accepted; the output is always JSON")
     p.set_defaults(func=bench_record_main)
 

@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import cv2
+import pytest
 
 from endolift.cli import main
 
@@ -85,6 +86,16 @@ def test_bench_record_prints_the_write_rate_as_json():
     d = json.loads(r.stdout)
     assert d["frames_per_s"] > 0 and d["mb_per_min"] > 0 and d["steps"] == 40
     assert 100 < d["frame_kb"] < 691.2         # compressed, but a real frame
+
+
+@pytest.mark.slow
+def test_bench_record_episodes_times_record_itself_with_each_renderer():
+    r = _cli("bench", "record", "--episodes", "1", "--phantom", "lung", "--json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    steps = {d[k]["steps"] for k in ("pybullet", "gl", "gl_pipelined")}
+    assert len(steps) == 1 and steps.pop() > 50                 # the same episode recorded three ways
+    assert all(d[k]["steps_per_s"] > 0 and d[k]["steps_per_cpu_s"] > 0 for k in ("pybullet", "gl", "gl_pipelined"))
 
 
 def test_paraphrase_cotraining_outside_the_base_stage_is_one_line(tmp_path):
