@@ -144,11 +144,8 @@ class _Video:
 
 def export_lerobot(sessions: list[str | Path], out: str | Path, cfg: LeRobotExportConfig | None = None,
                    progress: bool = True) -> dict:
-    """Write the episodes of `sessions` (twin or real session files, in order) to the
+    """Write the episodes of `sessions` (twin session files, in order) to the
     LeRobotDataset v3 folder `out`; returns its info.json."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     cfg = cfg or LeRobotExportConfig()
     out = Path(out)
     if out.exists() and any(out.iterdir()):
@@ -164,13 +161,16 @@ def export_lerobot(sessions: list[str | Path], out: str | Path, cfg: LeRobotExpo
         if len(frames) != 1:
             raise SessionError("some sessions have frames and some do not; export them apart")
         fps, with_video = fps.pop(), frames.pop()
-        return _write(readers, out, cfg, fps, with_video, progress, pa, pq)
+        return _write(readers, out, cfg, fps, with_video, progress)
     finally:
         for r in readers:
             r.close()
 
 
-def _write(readers, out: Path, cfg: LeRobotExportConfig, fps: float, with_video: bool, progress: bool, pa, pq) -> dict:
+def _write(readers, out: Path, cfg: LeRobotExportConfig, fps: float, with_video: bool, progress: bool) -> dict:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
     tasks: dict[str, int] = {}
     data: dict[str, list] = {}
     episodes = []
@@ -226,7 +226,7 @@ def _write(readers, out: Path, cfg: LeRobotExportConfig, fps: float, with_video:
     pq.write_table(table, out / DATA_PATH.format(chunk_index=0, file_index=0))
     # tasks: the instruction strings, the task as the index
     (out / "meta" / "episodes" / "chunk-000").mkdir(parents=True, exist_ok=True)
-    pq.write_table(_tasks_table(tasks, pa), out / "meta" / "tasks.parquet")
+    pq.write_table(_tasks_table(tasks), out / "meta" / "tasks.parquet")
     pq.write_table(pa.Table.from_pylist(episodes), out / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
     stats = {k: _stats(v) for k, v in columns.items()}
     if with_video:
@@ -241,9 +241,11 @@ def _write(readers, out: Path, cfg: LeRobotExportConfig, fps: float, with_video:
     return info
 
 
-def _tasks_table(tasks: dict[str, int], pa):
+def _tasks_table(tasks: dict[str, int]):
     """LeRobot reads tasks.parquet with pandas, the task string as the index: the pandas
     metadata pyarrow writes from a DataFrame, written here without pandas."""
+    import pyarrow as pa
+
     table = pa.table({"task_index": pa.array(list(tasks.values()), pa.int64()),
                       "task": pa.array(list(tasks), pa.string())})
     meta = {"index_columns": ["task"], "column_indexes": [], "pandas_version": "2.2.3", "creator": {},
