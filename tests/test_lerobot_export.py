@@ -161,3 +161,18 @@ def test_a_dataset_lerobot_wrote_gives_samples_here(own_cache):
     assert tuple(at["image"].shape) == (3, 32, 32) and at["image"].float().std() > 10   # a lumen, not a blank
     with pytest.raises(SessionError, match="has no feature 'observation.images.tip'"):
         LeRobotFolderDataset(BY_LEROBOT, "all", LoaderConfig(image_size=32))
+
+
+def test_endolift_trains_from_the_dataset_lerobot_wrote_by_the_cli(tmp_path):
+    env = {**__import__("os").environ, "ENDOLIFT_TWIN_CACHE": str(tmp_path / "cache")}
+    r = subprocess.run([sys.executable, "-m", "endolift.cli", "train", "--data", str(BY_LEROBOT), "--out",
+                        str(tmp_path / "run"), "--preset", "dummy", "--steps", "2", "--batch-size", "4",
+                        "--val-every", "2", "--ckpt-every", "2", "--loader-workers", "0", "--quiet",
+                        "--lerobot-camera", "observation.images.endoscope", "--lerobot-prev-action", ""],
+                       capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (tmp_path / "run" / "policy" / "model.pt").exists()
+    r = subprocess.run([sys.executable, "-m", "endolift.cli", "train", "--data", str(BY_LEROBOT), "--out",
+                        str(tmp_path / "run2"), "--preset", "dummy", "--steps", "2"], capture_output=True, text=True,
+                       env=env)
+    assert r.returncode == 2 and "has no feature 'observation.images.tip'" in r.stderr

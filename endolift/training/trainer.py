@@ -28,7 +28,7 @@ from endolift.policy.config import PolicyConfig
 from endolift.policy.paraphrases import instruction_variant
 from endolift.training import distributed
 from endolift.training.color_jitter import ColorJitterView
-from endolift.training.lerobot_data import LeRobotFolderDataset, is_lerobot_folder
+from endolift.training.lerobot_data import LeRobotFolderDataset, LeRobotKeys, is_lerobot_folder
 from endolift.training.data import LoaderConfig, SessionDataset, StepView, find_sessions, sample_at
 from endolift.training.mirror import MirrorView
 from endolift.errors import PolicyError
@@ -92,6 +92,10 @@ class RunOptions(SampleOptions):
 
 @dataclass(frozen=True, kw_only=True)
 class TrainConfig(RunOptions):
+    # a LeRobotDataset folder as --data: which of its features are the policy's inputs (LeRobotKeys)
+    lerobot_camera: str = option("observation.images.tip", "with a LeRobotDataset folder: its camera (video) key")
+    lerobot_action: str = option("action", "... its action key ([3] motor units)")
+    lerobot_prev_action: str = option("observation.prev_action", "... its previous-action key ('': the row before)")
     epochs: float = option(0.0, "if above 0: this many passes over the training samples, instead of --steps "
                                 "(the paper's ModeFlag: 2)")
     stage: str = option("base", "base imitation; the instruction-conditioning stage (needs --init); or ModeFlag by "
@@ -268,7 +272,8 @@ def _datasets(model_cfg: PolicyConfig, cfg: TrainConfig, teacher=None, progress:
     if any(is_lerobot_folder(f) for f in folders):
         if len(folders) > 1:
             raise PolicyError("--data: one LeRobotDataset folder at a time, not mixed with other folders")
-        train, valid = (LeRobotFolderDataset(folders[0], s, loader_cfg) for s in ("train", "valid"))
+        keys = LeRobotKeys(cfg.lerobot_camera, cfg.lerobot_action, cfg.lerobot_prev_action or None)
+        train, valid = (LeRobotFolderDataset(folders[0], s, loader_cfg, keys) for s in ("train", "valid"))
     else:
         files = [f for folder in folders for f in find_sessions(folder)]
         train, valid = SessionDataset(files, "train", loader_cfg), SessionDataset(files, "valid", loader_cfg)
