@@ -81,8 +81,9 @@ class LeRobotFolderDataset(Dataset):
         self._episodes = episodes
         keys_of = [f"{Path(e['source_file']).stem}/{episode_name(e['source_episode'])}" if "source_file" in e
                    else episode_name(e["episode_index"]) for e in episodes]
+        where = {k: e for e, k in enumerate(keys_of)}
         chosen = range(len(episodes)) if split == "all" else \
-            [keys_of.index(k) for k in split_names(keys_of, config.split_seed, config.split_fractions)[split]]
+            [where[k] for k in split_names(keys_of, config.split_seed, config.split_fractions)[split]]
         self._actions, self._prev, self._instr, self._rows, self.keys_of = [], [], [], [], []
         for e in chosen:
             ep = episodes[e]
