@@ -63,8 +63,12 @@ class EpisodeRef:
 
     @property
     def key(self) -> str:
-        """Unique in a folder: file stem / episode name."""
-        return f"{self.file.stem}/{episode_name(self.episode)}"
+        return episode_key(self.file, self.episode)
+
+
+def episode_key(file: str | Path, episode: int) -> str:
+    """An episode's name in a folder, and the key the split draws on: file stem / episode name."""
+    return f"{Path(file).stem}/{episode_name(episode)}"
 
 
 def find_sessions(folder: str | Path) -> list[Path]:

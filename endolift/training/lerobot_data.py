@@ -23,7 +23,7 @@ import torch
 from torch.utils.data import Dataset
 from tqdm import tqdm
 
-from endolift.training.data import LoaderConfig, chunk_targets
+from endolift.training.data import LoaderConfig, chunk_targets, episode_key
 from endolift.training.frame_cache import cache_dir
 from teleop.errors import SessionError
 from teleop.sessions.schema import episode_name
@@ -78,13 +78,19 @@ class LeRobotFolderDataset(Dataset):
         data = [pq.read_table(f, columns=columns) for f in sorted((self.root / "data").glob("*/*.parquet"))]
         rows = {c: np.concatenate([np.asarray(t.column(c).to_pylist()) for t in data]) for c in columns}
         scale = np.asarray(config.action_scale, dtype=np.float64)
-        self._episodes = episodes
-        keys_of = [f"{Path(e['source_file']).stem}/{episode_name(e['source_episode'])}" if "source_file" in e
+        cam, fps = f"videos/{keys.camera}", float(self.info["fps"])
+        # each episode's video file, (file index, chunk index), and its first frame there
+        video = [((e[f"{cam}/file_index"], e[f"{cam}/chunk_index"]), int(round(e[f"{cam}/from_timestamp"] * fps)))
+                 for e in episodes]
+        self._video_frames: dict = {}             # frames per video file, for the decode
+        for (where, _), e in zip(video, episodes):
+            self._video_frames[where] = self._video_frames.get(where, 0) + e["length"]
+        keys_of = [episode_key(e["source_file"], e["source_episode"]) if "source_file" in e
                    else episode_name(e["episode_index"]) for e in episodes]
         where = {k: e for e, k in enumerate(keys_of)}
         chosen = range(len(episodes)) if split == "all" else \
             [where[k] for k in split_names(keys_of, config.split_seed, config.split_fractions)[split]]
-        self._actions, self._prev, self._instr, self._rows, self.keys_of = [], [], [], [], []
+        self._actions, self._prev, self._instr, self._video, self.keys_of = [], [], [], [], []
         for e in chosen:
             ep = episodes[e]
             a, b = ep["dataset_from_index"], ep["dataset_to_index"]
@@ -93,7 +99,7 @@ class LeRobotFolderDataset(Dataset):
             self._actions.append(np.clip(action / scale, -1.0, 1.0).astype(np.float32))
             self._prev.append(np.clip(prev / scale, -1.0, 1.0).astype(np.float32))
             self._instr.append(np.array([task_of[int(i)] for i in rows["task_index"][a:b]]))
-            self._rows.append(e)
+            self._video.append(video[e])
             self.keys_of.append(keys_of[e])
         lengths = np.array([len(a) for a in self._actions], dtype=np.int64)
         self._offsets = np.concatenate([[0], np.cumsum(lengths)])
@@ -117,11 +123,8 @@ class LeRobotFolderDataset(Dataset):
     def _frame(self, e: int, t: int) -> np.ndarray:
         if self._frames is None:
             self._frames = self.frames()
-        ep = self._episodes[self._rows[e]]
-        fps = float(self.info["fps"])
-        start = int(round(ep[f"videos/{self.keys.camera}/from_timestamp"] * fps))
-        return np.asarray(self._frames[(ep[f"videos/{self.keys.camera}/file_index"],
-                                        ep[f"videos/{self.keys.camera}/chunk_index"])][start + t])
+        where, start = self._video[e]
+        return np.asarray(self._frames[where][start + t])
 
     def frames(self, progress: bool = True) -> dict:
         """Every video file of the camera at the policy's resolution, memory-mapped
@@ -130,10 +133,7 @@ class LeRobotFolderDataset(Dataset):
 
         size = self.cfg.image_size
         out = {}
-        for ep in self._episodes:
-            where = (ep[f"videos/{self.keys.camera}/file_index"], ep[f"videos/{self.keys.camera}/chunk_index"])
-            if where in out:
-                continue
+        for where, n in self._video_frames.items():
             video = self.root / self.info["video_path"].format(video_key=self.keys.camera, chunk_index=where[1],
                                                                file_index=where[0])
             st = video.stat()
@@ -141,9 +141,6 @@ class LeRobotFolderDataset(Dataset):
             path = cache_dir() / f"lerobot-{key}.npy"
             if not path.exists():
                 path.parent.mkdir(parents=True, exist_ok=True)
-                n = sum(e["length"] for e in self._episodes
-                        if (e[f"videos/{self.keys.camera}/file_index"], e[f"videos/{self.keys.camera}/chunk_index"])
-                        == where)
                 h, w = self.info["features"][self.keys.camera]["shape"][:2]
                 shape = (n, h, w, 3) if size is None else (n, size, size, 3)
                 tmp = path.with_suffix(f".tmp{os.getpid()}.npy")
