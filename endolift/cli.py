@@ -19,6 +19,7 @@ from pathlib import Path
 
 from teleop import cli as teleop_cli
 from twin import cli as twin_cli
+from twin.config import REALTIME_RENDER
 from twin.cli import Command, demonstrator_args, demonstrator_config, output_args, phantom_args, render_mode_args
 from twin.flags import add_flags, from_args
 
@@ -334,7 +335,7 @@ def _handoff_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lockstep", action="store_true",
                    help="reproducible: inference inline with a fixed 2-step delay, no wall-clock pacing")
     p.add_argument("--max-s", type=float, default=100.0, help="scenario time limit (session seconds)")
-    render_mode_args(p, realtime=True)
+    render_mode_args(p, REALTIME_RENDER)
     p.add_argument("--no-video", action="store_true")
     output_args(p, "print the report as one JSON object")
     p.set_defaults(func=handoff_main)

@@ -79,20 +79,29 @@ def bench_record_episodes(phantom: str = "colon", episodes: int = 2, seed: int =
 
 
 def bench_search(phantom: str = "colon", ticks: int = 240, latency_ms: float = 150.0, axial_scale: float = 1.1,
-                 bend_scale: float = 0.95, seed: int = 0) -> dict:
+                 bend_scale: float = 0.95, seed: int = 0, session: str | None = None) -> dict:
     """`bench search`: the latency/scale search of `compare` and `calibrate` on a twin-made
-    session with known distortions: its wall time and how close it comes."""
+    session with known distortions (or on `session`, a real-session file, whose truth is
+    not known here): its wall time and how close it comes."""
+    from teleop.real.drive import frame_ticks
     from teleop.real.real_like import Distortion, make_real_like
     from teleop.real.search import estimate
+    from teleop.real.session import read_real
     from twin.config import TwinConfig
 
-    s = make_real_like(phantom, ticks, Distortion(latency_ms=latency_ms, axial_scale=axial_scale,
-                                                  bend_scale=bend_scale, jitter_ms=5.0, drop_rate=0.05, seed=seed))
+    if session:
+        s = read_real(session)
+        phantom = s.phantom or phantom
+    else:
+        s = make_real_like(phantom, ticks, Distortion(latency_ms=latency_ms, axial_scale=axial_scale,
+                                                      bend_scale=bend_scale, jitter_ms=5.0, drop_rate=0.05, seed=seed))
     t0 = time.perf_counter()
     est = estimate(phantom, TwinConfig(), s)
     wall = time.perf_counter() - t0
-    return {"phantom": phantom, "ticks": ticks, "frames": len(s.camera_t), "search_s": round(wall, 1),
-            "replays": est["replays"], "s_per_replay": round(wall / est["replays"], 2),
-            "true": {"latency_ms": latency_ms, "axial_scale": axial_scale, "bend_scale": bend_scale},
-            "found": {k: est[k] for k in ("latency_ms", "axial_scale", "bend_scale")},
+    out = {"phantom": phantom, "ticks": frame_ticks(s)[1], "frames": len(s.camera_t), "search_s": round(wall, 1),
+           "replays": est["replays"], "window_steps": est["window_steps"],
+           "s_per_replay": round(wall / est["replays"], 2)}
+    if not session:
+        out["true"] = {"latency_ms": latency_ms, "axial_scale": axial_scale, "bend_scale": bend_scale}
+    return {**out, "found": {k: est[k] for k in ("latency_ms", "axial_scale", "bend_scale")},
             "score_ssim": round(est["score_ssim"], 4)}

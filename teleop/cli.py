@@ -12,6 +12,7 @@ from pathlib import Path
 
 from teleop.errors import SessionError
 from teleop.sessions.schema import FRAME_COMPRESSIONS
+from twin.config import REALTIME_RENDER, RECORD_RENDER
 from twin.cli import PHANTOMS_HELP, Command, demonstrator_args, output_args, phantom_args, render_mode_args
 from twin.flags import add_flags
 
@@ -187,7 +188,7 @@ def bench_search_main(args) -> int:
     from teleop.bench import bench_search
 
     print(json.dumps(bench_search(args.phantom, args.ticks, args.latency_ms, args.axial_scale, args.bend_scale,
-                                  args.seed)))
+                                  args.seed, args.session)))
     return 0
 
 
@@ -224,7 +225,7 @@ def _teleop_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, help="stop after this many control steps")
     p.add_argument("--screenshot", help="save the window as PNG at the end")
     recorder_args(p)
-    render_mode_args(p, realtime=True)
+    render_mode_args(p, REALTIME_RENDER)
     p.set_defaults(func=teleop_main)
 
 
@@ -238,7 +239,7 @@ def _record_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--headless", action="store_true", help="accepted for symmetry; record never opens a window")
     output_args(p, "print the summary as one JSON line")
     recorder_args(p)
-    render_mode_args(p)
+    render_mode_args(p, RECORD_RENDER)
     nice_args(p)
     ray_args(p, "part files (one task each, --workers of them)")
     p.set_defaults(func=record_main)
@@ -308,6 +309,7 @@ def _bench_record_flags(p: argparse.ArgumentParser) -> None:
 def _bench_search_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--phantom", default="colon", help=PHANTOMS_HELP)
     p.add_argument("--ticks", type=int, default=240, help="session length in 20 Hz control steps (default 240)")
+    p.add_argument("--session", help="search this real-session file (.h5) instead of a twin-made one")
     p.add_argument("--latency-ms", type=float, default=150.0)
     p.add_argument("--axial-scale", type=float, default=1.1)
     p.add_argument("--bend-scale", type=float, default=0.95)

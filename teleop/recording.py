@@ -31,7 +31,7 @@ from teleop.sessions.schema import episode_name
 from teleop.sessions.writer import RecorderConfig, SessionMeta, SessionWriter
 from teleop.sessions.splits import split_names
 from teleop.supervision import MONITOR, SPEECH
-from twin.config import RenderMode
+from twin.config import RECORD_RENDER, RenderMode
 from twin.config import DemonstratorConfig
 from twin.phantoms.custom import LumenFiles
 from twin.episode import bend_at_limit
@@ -55,7 +55,7 @@ class RecordConfig:
     recorder: RecorderConfig = RecorderConfig()
     demonstrator: DemonstratorConfig = DemonstratorConfig()   # its steering: lumen (default) or centerline
     lumen: LumenFiles | None = None         # a user's mesh + centerline instead of the procedural `phantom`
-    render_mode: RenderMode = RenderMode()  # pipelined frames, the rasteriser
+    render_mode: RenderMode = RECORD_RENDER  # pipelined frames, the rasteriser (gl by default)
 
     def limits(self, hz: float) -> EpisodeLimits:
         return replace(DEMONSTRATION_LIMITS, episode_max_s=self.max_steps / hz)

@@ -79,14 +79,28 @@ def test_a_target_beyond_the_scopes_reach_is_refused_before_driving(tmp_path):
         assert twin.layout.tube_length_m > twin.paths[0].project(twin.phantom.targets[0].center)[0]
 
 
-def test_a_lumen_longer_than_one_pybullet_body_holds_is_refused(tmp_path):
-    """PyBullet's createMultiBody keeps 127 links and drops the rest silently: the twin says so."""
-    from twin.errors import TwinError
+def test_a_lumen_longer_than_one_pybullet_body_holds_gets_longer_links(tmp_path):
+    """PyBullet's createMultiBody keeps 127 links and drops the rest silently: a 1 m lumen's
+    tube is built whole in fewer, longer links with the tube's stiffness, mass per mm and
+    minimum bend radius kept, and a shorter one link for link as before."""
+    import pybullet as pb
+
+    from twin.config import ScopeConfig
+    from twin.scope import MAX_LINKS, fit_links, link_count
 
     ph = load_custom(*make("long-1m", "cad", tmp_path))
-    with pytest.raises(TwinError, match=r"^the lumen needs 10\d\d mm of tube inside it: 1\d\d links, and PyBullet "
-                                        r"builds at most 127 per body \(912 mm of tube at 16 mm links\)$"):
-        Twin(ph, render=False)
+    with Twin(ph, render=False) as twin:
+        sc, lay = twin.cfg.scope, twin.layout
+        assert pb.getNumJoints(twin.body, physicsClientId=twin.client) == link_count(sc, lay.tube_length_m) <= MAX_LINKS
+        assert lay.tube_length_m >= twin.paths[0].length + 0.06 - 1e-9       # the whole tube the lumen needs
+        base = ScopeConfig()
+        f = sc.passive_link_length_mm / base.passive_link_length_mm
+        assert 16.0 < sc.passive_link_length_mm <= 20.0
+        assert sc.passive_stiffness_nm_per_rad * sc.passive_link_length_mm == pytest.approx(
+            base.passive_stiffness_nm_per_rad * base.passive_link_length_mm)            # EI
+        assert sc.link_mass_g / sc.passive_link_length_mm == pytest.approx(base.link_mass_g / 16.0)
+        assert sc.passive_link_length_mm / sc.passive_joint_limit_deg == pytest.approx(16.0 / 25.0)
+    assert fit_links(ScopeConfig(), 0.9) == ScopeConfig()
 
 
 def test_the_scope_length_follows_the_kind_of_lumen():

@@ -122,7 +122,7 @@ def test_back_offs_are_reported_once_each_with_their_reason():
         sight = lambda toward=None: LumenSighting(np.zeros(2), tw.tip_pose()[1][:, 2], 100.0,  # noqa: E731
                                                   view["visible"])
         d = Demonstrator([tw.paths[0]], tw.cfg.scope, tw.start_s, view=sight)
-        pressing = replace(obs, tip_contact_force_n=2.0)
+        pressing = replace(obs, tip_contact_force_n=2.5)     # over the 2 N ease-off
         assert d.act(pressing, Mode.ADVANCE)[0] > 0 and d.pop_backoffs() == [CONTACT]    # eases off
         d.act(pressing, Mode.ADVANCE)
         assert d.pop_backoffs() == []                        # still the same contact: not reported again

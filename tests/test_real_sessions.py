@@ -16,7 +16,7 @@ from endolift.cli import main
 from teleop.real.calibrate import calibrate
 from teleop.real.compare import compare
 from teleop.real.drive import Drive, frame_scores, lumen_center, replay, timing
-from teleop.real.search import SearchConfig, estimate
+from teleop.real.search import SearchConfig, estimate, first_motion_tick, latency_on_whole
 from teleop.errors import SessionError
 from teleop.real.mp4_csv import export_mp4_csv, import_mp4_csv
 from teleop.real.real_like import Distortion, LabCamera, make_real_like
@@ -69,6 +69,34 @@ def test_the_shipped_search_recovers_latency_within_a_step_and_scales_within_002
     assert abs(est["latency_ms"] - latency_ms) <= 50.0
     assert abs(est["axial_scale"] - axial) <= 0.025 and abs(est["bend_scale"] - bend) <= 0.025
     assert est["replays"] <= 50
+
+
+def test_the_search_reads_only_its_window_after_the_first_motion(distorted):
+    """A long session costs its window: frames past it turned to noise change nothing; an
+    operator's still start moves the window along."""
+    s, _ = distorted
+    cfg = SearchConfig(max_latency_ms=250.0, scales=(1.0, 1.1), window_steps=40, frame_stride=3)
+    k_of_frame = np.round(s.camera_t * s.control_hz).astype(int) - 1
+    noisy = s.frames.copy()
+    late = k_of_frame >= 40
+    noisy[late] = np.random.default_rng(0).integers(0, 256, noisy[late].shape, dtype=np.uint8)
+    a, b = estimate("colon", TwinConfig(), s, cfg), estimate("colon", TwinConfig(), replace(s, frames=noisy), cfg)
+    assert a == b and a["window_steps"] == 40 and late.sum() > 10
+    held = s.motors.copy()
+    held[:20] = held[0]                                    # the robot told to stay put for 20 commands
+    assert first_motion_tick(replace(s, motors=held)) == int(np.floor(s.command_t[19] * s.control_hz))
+    assert first_motion_tick(s) == 0
+
+
+def test_compare_checks_the_latency_on_the_whole_session(distorted):
+    """A replay of the whole session at 100 ms, two steps short of the robot's 150, scored
+    shifted: the whole-session check finds 150 with no replay of its own."""
+    s, _ = distorted
+    with Twin("colon") as twin:
+        frames = replay(twin, s, Drive(100.0, 1.1, 1.0))["frames"]
+    check = latency_on_whole(s, frames, 100.0, row_stride=1)
+    assert check["latency_ms"] == 150.0
+    assert sorted(check["ssim_by_latency_ms"]) == [0.0, 50.0, 100.0, 150.0, 200.0]
 
 
 def test_the_compare_report_in_a_real_browser(distorted, tmp_path, capsys):

@@ -69,10 +69,12 @@ def test_record_command_two_workers(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("flags", [["--renderer", "gl"], ["--pipelined"]], ids=["gl", "pipelined"])
-def test_two_workers_record_with_a_render_process_and_the_parts_replay_exactly(flags, tmp_path):
-    """The gl renderer and the pipelined twin start a render process in each worker (which
-    mp.Pool's daemonic workers could not); the frames replay with the renderer that made them."""
+@pytest.mark.parametrize("flags,camera", [([], ("gl", 0)), (["--renderer", "pybullet", "--pipelined"], ("pybullet", 1))],
+                         ids=["gl-default", "pybullet-pipelined"])
+def test_two_workers_record_with_a_render_process_and_the_parts_replay_exactly(flags, camera, tmp_path):
+    """The gl renderer (record's default) and the pipelined twin start a render process in
+    each worker (which mp.Pool's daemonic workers could not); the frames replay with the
+    renderer that made them."""
     from teleop.sessions.replay import replay_session
 
     out = tmp_path / "rec"
@@ -84,8 +86,8 @@ def test_two_workers_record_with_a_render_process_and_the_parts_replay_exactly(f
     assert short["episodes"] == 2 and len(short["files"]) == 2
     for name in short["files"]:
         with SessionReader(out / name) as s:
-            camera = s.attrs["twin_config"]["camera"]
+            cfg = s.attrs["twin_config"]["camera"]
             assert 0 < s.num_steps <= 40 and s.has_frames
-        assert (camera["renderer"], camera["frame_latency_steps"]) == (("gl", 0) if "gl" in flags else ("pybullet", 1))
+        assert (cfg["renderer"], cfg["frame_latency_steps"]) == camera
         report = replay_session(out / name, frames=True)
         assert report.ok and report.episodes[0].max_frame_dev == 0.0

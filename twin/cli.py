@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from twin.config import CENTERLINE, LUMEN, REALTIME_RENDER, DemonstratorConfig, RenderMode
+from twin.config import CENTERLINE, LUMEN, DemonstratorConfig, RenderMode
 from twin.errors import TwinError
 
 
@@ -53,17 +53,16 @@ def lumen_files(args):
     return LumenFiles(args.mesh, args.centerline, args.units)
 
 
-def render_mode_args(p: argparse.ArgumentParser, realtime: bool = False) -> None:
-    """`realtime`: the commands that run on the wall clock (handoff, teleop) default to
-    `REALTIME_RENDER`; record, replay and evaluation keep PyBullet's synchronous frames,
-    which every recording and the shipped checkpoint's training data were made with."""
-    default = REALTIME_RENDER if realtime else RenderMode()
+def render_mode_args(p: argparse.ArgumentParser, default: RenderMode = RenderMode()) -> None:
+    """`default`: the commands that run on the wall clock (handoff, teleop) take
+    `REALTIME_RENDER`, `record` `RECORD_RENDER`; the others PyBullet's synchronous frames,
+    which the shipped checkpoints' training data and closed-loop figures were made with."""
     p.add_argument("--pipelined", action=argparse.BooleanOptionalAction, default=bool(default.frame_latency_steps),
                    help="render each frame in a process of its own while the physics computes the next step: "
                         "frames one control step late (recorded per step as frame_latency_steps), replay still "
                         "exact; default %(default)s")
     p.add_argument("--renderer", default=None, choices=["pybullet", "gl"],
-                   help="the tip camera's rasteriser: PyBullet's EGL plugin (every recording so far) or OpenGL "
+                   help="the tip camera's rasteriser: PyBullet's EGL plugin (the recordings in recordings/) or OpenGL "
                         "directly (the same frames to a few hundredths of a grey level, 3-4 times faster; see "
                         f"docs/twin.md); default {default.renderer}, gl with --motion or --yielding-wall")
     p.set_defaults(default_renderer=default.renderer)

@@ -262,6 +262,11 @@ def with_wall(cfg: TwinConfig, motion: str = "none", yielding: bool = False) -> 
 # physics of a step overlaps the previous frame's rasterisation, which a recording or a
 # planner beside them would otherwise push past the 50 ms step
 REALTIME_RENDER = RenderMode(frame_latency_steps=1, renderer="gl")
+# the frames of headless recording: the gl renderer, the same frames as PyBullet's to a few
+# hundredths of a grey level for 0.6 of its CPU (`bench record --episodes`); synchronous, as
+# the closed loop and DAgger see them (pipelining only helps with a core to spare, and
+# record's workers already take both)
+RECORD_RENDER = RenderMode(renderer="gl")
 
 
 def from_locked_dict(klass, values: dict[str, Any]):
@@ -301,12 +306,13 @@ class DemonstratorConfig:
     loop_slack_mm: float = 45.0       # inserted tube minus tip travel that counts as a loop
     loop_reduced_mm: float = 15.0     # pull back until the slack is this small
     retract_max_bend_deg: float = 40.0  # centerline: a strongly bent tip hooks on folds when pulled
-    contact_backoff_n: float = 0.6    # tip pressing harder than this: ease off
+    contact_backoff_n: float = 2.0    # tip pressing harder than this: ease off (0.6 until issue 37: at colon
+                                      # phantom 3's flexure the tip eased off, relaxed and lost the opening)
     # lumen steering
     lumen_gain: float = 0.15          # fraction of the angle to the opening corrected per step
     max_rate_deg: float = 2.0         # bend change per step and axis (the motors allow 3)
-    align_slow_deg: float = 12.0      # the advance slows beyond this angle to the opening ...
-    align_stop_deg: float = 50.0      # ... down to a crawl here
+    align_slow_deg: float = 25.0      # the advance slows beyond this angle to the opening ...
+    align_stop_deg: float = 70.0      # ... down to a crawl here (12 and 50 until issue 37: twice the steps)
     relax_rate: float = 0.1           # forward back-off of a hooked tip: fraction of the bend released per step
     hooked_mm: float = 0.3            # pulling back, the shaft moving less than this per step: the tip is hooked
     straighten_rate: float = 0.05     # retraction: fraction of the bend released per step ...

@@ -58,6 +58,7 @@ class Demonstrator:
         self.view = view
         self._history: deque[float] = deque(maxlen=self.cfg.stuck_steps + 1)
         self._backoff = 0
+        self._stuck_runs = 0        # back-offs for no progress in a row (cleared by progress)
         self._reducing = False
         self._last_depth: float | None = None
         self._last_sight: np.ndarray | None = None
@@ -78,6 +79,7 @@ class Demonstrator:
     def reset(self) -> None:
         self._history.clear()
         self._backoff = 0
+        self._stuck_runs = 0
         self._reducing = False
         self._last_depth = None
         self._last_sight = None
@@ -94,9 +96,12 @@ class Demonstrator:
             self.path = min(self.paths, key=lambda p: p.project(obs.tip_rest_m)[1])
         s, _ = self.path.project(obs.tip_rest_m)
         retract = mode == Mode.RETRACT
-        if self._stuck(s, retract):
-            self._start_backoff(NO_PROGRESS, self.cfg.backoff_steps)
         bend = np.asarray(obs.bend_deg, dtype=np.float64)
+        if self._stuck(s, retract):
+            steps = self.cfg.backoff_steps
+            if retract and self._stuck_runs % 2 == 0:      # unhooking (`_lumen`): as long as the release takes
+                steps = max(steps, math.ceil(float(np.hypot(*bend)) / self.cfg.max_rate_deg))
+            self._start_backoff(NO_PROGRESS, steps)
         if self.cfg.steering == CENTERLINE:
             a_fwd, d_bend = self._centerline(obs, s, bend, retract)
         else:
@@ -149,9 +154,13 @@ class Demonstrator:
         if retract:
             # straighten while the opening stays in view; re-centre only what leaves it.
             # Stuck (the tip hooked at a flexure): re-centre fully, the tip then follows
-            # the lumen's curve back instead of wedging across it.
+            # the lumen's curve back instead of wedging across it; stuck again, the bend
+            # itself holds the tip behind the fold: release it all while pulling.
+            unhook = self._backoff > 0 and self._stuck_runs % 2 == 0
             recentre = 0.0 if self._backoff > 0 else c.recentre_deg
             self._backoff = max(0, self._backoff - 1)
+            if unhook:
+                return c.retract_units, self._limit(bend, -bend, c.max_rate_deg)
             d = -c.straighten_rate * bend
             off = float(np.hypot(*sight.error_deg))
             if sight.visible and off > recentre:
@@ -233,7 +242,9 @@ class Demonstrator:
         progress = (self._history[0] - s if retract else s - self._history[0]) * 1e3
         if progress < c.stuck_progress_mm:
             self._history.clear()
+            self._stuck_runs += 1
             return True
+        self._stuck_runs = 0
         return False
 
 

@@ -14,6 +14,7 @@ in the image; a positive rotation about y turns +z towards +x, so a_lr > 0 bends
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -92,13 +93,23 @@ def longest_tube_m(cfg: ScopeConfig) -> float:
             + cfg.tip_length_mm) * 1e-3
 
 
-def check_link_count(cfg: ScopeConfig, tube_length_m: float) -> None:
-    """Refuse a tube PyBullet would build short (it drops links past `MAX_LINKS`)."""
-    n = link_count(cfg, tube_length_m)
-    if n > MAX_LINKS:
-        raise TwinError(f"the lumen needs {tube_length_m * 1e3:.0f} mm of tube inside it: {n} links, and PyBullet "
-                        f"builds at most {MAX_LINKS} per body ({longest_tube_m(cfg) * 1e3:.0f} mm of tube at "
-                        f"{cfg.passive_link_length_mm:g} mm links)")
+def fit_links(cfg: ScopeConfig, tube_length_m: float) -> ScopeConfig:
+    """`cfg`, or for a tube longer than one body holds at its link length (`longest_tube_m`),
+    the same tube in fewer, longer passive links: each as long as the count needs (in
+    whole mm), with the tube's properties per length kept: bending stiffness EI = k L
+    (k and the guide's k scale as 1/L), mass and joint friction per mm (as L), and the
+    minimum bend radius L / limit (the joint limit as L). A tube that fits is built as it
+    always was, link for link."""
+    if link_count(cfg, tube_length_m) <= MAX_LINKS:
+        return cfg
+    n_passive = (MAX_LINKS - 2) // 2 - cfg.bending_links
+    rest_mm = tube_length_m * 1e3 - cfg.bending_links * cfg.bending_link_length_mm - cfg.tip_length_mm
+    length = float(math.ceil(rest_mm / n_passive))
+    f = length / cfg.passive_link_length_mm
+    return dataclasses.replace(
+        cfg, passive_link_length_mm=length, passive_stiffness_nm_per_rad=cfg.passive_stiffness_nm_per_rad / f,
+        guide_stiffness_nm_per_rad=cfg.guide_stiffness_nm_per_rad / f, link_mass_g=cfg.link_mass_g * f,
+        passive_friction_nm=cfg.passive_friction_nm * f, passive_joint_limit_deg=cfg.passive_joint_limit_deg * f)
 
 
 def check_reach(phantom, paths, reach_m: float) -> None:

@@ -13,6 +13,7 @@ so a step returns the frame of the step before, its age in `Observation.frame_la
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import uuid
 import weakref
@@ -90,7 +91,8 @@ class Twin:
         scope_mod.check_reach(self.phantom, paths, reach)
         need = max(p.length for p in paths) + 0.06     # slack for a loop in the shaft
         tube = min(reach, need)
-        scope_mod.check_link_count(sc, tube)
+        sc = scope_mod.fit_links(sc, tube)          # a long tube: fewer, longer links (one body holds 127)
+        self.cfg = dataclasses.replace(self.cfg, scope=sc)
         self.entry = self.phantom.entry_point
         self.axis = self.phantom.entry_direction
         self.base_quat = scope_mod.rotation_to(self.axis)

@@ -6,6 +6,7 @@ the axial and bending scale that make the twin look most like the robot."""
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import asdict
 from pathlib import Path
 
@@ -15,8 +16,20 @@ from tqdm import tqdm
 
 from teleop.errors import SessionError
 from teleop.real.drive import Drive, frame_scores, masked, replay, timing
-from teleop.real.search import SearchConfig, estimate
+from teleop.real.search import SearchConfig, estimate, latency_on_whole
 from teleop.real.session import RealSession
+
+
+class Stopwatch:
+    """Wall seconds per stage, for the report: a long session's cost is its replays'."""
+
+    def __init__(self):
+        self.t, self.laps = time.perf_counter(), {}
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.laps[name] = round(now - self.t, 1)
+        self.t = now
 
 
 def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, drive: Drive = Drive(),
@@ -28,15 +41,24 @@ def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, dri
         raise SessionError("the session names no phantom; pass --phantom NAME")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    clock = Stopwatch()
     with Twin(name) as twin:
         scope = twin.cfg.scope            # nominal, or calibrated (--calibration)
         rep = replay(twin, s, drive)
         ssim, lumen = frame_scores(s, rep["frames"])
+        clock.lap("replay")
         est = estimate(name, twin.cfg, s, search, progress) if search is not None else None
+        clock.lap("search")
         if est is not None:         # how alike the two look at the fitted drive, on every frame
-            fit_ssim, fit_lumen = frame_scores(s, replay(twin, s, Drive(est["latency_ms"], est["axial_scale"],
-                                                                        est["bend_scale"]))["frames"])
+            fitted = replay(twin, s, Drive(est["latency_ms"], est["axial_scale"], est["bend_scale"]))["frames"]
+            fit_ssim, fit_lumen = frame_scores(s, fitted)
             est["fitted"] = {"ssim_mean": float(fit_ssim.mean()), "lumen_center_error_px": float(np.median(fit_lumen))}
+            # the search saw a window; the latency, checked on the whole session from the same replay
+            est["whole_session"] = latency_on_whole(s, fitted, est["latency_ms"])
+            est["latency_ms_window"] = est["latency_ms"]
+            est["latency_ms"] = est["whole_session"]["latency_ms"]
+            del fitted
+            clock.lap("fitted_replay")
     report = {"phantom": name, "frames_compared": int(len(ssim)), "drive": asdict(drive),
               "ssim_mean": float(ssim.mean()), "ssim_min": float(ssim.min()),
               "lumen_center_error_px": float(np.median(lumen)), "lumen_center_error_px_p90": float(np.percentile(lumen, 90)),
@@ -47,6 +69,8 @@ def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, dri
     report["plot"] = str(axis_plot(s, rep, ssim, lumen, scope, out / "axes.png"))
     if video:
         report["video"] = str(side_by_side(s, rep["frames"], ssim, out / "compare.mp4", progress))
+    clock.lap("plot_and_video")
+    report["wall_s"] = clock.laps
     (out / "compare.json").write_text(json.dumps(report, indent=2))
     report["html"] = str(html_report(report, out / "compare.html"))
     return report

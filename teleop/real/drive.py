@@ -124,7 +124,10 @@ class Similarity:
                                                              interpolation=cv2.INTER_AREA)
 
     def __call__(self, real_grey: np.ndarray, twin_rgb: np.ndarray) -> float:
-        twin_grey = small_grey(twin_rgb)
+        return self.grey(real_grey, small_grey(twin_rgb))
+
+    def grey(self, real_grey: np.ndarray, twin_grey: np.ndarray) -> float:
+        """The same for a twin frame already made grey and small (`small_grey`)."""
         if self.inside is None:
             return float(structural_similarity(real_grey, twin_grey, data_range=255))
         twin_grey = (twin_grey * self.soft).round().astype(np.uint8)

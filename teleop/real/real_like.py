@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
+from teleop.instructions import CANONICAL
 from teleop.real.session import RealSession
 
 
@@ -50,7 +51,11 @@ class LabCamera:
         return frame
 
 
-def make_real_like(phantom: str, steps: int, d: Distortion, reset_seed: int = 0) -> RealSession:
+def make_real_like(phantom: str, steps: int, d: Distortion, reset_seed: int = 0,
+                   switch_every: int | None = None) -> RealSession:
+    """`steps` control steps of the demonstrator on the distorted robot; forward
+    navigation throughout, or (`switch_every`) navigation and retraction in turn, that
+    many steps each, as a long lab session goes in and out."""
     from twin.config import TwinConfig
     from twin.demonstrator import Demonstrator
     from twin.sim import Twin
@@ -68,8 +73,9 @@ def make_real_like(phantom: str, steps: int, d: Distortion, reset_seed: int = 0)
         demonstrator = Demonstrator.for_twin(robot)
         targets, frames, frame_t = [], [obs.rgb], [0.0]
         commanded = robot.motors.copy()
+        modes = [Mode.RETRACT if switch_every and (k // switch_every) % 2 else Mode.ADVANCE for k in range(steps)]
         for k in range(steps):
-            a = np.asarray(demonstrator.act(obs, Mode.ADVANCE), float)   # it sees the robot, and commands
+            a = np.asarray(demonstrator.act(obs, modes[k]), float)   # it sees the robot, and commands
             commanded = commanded + np.array([a[0], -a[0], a[2], a[1]])
             targets.append(commanded.copy())
             due = targets[k - delay] if k >= delay else None  # what the robot carries out now
@@ -90,6 +96,6 @@ def make_real_like(phantom: str, steps: int, d: Distortion, reset_seed: int = 0)
     cam_t = frame_t[keep] + jit(int(keep.sum()))
     cmd_t = np.arange(steps) / hz + jit(steps)
     return RealSession(cam_t, np.stack(frames)[keep], cmd_t,
-                       np.asarray(targets), np.array(["forward navigation"] * steps), np.array(["expert"] * steps),
+                       np.asarray(targets), np.array([CANONICAL[int(m == Mode.RETRACT)] for m in modes]), np.array(["expert"] * steps),
                        np.zeros(steps, bool), None, [], hz, phantom, start_depth, start_bend,
                        robot=f"twin with {d}")

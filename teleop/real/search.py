@@ -1,9 +1,17 @@
 """The latency and scales that make the twin look most like the robot: a search over
 replays of the session (drive.py), scored by the mean SSIM of the twin's frames against
-the real ones, coarse to fine. On the session's first third (at least `coarse_min_steps`):
-both scales at once on a 0.1 grid, then each in turn (a coordinate search, again until a
-pass changes nothing) on a 0.05 grid around the best; then each in turn on the fine grid
-around that, on the whole session. Every replay scores every latency at once.
+the real ones, coarse to fine, on the session up to `window_steps` steps after its first
+commanded motion (the search window; the whole session when it is shorter). On the window's first third (at least
+`coarse_min_steps`): both scales at once on a 0.1 grid, then each in turn (a coordinate
+search, again until a pass changes nothing) on a 0.05 grid around the best; then each in
+turn on the fine grid around that, on the whole window. Every replay scores every latency
+at once.
+
+Why a window: the drive's distortion is the robot's, the same all session, and a replay
+costs its length (the twin's physics runs about 90 steps/s here), so a search over the
+whole of a five-minute session would take a quarter of an hour. The window bounds it;
+`compare` checks the latency on the whole session with the replay its report makes anyway
+(compare.py).
 
 Latency costs no replays of its own: the twin starts at rest and holds still until the
 first command arrives, so the replay at latency l steps is the zero-latency replay
@@ -27,6 +35,7 @@ ranks drives, and the report's similarity at the fitted drive is measured on ful
 from __future__ import annotations
 
 import multiprocessing as mp
+import multiprocessing.util
 import os
 from dataclasses import dataclass, replace
 
@@ -43,7 +52,8 @@ class SearchConfig:
     max_latency_ms: float = 400.0   # latency candidates: 0 .. this, one control step apart
     scales: tuple[float, ...] = tuple(np.round(np.arange(0.80, 1.201, 0.025), 3))
     coarse_every: int = 2           # the middle grid: every n-th of `scales`; the coarse one every 2n-th
-    coarse_min_steps: int = 60      # the coarse search's prefix: the first third, at least this many steps
+    window_steps: int = 240         # the search replays the session up to this many steps after its first motion
+    coarse_min_steps: int = 60      # the coarse search's prefix: the window's first third, at least this many steps
     refine_span: int = 2            # the fine search: this many grid steps either side of the coarse best
     frame_stride: int = 6           # the twin renders every n-th step while searching
     max_passes: int = 2             # axial then bending grid, at most this often per stage
@@ -57,8 +67,11 @@ def _init(phantom, twin_cfg, s, ticks, lags, real_by_tick) -> None:
     from twin.sim import Twin
 
     small = replace(twin_cfg, camera=replace(twin_cfg.camera, width_px=SMALL, height_px=SMALL))
-    _WORKER.update(twin=Twin(phantom, small), s=s, ticks=ticks, lags=lags, real=real_by_tick,
-                   sim=Similarity(s.fov_mask))
+    twin = Twin(phantom, small)
+    # closed (quietly) as the worker exits: left to the interpreter, EGL says goodbye on
+    # stdout, into the middle of `compare --json`
+    mp.util.Finalize(twin, twin.close, exitpriority=10)
+    _WORKER.update(twin=twin, s=s, ticks=ticks, lags=lags, real=real_by_tick, sim=Similarity(s.fov_mask))
 
 
 def _score(task: tuple[float, float, int]) -> np.ndarray:
@@ -75,18 +88,27 @@ def _score(task: tuple[float, float, int]) -> np.ndarray:
     return np.array(out)
 
 
+def first_motion_tick(s: RealSession) -> int:
+    """The control step of the last command before the motors' targets first change (0: they
+    never do): an operator may hold still a while before driving, and those steps tell the
+    search nothing."""
+    moved = np.flatnonzero(np.any(s.motors != s.motors[0], axis=1))
+    return max(0, int(np.floor(s.command_t[moved[0] - 1] * s.control_hz))) if len(moved) else 0
+
+
 def estimate(phantom: str, twin_cfg, s: RealSession, cfg: SearchConfig = SearchConfig(),
              progress: bool = False) -> dict:
     """The drive (latency_ms, axial_scale, bend_scale) with the highest mean SSIM, its
     score, and the number of replays it took. `twin_cfg`: the twin to replay in (nominal,
     or calibrated)."""
     k_of_frame, n = frame_ticks(s)
+    n = min(n, first_motion_tick(s) + cfg.window_steps)
     step_ms = 1e3 / s.control_hz
     lags = np.arange(0, min(int(cfg.max_latency_ms / step_ms + 1e-9), n // 2) + 1)
     ticks = list(range(0, n - int(lags[-1]), cfg.frame_stride))
     real_by_tick: dict[int, list[np.ndarray]] = {}
     for r, k in enumerate(k_of_frame):
-        if k >= 0:
+        if 0 <= k < n:
             real_by_tick.setdefault(int(k), []).append(small_grey(s.frames[r]))
     if not ticks or len(real_by_tick) < 2:
         raise SessionError(f"the session is too short to search: {n} control steps, {len(s.camera_t)} frames")
@@ -134,4 +156,27 @@ def estimate(phantom: str, twin_cfg, s: RealSession, cfg: SearchConfig = SearchC
         _WORKER.clear()
     scores = cache[(*best, n)]
     return {"latency_ms": float(lags[int(scores.argmax())] * step_ms), "axial_scale": best[0], "bend_scale": best[1],
-            "score_ssim": float(scores.max()), "replays": len(cache)}
+            "score_ssim": float(scores.max()), "replays": len(cache), "window_steps": n}
+
+
+def latency_on_whole(s: RealSession, twin_frames: dict[int, np.ndarray], latency_ms: float, span: int = 2,
+                     row_stride: int = 3) -> dict:
+    """The search's latency checked on the whole session, with no replay of its own:
+    `twin_frames` (real row -> twin frame) are a replay of the whole session at `latency_ms`;
+    since a replay at latency l + d steps is that one d steps late (above), pairing the real
+    frame of step t with its twin frame of step t - d scores latency l + d, for d within
+    `span` steps either side, on every `row_stride`-th real frame. Returns the latency with
+    the best mean SSIM and each candidate's score."""
+    k_of_frame, _ = frame_ticks(s)
+    step_ms = 1e3 / s.control_hz
+    by_tick = {int(k_of_frame[r]): small_grey(f) for r, f in twin_frames.items()}
+    sim = Similarity(s.fov_mask)
+    rows = sorted(twin_frames)[::row_stride]
+    scores = {}
+    for d in range(-span, span + 1):
+        lat = latency_ms + d * step_ms
+        pairs = [(r, int(k_of_frame[r]) - d) for r in rows if int(k_of_frame[r]) - d in by_tick]
+        if lat >= -1e-9 and pairs:
+            scores[round(lat, 3)] = float(np.mean([sim.grey(small_grey(s.frames[r]), by_tick[k]) for r, k in pairs]))
+    best = max(scores, key=scores.get)
+    return {"latency_ms": best, "ssim_by_latency_ms": scores, "frames": len(rows)}

@@ -49,6 +49,30 @@ END_GAP_M = 1.0e-3          # centerline points closer than this to a surface at
 CLEAR_MARGIN_M = 1.0e-3     # start pose: the straight tube stays this far inside the wall
 
 
+def _read_mesh(path: Path, what: str) -> o3d.geometry.TriangleMesh:
+    """open3d's reader, but OBJ faces read here: open3d keeps only the triangles of an OBJ
+    and drops every face with more corners, which Blender and most CAD tools write (quads).
+    Polygons are fanned into triangles; `v/vt/vn` corners and negative indices as OBJ has them."""
+    if path.suffix.lower() != ".obj":
+        return o3d.io.read_triangle_mesh(str(path))
+    verts, tris = [], []
+    try:
+        for line in path.read_text(errors="replace").splitlines():
+            parts = line.split()
+            if parts and parts[0] == "v":
+                verts.append([float(x) for x in parts[1:4]])
+            elif parts and parts[0] == "f":
+                idx = [int(c.split("/")[0]) for c in parts[1:]]
+                idx = [i - 1 if i > 0 else len(verts) + i for i in idx]
+                tris += [(idx[0], idx[k], idx[k + 1]) for k in range(1, len(idx) - 1)]
+    except ValueError as e:
+        raise MeshError(f"{what}: not a readable OBJ ({e})") from None
+    v, f = np.asarray(verts, float).reshape(-1, 3), np.asarray(tris, np.int32).reshape(-1, 3)
+    if len(f) and (f.min() < 0 or f.max() >= len(v)):
+        raise MeshError(f"{what}: a face refers to vertex {int(f.max()) + 1} of {len(v)}")
+    return o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f))
+
+
 def load_custom(mesh_path: str | Path, centerline_path: str | Path, units: str = "mm",
                 name: str = "custom", scope: ScopeConfig = ScopeConfig()) -> Phantom:
     """A user's lumen (OBJ/STL/PLY, e.g. a CT segmentation of a real phantom) and its
@@ -80,7 +104,7 @@ def load_custom(mesh_path: str | Path, centerline_path: str | Path, units: str =
         return _load_cached(folder)
 
     what = f"mesh file {mesh_path.name}"
-    mesh = o3d.io.read_triangle_mesh(str(mesh_path))
+    mesh = _read_mesh(mesh_path, what)
     if len(mesh.triangles) == 0:
         raise MeshError(f"{what}: no triangles could be read")
     mesh.scale(scale, center=(0.0, 0.0, 0.0))
