@@ -11,6 +11,7 @@ import statistics
 import time
 
 from twin.calibration import default_config
+from twin.quiet import pybullet as pb
 from twin.config import RenderMode
 from twin.episode import run_demonstrator_episode
 from twin.phantoms.custom import LumenFiles
@@ -19,14 +20,16 @@ from twin.wall_probe import press_tip
 
 
 def bench_twin(phantom: str = "colon", *, lumen: LumenFiles | None = None, phantom_seed: int = 0, steps: int = 300,
-               frames: int = 30, renderer: str = "pybullet", seed: int = 0, motion: str = "none") -> dict:
+               frames: int = 30, renderer: str = "pybullet", seed: int = 0, motion: str = "none",
+               scope_length_mm: float | None = None) -> dict:
     """`lumen`: a user's lumen instead of the procedural `phantom`; `motion`: also the rates
-    with the wall moving (`MotionConfig.kind`), beside those of the still wall."""
+    with the wall moving (`MotionConfig.kind`), beside those of the still wall;
+    `scope_length_mm`: the scope's working length (None: the lumen kind's)."""
     where = lumen.load() if lumen else phantom
 
     def twin(render: bool, latency: int = 0, dent: bool = False, moving: str = "none"):
-        return Twin(where, RenderMode(latency, renderer, dent, moving).applied(default_config()), render=render,
-                    phantom_seed=phantom_seed)
+        mode = RenderMode(latency, renderer, dent, moving, scope_length_mm)
+        return Twin(where, mode.applied(default_config()), render=render, phantom_seed=phantom_seed)
 
     def frame_ms(tw) -> float:
         times = []
@@ -63,7 +66,9 @@ def bench_twin(phantom: str = "colon", *, lumen: LumenFiles | None = None, phant
         press_tip(tw, seed, max_steps=300)
         pressed_rigid = frame_ms(tw)
         hz_render, _ = timed(tw, True)
-        return {"phantom": tw.phantom.name, "steps": steps,
+        return {"phantom": tw.phantom.name, "steps": steps, "tube_mm": round(tw.layout.tube_length_m * 1e3),
+                "links": pb.getNumJoints(tw.body, physicsClientId=tw.client),
+                "passive_link_mm": tw.cfg.scope.passive_link_length_mm,
                 "control_hz_render480": round(hz_render, 2), "control_hz_pipelined": round(hz_pipe, 2),
                 "frame_latency_steps_pipelined": max(ages), "control_hz_physics": round(hz_phys, 2),
                 "render_ms_480": frame_ms(tw), "renderer": tw.renderer_name,

@@ -217,7 +217,8 @@ def bench_twin_main(args) -> int:
     from twin.bench import bench_twin
 
     result = bench_twin(args.phantom, lumen=lumen_files(args), phantom_seed=args.phantom_seed, steps=args.steps,
-                        frames=args.frames, renderer=args.renderer, seed=args.seed, motion=args.motion)
+                        frames=args.frames, renderer=args.renderer, seed=args.seed, motion=args.motion,
+                        scope_length_mm=args.scope_length_mm)
     print(json.dumps(result) if args.json else json.dumps(result, indent=2))
     return 0
 
@@ -253,6 +254,8 @@ def _bench_twin_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--renderer", default="pybullet", choices=["pybullet", "gl"], help="the rasteriser to time")
     p.add_argument("--motion", default="none", choices=["none", "breathing", "peristalsis", "all"],
                    help="also time the twin with its wall moving (needs --renderer gl)")
+    p.add_argument("--scope-length-mm", type=float, default=None,
+                   help="the scope's working length (default the lumen kind's; a 1.5 m lumen needs more)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=bench_twin_main)
