@@ -1,11 +1,11 @@
 """The latency and scales that make the twin look most like the robot: a search over
 replays of the session (drive.py), scored by the mean SSIM of the twin's frames against
 the real ones, coarse to fine, on the session up to `window_steps` steps after its first
-commanded motion (the search window; the whole session when it is shorter). On the window's first third (at least
-`coarse_min_steps`): both scales at once on a 0.1 grid, then each in turn (a coordinate
-search, again until a pass changes nothing) on a 0.05 grid around the best; then each in
-turn on the fine grid around that, on the whole window. Every replay scores every latency
-at once.
+commanded motion (the search window; the whole session when it is shorter). On the
+window's first third (at least `coarse_min_steps`): both scales at once on a 0.1 grid,
+then each in turn (a coordinate search, again until a pass changes nothing) on a 0.05 grid
+around the best; then each in turn on the fine grid around that, on the whole window.
+Every replay scores every latency at once.
 
 Why a window: the drive's distortion is the robot's, the same all session, and a replay
 costs its length (the twin's physics runs about 90 steps/s here), so a search over the
