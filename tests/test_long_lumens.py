@@ -48,3 +48,18 @@ def test_the_demonstrator_goes_to_the_end_of_a_1m_lumen_and_back(name, tmp_path)
         r = run_demonstrator_episode(twin, seed=0, max_steps=3000)
     assert r.reached_target and r.returned_to_start, r.to_dict()
     assert r.wrong_direction_steps < 0.1 * (r.steps_forward + r.steps_back), r.to_dict()
+
+
+def test_an_obj_of_quads_loads_whole_and_a_broken_one_is_one_line(tmp_path):
+    """open3d's reader keeps only an OBJ's triangles; the loader reads its faces itself."""
+    from twin.errors import MeshError
+    from twin.phantoms.custom import _read_mesh
+
+    mesh, centerline, _ = arc_tube(tmp_path)
+    quads = sum(1 for line in mesh.read_text().splitlines() if line.startswith("f ") and len(line.split()) == 5)
+    tris = sum(1 for line in mesh.read_text().splitlines() if line.startswith("f ") and len(line.split()) == 4)
+    assert len(_read_mesh(mesh, "m").triangles) == 2 * quads + tris and quads > 1000
+    bad = tmp_path / "bad.obj"
+    bad.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3 9\n")
+    with pytest.raises(MeshError, match=r"^mesh file bad.obj: a face refers to vertex 9 of 3$"):
+        load_custom(bad, centerline)
