@@ -77,3 +77,17 @@ def test_graph_figure_draws_entries(tmp_path):
                       ("Speech", "Hold"): 1, ("Hold", "Retract"): 1})
     img = cv2.imread(str(graph_figure({"colon": counts, "lung": Counter()}, tmp_path / "g.png")))
     assert img is not None and img.shape[1] > 2 * img.shape[0] * 0.9
+
+
+def test_trials_drawn_by_gl_record_it(tmp_path):
+    """`--renderer gl`: the trials' sessions say how their frames were made, and the report."""
+    from teleop.sessions.reader import SessionReader
+
+    cfg = ClosedLoopConfig(phantoms=("lung",), trials=1, workers=1, renderer="gl",
+                           limits=EpisodeLimits(nav_max_s=1.0, trigger_max_s=1.0, retract_max_s=1.0))
+    rep = run_closed_loop(cfg, {"a": str(SHIPPED)}, tmp_path, progress=False)
+    assert rep["config"]["renderer"] == "gl" and "frames: gl renderer" in format_tables(rep)
+    with SessionReader(rep["trials"][0]["session"]) as s:
+        camera = s.attrs["twin_config"]["camera"]
+        assert (camera["renderer"], camera["frame_latency_steps"], camera["width_px"]) == ("gl", 0, 128)
+        assert s.num_steps == 20

@@ -59,10 +59,10 @@ class ClosedLoopConfig:
     motion: str = option("none", "physiological motion of the wall in every trial (drawn by the gl renderer; "
                                  "docs/twin.md#walls)", choices=["none", "breathing", "peristalsis", "all"])
     yielding_wall: bool = option(False, "the drawn wall yields where the scope presses it (docs/twin.md#walls)")
+    # the policy's frames are drawn when it plans (`Twin.render_frame`, of the current pose),
+    # so pipelining, which overlaps a step's frame with the next step's physics, has no part here
     renderer: str = option("pybullet", "the tip camera's rasteriser: PyBullet's (the shipped checkpoints' figures) or "
                                        "gl (a moving or yielding wall takes gl)", choices=["pybullet", "gl"])
-    pipelined: bool = option(False, "each frame rendered during the next step's physics: the policy sees it one "
-                                    "control step late, as in handoff and teleop")
     # each entry an arm per policy: () the intact inputs, ("frames",) grey frames, ...
     ablate: tuple[tuple[str, ...], ...] = ((),)
 
@@ -109,16 +109,14 @@ def plan_trials(cfg: ClosedLoopConfig, policies: dict[str, str]) -> list[Trial]:
             for label, spec in policies.items() for ablate in cfg.ablate for b in base]
 
 
-def twin_config(render_px: int | None, motion: str = "none", yielding_wall: bool = False, renderer: str = "pybullet",
-                pipelined: bool = False):
+def twin_config(render_px: int | None, motion: str = "none", yielding_wall: bool = False, renderer: str = "pybullet"):
     """The twin of the trials: the nominal one, its camera at `render_px` when given, drawn
-    by `renderer` (`pipelined`: frames a step late), its wall moving under `motion` (which
-    PyBullet's renderer cannot draw: gl draws it) and drawn yielding under the scope with
-    `yielding_wall`."""
+    by `renderer`, its wall moving under `motion` (which PyBullet's renderer cannot draw: gl
+    draws it) and drawn yielding under the scope with `yielding_wall`."""
     from twin.calibration import default_config
     from twin.config import RenderMode, with_wall
 
-    cfg = with_wall(RenderMode(int(pipelined), renderer).applied(default_config()), motion, yielding_wall)
+    cfg = with_wall(RenderMode(renderer=renderer).applied(default_config()), motion, yielding_wall)
     if render_px is None:
         return cfg
     return replace(cfg, camera=replace(cfg.camera, width_px=render_px, height_px=render_px))
@@ -148,7 +146,7 @@ def _run_trial(args) -> dict:
     t0 = time.perf_counter()
     torch.set_num_threads(1)
     policy = WORKER.policy(trial.checkpoint)
-    look = (cfg.render_px, cfg.motion, cfg.yielding_wall, cfg.renderer, cfg.pipelined)
+    look = (cfg.render_px, cfg.motion, cfg.yielding_wall, cfg.renderer)
     twin = WORKER.twin((trial.phantom, *look), lambda: Twin(trial.phantom, twin_config(*look)))
     path = Path(out_dir) / file_name(trial.policy) / f"{trial.phantom}_{trial.mode}_{trial.number:02d}.h5"
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -260,7 +258,7 @@ def summarize(results: list[dict], cfg: ClosedLoopConfig, labels: list[str], out
               "config": {"phantoms": list(cfg.phantoms), "trials": cfg.trials, "seed": cfg.seed,
                          "lockstep_delay_steps": cfg.runtime.lockstep_delay_steps,
                          "execute_steps": cfg.runtime.execute_steps, "render_px": cfg.render_px, "motion": cfg.motion,
-                         "yielding_wall": cfg.yielding_wall, "renderer": cfg.renderer, "pipelined": cfg.pipelined,
+                         "yielding_wall": cfg.yielding_wall, "renderer": cfg.renderer,
                          "route_error_mm": cfg.runtime.route_error_mm,
                          "ablate": [list(a) for a in cfg.ablate]}}
     if len(labels) == 2:
@@ -312,8 +310,8 @@ def format_tables(report: dict) -> str:
     motion, yielding = conf.get("motion", "none"), conf.get("yielding_wall", False)
     if motion != "none" or yielding:
         lines.append(f"wall: motion {motion}" + (", drawn yielding" if yielding else ""))
-    if conf.get("renderer", "pybullet") != "pybullet" or conf.get("pipelined"):
-        lines.append(f"frames: {conf['renderer']}" + (", pipelined (a control step late)" if conf["pipelined"] else ""))
+    if conf.get("renderer", "pybullet") != "pybullet":
+        lines.append(f"frames: {conf['renderer']} renderer")
     if "fisher" in report:
         f = report["fisher"]
         lines.append(f"two-sided Fisher exact, {f['a']} vs {f['b']}: " + ", ".join(
