@@ -11,10 +11,10 @@ import statistics
 import time
 
 from twin.calibration import default_config
-from twin.quiet import pybullet as pb
 from twin.config import RenderMode
 from twin.episode import run_demonstrator_episode
 from twin.phantoms.custom import LumenFiles
+from twin.quiet import pybullet as pb
 from twin.sim import Twin
 from twin.wall_probe import press_tip
 

@@ -95,7 +95,7 @@ def make_real_like(phantom: str, steps: int, d: Distortion, reset_seed: int = 0,
     keep[1:] = rng.random(len(frames) - 1) >= d.drop_rate
     cam_t = frame_t[keep] + jit(int(keep.sum()))
     cmd_t = np.arange(steps) / hz + jit(steps)
-    return RealSession(cam_t, np.stack(frames)[keep], cmd_t,
-                       np.asarray(targets), np.array([CANONICAL[int(m == Mode.RETRACT)] for m in modes]), np.array(["expert"] * steps),
-                       np.zeros(steps, bool), None, [], hz, phantom, start_depth, start_bend,
+    instructions = np.array([CANONICAL[int(m == Mode.RETRACT)] for m in modes])
+    return RealSession(cam_t, np.stack(frames)[keep], cmd_t, np.asarray(targets), instructions,
+                       np.array(["expert"] * steps), np.zeros(steps, bool), None, [], hz, phantom, start_depth, start_bend,
                        robot=f"twin with {d}")
