@@ -86,20 +86,13 @@ def link_count(cfg: ScopeConfig, tube_length_m: float) -> int:
     return 2 + 2 * (_passive_links(cfg, tube_length_m) + cfg.bending_links)
 
 
-def longest_tube_m(cfg: ScopeConfig) -> float:
-    """The longest tube PyBullet builds whole (912 mm at the default 16 mm links)."""
-    n_passive = (MAX_LINKS - 2) // 2 - cfg.bending_links
-    return (n_passive * cfg.passive_link_length_mm + cfg.bending_links * cfg.bending_link_length_mm
-            + cfg.tip_length_mm) * 1e-3
-
-
 def fit_links(cfg: ScopeConfig, tube_length_m: float) -> ScopeConfig:
-    """`cfg`, or for a tube longer than one body holds at its link length (`longest_tube_m`),
-    the same tube in fewer, longer passive links: each as long as the count needs (in
-    whole mm), with the tube's properties per length kept: bending stiffness EI = k L
-    (k and the guide's k scale as 1/L), mass and joint friction per mm (as L), and the
-    minimum bend radius L / limit (the joint limit as L). A tube that fits is built as it
-    always was, link for link."""
+    """`cfg`, or for a tube longer than one body holds at its link length (912 mm at the
+    default 16 mm), the same tube in fewer, longer passive links: each as long as the count
+    needs (in whole mm), with the tube's properties per length kept: bending stiffness
+    EI = k L (k and the guide's k scale as 1/L), mass and joint friction per mm (as L), and
+    the minimum bend radius L / limit (the joint limit as L). A tube that fits is built as
+    it always was, link for link."""
     if link_count(cfg, tube_length_m) <= MAX_LINKS:
         return cfg
     n_passive = (MAX_LINKS - 2) // 2 - cfg.bending_links

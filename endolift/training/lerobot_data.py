@@ -12,9 +12,7 @@ are not read from a LeRobot folder."""
 
 from __future__ import annotations
 
-import hashlib
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +22,7 @@ from torch.utils.data import Dataset
 from tqdm import tqdm
 
 from endolift.training.data import LoaderConfig, chunk_targets, episode_key
-from endolift.training.frame_cache import cache_dir
+from endolift.training.frame_cache import build_cache, cache_dir, source_key
 from teleop.errors import SessionError
 from teleop.sessions.schema import episode_name
 from teleop.sessions.splits import SPLITS, split_names
@@ -136,29 +134,24 @@ class LeRobotFolderDataset(Dataset):
         for where, n in self._video_frames.items():
             video = self.root / self.info["video_path"].format(video_key=self.keys.camera, chunk_index=where[1],
                                                                file_index=where[0])
-            st = video.stat()
-            key = hashlib.sha1(f"{video.resolve()}|{st.st_size}|{st.st_mtime_ns}|{size}".encode()).hexdigest()[:16]
-            path = cache_dir() / f"lerobot-{key}.npy"
+            path = cache_dir() / f"lerobot-{source_key(video, size)}.npy"
             if not path.exists():
-                path.parent.mkdir(parents=True, exist_ok=True)
                 h, w = self.info["features"][self.keys.camera]["shape"][:2]
-                shape = (n, h, w, 3) if size is None else (n, size, size, 3)
-                tmp = path.with_suffix(f".tmp{os.getpid()}.npy")
-                cache = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=shape)
-                k = 0
-                with av.open(str(video)) as c:
-                    for f in tqdm(c.decode(video=0), total=n, desc=f"decode {video.name}", unit="frame",
-                                  disable=not progress, leave=False):
-                        if k == n:
-                            break
-                        rgb = f.to_ndarray(format="rgb24")
-                        cache[k] = rgb if size is None else policy_frame(rgb, size)
-                        k += 1
-                cache.flush()
-                del cache
-                if k < n:
-                    raise SessionError(f"{video} holds {k} frames; its episodes list {n}")
-                os.replace(tmp, path)      # atomic: a killed decode leaves no half cache behind
+
+                def fill(cache, video=video, n=n):
+                    k = 0
+                    with av.open(str(video)) as c:
+                        for f in tqdm(c.decode(video=0), total=n, desc=f"decode {video.name}", unit="frame",
+                                      disable=not progress, leave=False):
+                            if k == n:
+                                break
+                            rgb = f.to_ndarray(format="rgb24")
+                            cache[k] = rgb if size is None else policy_frame(rgb, size)
+                            k += 1
+                    if k < n:
+                        raise SessionError(f"{video} holds {k} frames; its episodes list {n}")
+
+                build_cache(path, (n, h, w, 3) if size is None else (n, size, size, 3), fill)
             out[where] = np.load(path, mmap_mode="r")
         return out
 

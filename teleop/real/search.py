@@ -172,11 +172,12 @@ def latency_on_whole(s: RealSession, twin_frames: dict[int, np.ndarray], latency
     by_tick = {int(k_of_frame[r]): small_grey(f) for r, f in twin_frames.items()}
     sim = Similarity(s.fov_mask)
     rows = sorted(twin_frames)[::row_stride]
+    real = {r: small_grey(s.frames[r]) for r in rows}
     scores = {}
     for d in range(-span, span + 1):
         lat = latency_ms + d * step_ms
         pairs = [(r, int(k_of_frame[r]) - d) for r in rows if int(k_of_frame[r]) - d in by_tick]
         if lat >= -1e-9 and pairs:
-            scores[round(lat, 3)] = float(np.mean([sim.grey(small_grey(s.frames[r]), by_tick[k]) for r, k in pairs]))
+            scores[round(lat, 3)] = float(np.mean([sim.grey(real[r], by_tick[k]) for r, k in pairs]))
     best = max(scores, key=scores.get)
     return {"latency_ms": best, "ssim_by_latency_ms": scores, "frames": len(rows)}

@@ -68,8 +68,9 @@ def _read_mesh(path: Path, what: str) -> o3d.geometry.TriangleMesh:
     except ValueError as e:
         raise MeshError(f"{what}: not a readable OBJ ({e})") from None
     v, f = np.asarray(verts, float).reshape(-1, 3), np.asarray(tris, np.int32).reshape(-1, 3)
-    if len(f) and (f.min() < 0 or f.max() >= len(v)):
-        raise MeshError(f"{what}: a face refers to vertex {int(f.max()) + 1} of {len(v)}")
+    bad = f[(f < 0) | (f >= len(v))]
+    if len(bad):
+        raise MeshError(f"{what}: a face refers to vertex {int(bad[0]) + 1} of {len(v)}")
     return o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f))
 
 
