@@ -74,9 +74,14 @@ def make_real_like(phantom: str, steps: int, d: Distortion, reset_seed: int = 0,
         targets, frames, frame_t = [], [obs.rgb], [0.0]
         commanded = robot.motors.copy()
         modes = [Mode.RETRACT if switch_every and (k // switch_every) % 2 else Mode.ADVANCE for k in range(steps)]
+        # the host keeps its targets within the feeder's travel (M1 = -depth / mm per unit), as a
+        # robot's soft limits do: a retraction held at the entry must not wind the target past it
+        m1_range = sorted(-np.asarray(robot.depth_range_m) * 1e3 / robot_cfg.scope.mm_per_unit)
         for k in range(steps):
             a = np.asarray(demonstrator.act(obs, modes[k]), float)   # it sees the robot, and commands
             commanded = commanded + np.array([a[0], -a[0], a[2], a[1]])
+            commanded[0] = np.clip(commanded[0], *m1_range)
+            commanded[1] = -commanded[0]
             targets.append(commanded.copy())
             due = targets[k - delay] if k >= delay else None  # what the robot carries out now
             m = robot.motors
