@@ -4,6 +4,7 @@ one control step late, recorded as such and replayed exactly."""
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 
@@ -128,24 +129,24 @@ def test_the_gl_renderer_draws_the_scope_where_the_shaft_is_in_view():
     its capsules (as debug hulls), and the gl renderer draws the scope over most of the
     same pixels (as a dark sheath)."""
     from twin.render_process import RenderProcess, ScopePlacement
+    from twin.scope import segment_poses
 
     with Twin("colon") as twin:
         twin.reset(seed=0)
         for _ in range(5):
             twin.step([-40, 0, 0], render=False)
         behind = twin.tip_pose()
-        n = (len(twin.get_state()) - 4) // 2
-        joints = {"before": twin.get_state()[:n]}
+        poses = {"before": segment_poses(twin.client, twin.body, twin.layout)}
         lumen = {"pybullet": twin.camera.render(*behind)[0]}
         for _ in range(25):
             twin.step([-40, 0, 0], render=False)
-        joints["after"] = twin.get_state()[:n]
+        poses["after"] = segment_poses(twin.client, twin.body, twin.layout)
         shaft = {"pybullet": twin.camera.render(*behind)[0]}
         placement = ScopePlacement(twin.cfg.scope, tuple(twin.base_pos), tuple(twin.base_quat), twin._tube_m)
         gl = RenderProcess(twin.phantom, GL.camera, placement)
         try:
             for when, out in (("before", lumen), ("after", shaft)):
-                gl.submit(*behind, joints[when])
+                gl.submit(*behind, poses[when])
                 out["gl"] = gl.collect()
         finally:
             gl.close()
@@ -156,6 +157,20 @@ def test_the_gl_renderer_draws_the_scope_where_the_shaft_is_in_view():
     assert pb_scope.mean() > 0.05 and gl_scope.mean() > 0.05
     # PyBullet draws hulls a little fatter than the capsules
     assert (pb_scope & gl_scope).sum() / (pb_scope | gl_scope).sum() > 0.45
+
+
+def test_the_gl_renderer_skips_only_capsules_wholly_behind_the_camera():
+    from twin.gl_renderer import _in_front
+    from twin.quiet import pybullet as pb
+
+    view = pb.computeViewMatrix([0, 0, 0], [1, 0, 0], [0, 0, 1])         # looking along +x
+    along_x = (0.0, math.sin(math.pi / 4), 0.0, math.cos(math.pi / 4))   # a capsule's z axis turned to +x
+    poses = np.array([(-0.05, 0, 0, *along_x),      # behind, 10 mm long: ends 40 mm behind the lens
+                      (0.01, 0, 0, *along_x),       # ahead
+                      (-0.005, 0, 0, *along_x),     # reaches past the lens
+                      (-0.03, 0.5, 0, 0, 0, 0, 1)])  # behind, off to the side, standing up
+    reach = np.array([(0.005, 0.0075)] * 4)          # 10 mm long, 2.5 mm radius
+    assert _in_front(view, poses, reach).tolist() == [1, 2]
 
 
 def test_pybullet_and_gl_twins_live_in_one_process():

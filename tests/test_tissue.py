@@ -55,6 +55,22 @@ def test_the_tiles_are_the_mesh(colon_twin, tmp_path):
     assert written and all(line in source for line in written)
 
 
+def test_an_obj_reads_the_same_in_any_face_layout(tmp_path):
+    """The project's triangles (read by the regular expression engine) and a user's mixed
+    polygons (read line by line) give the same vertices, texture coordinates and fans."""
+    head = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n"
+    (tmp_path / "tri.obj").write_text(head + "f 1/1/1 2/2/1 3/3/1\nf 1/1/1 3/3/1 4/4/1\n")
+    (tmp_path / "quad.obj").write_text(head + "f 1/1 2/2 3/3 4/4\n")
+    (tmp_path / "plain.obj").write_text(head + "f 1 2 3\r\nf 1//1 3//1 4//1\n")
+    tri, quad, plain = (LumenMesh(tmp_path / f"{k}.obj") for k in ("tri", "quad", "plain"))
+    for m in (quad, plain):
+        assert m.faces.tolist() == tri.faces.tolist() == [[0, 1, 2], [0, 2, 3]]
+        assert m.vertices.tolist() == tri.vertices.tolist()
+    assert quad.face_uv.tolist() == tri.face_uv.tolist() == [[0, 1, 2], [0, 2, 3]]
+    assert plain.face_uv.tolist() == [[0, 0, 0], [0, 0, 0]]          # no texture coordinates: the first
+    assert tri._lines["v"][1] == "v 1 0 0"
+
+
 def test_the_drawn_wall_yields_by_the_computed_indentation_at_the_contact(pressed):
     tw, obs, eye, rot, dents, (_, z_rigid), (_, z_yield) = pressed
     cam = tw.camera

@@ -69,6 +69,19 @@ def _pose_matrix(pos, quat_xyzw) -> np.ndarray:
     return m.T.astype(np.float32)
 
 
+def _in_front(view, poses: np.ndarray, reach: np.ndarray) -> np.ndarray:
+    """Indices of the capsules not wholly behind the camera: the shaft behind the tip is
+    most of them, and their draw calls were a tenth of a frame's CPU. `reach`: [S, 2] each
+    capsule's centre along its axis and its bounding sphere's radius, m."""
+    if not len(poses):
+        return np.zeros(0, np.int64)
+    x, y, z, w = poses[:, 3:].T
+    axis = np.stack([2 * (x * z + y * w), 2 * (y * z - x * w), 1 - 2 * (x * x + y * y)], 1)
+    centre = poses[:, :3] + axis * reach[:, :1]
+    row = np.asarray(view, np.float64)[[2, 6, 10, 14]]      # eye-space z (the camera looks along -z)
+    return np.flatnonzero(-(centre @ row[:3] + row[3]) > -reach[:, 1])
+
+
 @dataclass(frozen=True)
 class GLScene:
     mesh: str                                   # the lumen's visual OBJ (with texture coordinates)
@@ -102,6 +115,7 @@ class GLRenderer:
             vao = ctx.vertex_array(self._flat, [(ctx.buffer(corners.tobytes()), "3f", "in_pos")])
             self._capsules.append((shape, vao))
         self._shape_of = [dict(self._capsules)[s] for s in capsules]
+        self._reach = np.array([(length / 2, length / 2 + radius) for radius, length in capsules]).reshape(-1, 2)
         self._fbo = ctx.framebuffer(color_attachments=[ctx.renderbuffer(self.size)],
                                     depth_attachment=ctx.depth_renderbuffer(self.size))
         self._identity = np.eye(4, dtype=np.float32).tobytes()
@@ -110,7 +124,7 @@ class GLRenderer:
     def render(self, view, proj, poses=(), dents=(), dent_radius_m: float = 0.0, vertices=None
                ) -> tuple[np.ndarray, np.ndarray]:
         """`view`, `proj`: PyBullet's column-major matrices (16 floats each); `poses`:
-        (position, quaternion xyzw) of each capsule; `dents`: where the wall yields
+        [S, 7] position and quaternion xyzw of each capsule; `dents`: where the wall yields
         (`twin.tissue`); `vertices`: the mesh's vertices where a moving wall has them (default
         at rest). Returns albedo [H, W, 3] uint8 and window-space depth [H, W] float32 (1
         where nothing was drawn), top row first."""
@@ -134,9 +148,9 @@ class GLRenderer:
         # the lens sits inside the tip's own capsule: its faces are seen from behind and,
         # as in PyBullet's renderer, culled (capsule triangles wind outward)
         ctx.enable(moderngl.CULL_FACE)
-        for vao, (p, q) in zip(self._shape_of, poses):
-            self._flat["model"].write(_pose_matrix(p, q).tobytes())
-            vao.render()
+        for k in _in_front(view, poses, self._reach):
+            self._flat["model"].write(_pose_matrix(poses[k, :3], poses[k, 3:]).tobytes())
+            self._shape_of[k].render()
         ctx.disable(moderngl.CULL_FACE)
         rgb = np.frombuffer(self._fbo.read(components=3), np.uint8).reshape(h, w, 3)[::-1]
         depth = np.frombuffer(self._fbo.read(components=1, attachment=-1, dtype="f4"), np.float32).reshape(h, w)[::-1]

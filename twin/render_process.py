@@ -8,7 +8,7 @@ positions, renders exactly the frame the twin's own camera would, and it can do 
 while the twin steps the physics of the next control step.
 
     cam = RenderProcess(phantom, camera_config, scope_placement)
-    cam.submit(eye, rot, joint_positions)    # returns at once
+    cam.submit(eye, rot, scope)              # returns at once (scope: see submit)
     ...                                      # the physics of the next step runs here
     rgb = cam.collect()                      # [H, W, 3] uint8: the frame of that pose
 
@@ -50,7 +50,7 @@ def _serve(conn, phantom, camera: dict, tissue: TissueConfig, scope: ScopePlacem
     from twin.camera import TipCamera
     from twin.quiet import c_output_silenced, pybullet as pb
     from twin.gl_renderer import GLScene
-    from twin.scope import build_scope, segment_capsules, segment_poses
+    from twin.scope import build_scope, segment_capsules
 
     with c_output_silenced():
         c = pb.connect(pb.DIRECT)
@@ -67,10 +67,11 @@ def _serve(conn, phantom, camera: dict, tissue: TissueConfig, scope: ScopePlacem
         cam.warm_up(np.asarray(scope.base_pos, dtype=float), np.eye(3))
     conn.send(cam.renderer_name)
     while (request := conn.recv()) is not None:
-        eye, rot, q, dents, motion_t_s = request
-        for j in joints:
-            pb.resetJointState(tube, j, q[j], physicsClientId=c)
-        rgb = cam.render(eye, rot, segment_poses(c, tube, layout) if gl else (), dents, motion_t_s)[0]
+        eye, rot, scope_pose, dents, motion_t_s = request
+        if not gl:
+            for j in joints:
+                pb.resetJointState(tube, j, scope_pose[j], physicsClientId=c)
+        rgb = cam.render(eye, rot, scope_pose if gl else (), dents, motion_t_s)[0]
         conn.send_bytes(np.ascontiguousarray(rgb).reshape(-1).data)    # flat: a byte count, not a row count
     cam.close()
 
@@ -98,13 +99,15 @@ class RenderProcess:
             raise TwinError(f"the render process exited while starting (code {self._proc.exitcode})") from None
         self._frame = np.empty((camera.height_px, camera.width_px, 3), np.uint8)
 
-    def submit(self, eye: np.ndarray, rot: np.ndarray, joints: np.ndarray, dents=None, motion_t_s: float = 0.0
+    def submit(self, eye: np.ndarray, rot: np.ndarray, scope_pose: np.ndarray, dents=None, motion_t_s: float = 0.0
                ) -> None:
-        """Camera position [3] m and axes [3, 3]; the scope's joint positions (Bullet order);
+        """Camera position [3] m and axes [3, 3]; the scope: its joint positions (Bullet
+        order) for PyBullet's renderer, which poses a copy of it, its segments' poses [S, 7]
+        (`twin.scope.segment_poses`) for gl, which draws them as capsules;
         where the wall yields (`twin.tissue`, default none); the wall motion's clock, s."""
         assert not self.busy, "one frame at a time"
         dents = no_dents() if dents is None else np.asarray(dents, np.float64)
-        self._conn.send((np.asarray(eye, np.float64), np.asarray(rot, np.float64), np.asarray(joints, np.float64),
+        self._conn.send((np.asarray(eye, np.float64), np.asarray(rot, np.float64), np.asarray(scope_pose, np.float64),
                          dents, float(motion_t_s)))
         self.busy = True
 

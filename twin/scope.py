@@ -176,10 +176,10 @@ def segment_capsules(cfg: ScopeConfig, lay: ScopeLayout) -> tuple[tuple[float, f
     return tuple((cfg.radius_m, mm * 1e-3) for mm in lengths)
 
 
-def segment_poses(client: int, body: int, lay: ScopeLayout) -> list[tuple[tuple, tuple]]:
-    """World (position, quaternion xyzw) of each segment's link frame."""
+def segment_poses(client: int, body: int, lay: ScopeLayout) -> np.ndarray:
+    """[S, 7]: world position and quaternion xyzw of each segment's link frame."""
     states = pb.getLinkStates(body, list(lay.segment_links), computeForwardKinematics=True, physicsClientId=client)
-    return [(s[4], s[5]) for s in states]
+    return np.array([(*s[4], *s[5]) for s in states], np.float64).reshape(-1, 7)
 
 
 def drive(client: int, body: int, lay: ScopeLayout, cfg: ScopeConfig, feed_speed_m_s: float,

@@ -251,7 +251,7 @@ class Twin:
             if not render:
                 self._drop_frame()
             elif self._ahead is None and not proc.busy:     # the last step had no frame: ask for it now
-                proc.submit(*self.tip_pose(), self._joint_positions(), self.dents(),
+                proc.submit(*self.tip_pose(), self._scope_for_frame(), self.dents(),
                             self.motion_time(self.step_count))
         depth0 = self._achieved_depth_m()
         new, clipped, executed, depth1 = self._apply_action(action, depth0)
@@ -413,6 +413,12 @@ class Twin:
                 k = sc.passive_stiffness_nm_per_rad if inside else sc.guide_stiffness_nm_per_rad
                 self._stiffness[2 * i:2 * i + 2] = k
 
+    def _scope_for_frame(self) -> np.ndarray:
+        """What the render process poses the scope from (`RenderProcess.submit`)."""
+        if self.cfg.camera.renderer == "gl":
+            return scope_mod.segment_poses(self.client, self.body, self.layout)
+        return self._joint_positions()
+
     def _joint_positions(self) -> np.ndarray:
         js = pb.getJointStates(self.body, range(pb.getNumJoints(self.body, physicsClientId=self.client)),
                                physicsClientId=self.client)
@@ -475,11 +481,11 @@ class Twin:
         t = self.motion_time(self.step_count)
         if pipelined:
             rgb = self._ahead if self._ahead is not None else proc.collect()
-            proc.submit(pos, rot, self._joint_positions(), self.dents(), t)
+            proc.submit(pos, rot, self._scope_for_frame(), self.dents(), t)
             self._ahead = None
             return rgb, 1
         self._drop_frame()          # reset, restore: the frame of this pose, now, from the same renderer
-        proc.submit(pos, rot, self._joint_positions(), self.dents(), t)
+        proc.submit(pos, rot, self._scope_for_frame(), self.dents(), t)
         self._ahead = proc.collect()
         return self._ahead, 0
 

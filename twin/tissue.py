@@ -17,11 +17,11 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 DENT_COLUMNS = 7
 
@@ -62,25 +62,45 @@ def displacement(points: np.ndarray, dents: np.ndarray, radius: float) -> np.nda
     return out
 
 
+# a triangle with optional texture (and normal) indices; an OBJ whose faces all match is
+# read by the regular expression engine, about ten times as fast as line by line in Python
+_TRIANGLE = re.compile(r"^f (\d+)(?:/(\d*))?\S* (\d+)(?:/(\d*))?\S* (\d+)(?:/(\d*))?\S*[ \t\r]*$", re.M)
+
+
+def _read_obj(path: Path):
+    """(vertices [V][3], texture coordinates [N][2], the source's v and vt lines, faces
+    [T][3] of (vertex, texture coordinate or -1), 0-based, polygons fanned)."""
+    text = path.read_text()
+    lines = {"v": re.findall(r"^v [^\r\n]*", text, re.M), "vt": re.findall(r"^vt [^\r\n]*", text, re.M)}
+    tris = _TRIANGLE.findall(text)
+    if len(tris) == len(re.findall(r"^f ", text, re.M)):
+        idx = np.array([x or "0" for t in tris for x in t], dtype=np.int64).reshape(-1, 3, 2) - 1
+        v = np.array(re.findall(r"^v +(\S+) +(\S+) +(\S+)", text, re.M), dtype=np.float64).reshape(-1, 3)
+        vt = np.array(re.findall(r"^vt +(\S+) +(\S+)", text, re.M), dtype=np.float64).reshape(-1, 2)
+        if len(v) == len(lines["v"]) and len(vt) == len(lines["vt"]):
+            return v, vt, lines, idx
+    v, vt, faces = [], [], []
+    for line in text.splitlines():
+        head, _, rest = line.partition(" ")
+        if head in ("v", "vt"):
+            (v if head == "v" else vt).append([float(x) for x in rest.split()[:3 if head == "v" else 2]])
+        elif head == "f":
+            refs = [(c.split("/") + [""])[:2] for c in rest.split()]
+            idx = [(int(a) - 1, int(b) - 1 if b else -1) for a, b in refs]
+            faces += [(idx[0], idx[k], idx[k + 1]) for k in range(1, len(idx) - 1)]   # fans
+    return v, vt, lines, faces
+
+
 class LumenMesh:
     """The lumen's visual OBJ as vertices, texture coordinates and triangles, split into
     tiles of about `tile_mm` (by triangle centroid) for a renderer that cannot change a
     loaded mesh: it swaps a dented tile for a displaced copy."""
 
     def __init__(self, path: str | Path, tile_mm: float = 16.0):
-        v, vt, lines, faces = [], [], {"v": [], "vt": []}, []
-        for line in Path(path).read_text().splitlines():
-            head, _, rest = line.partition(" ")
-            if head in ("v", "vt"):
-                lines[head].append(line)
-                (v if head == "v" else vt).append([float(x) for x in rest.split()[:3 if head == "v" else 2]])
-            elif head == "f":
-                refs = [(c.split("/") + [""])[:2] for c in rest.split()]
-                idx = [(int(a) - 1, int(b) - 1 if b else -1) for a, b in refs]
-                faces += [(idx[0], idx[k], idx[k + 1]) for k in range(1, len(idx) - 1)]   # fans
+        v, vt, lines, faces = _read_obj(Path(path))
         f = np.asarray(faces, dtype=np.int64)               # [T, 3, 2]: vertex, texture coordinate
         self.vertices = np.asarray(v, dtype=np.float64)    # [V, 3] m
-        self.uv = np.asarray(vt, np.float32) if vt else np.zeros((1, 2), np.float32)
+        self.uv = np.asarray(vt, np.float32) if len(vt) else np.zeros((1, 2), np.float32)
         self.faces, self.face_uv = f[..., 0], np.maximum(f[..., 1], 0)
         self._lines = lines
         cell = np.floor(self.vertices[self.faces].mean(1) / (tile_mm * 1e-3)).astype(np.int64)
@@ -105,6 +125,8 @@ class LumenMesh:
         near = np.zeros(len(base), bool)
         if vertices is None:
             if self._tree is None:
+                from scipy.spatial import cKDTree    # 0.3 s to import: only a dent needs it
+
                 self._tree = cKDTree(self.vertices)
             for idx in self._tree.query_ball_point(dents[:, :3], radius):
                 near[idx] = True
