@@ -87,7 +87,7 @@ def bench_search(phantom: str = "colon", ticks: int = 240, latency_ms: float = 1
     from teleop.real.real_like import Distortion, make_real_like
     from teleop.real.search import estimate
     from teleop.real.session import read_real
-    from twin.config import TwinConfig
+    from twin.config import COMPARE_RENDER, TwinConfig
 
     if session:
         s = read_real(session)
@@ -96,7 +96,7 @@ def bench_search(phantom: str = "colon", ticks: int = 240, latency_ms: float = 1
         s = make_real_like(phantom, ticks, Distortion(latency_ms=latency_ms, axial_scale=axial_scale,
                                                       bend_scale=bend_scale, jitter_ms=5.0, drop_rate=0.05, seed=seed))
     t0 = time.perf_counter()
-    est = estimate(phantom, TwinConfig(), s)
+    est = estimate(phantom, COMPARE_RENDER.applied(TwinConfig()), s)      # as compare's
     wall = time.perf_counter() - t0
     out = {"phantom": phantom, "ticks": frame_ticks(s)[1], "frames": len(s.camera_t), "search_s": round(wall, 1),
            "replays": est["replays"], "window_steps": est["window_steps"],

@@ -58,6 +58,7 @@ def test_a_round_records_labelled_mixed_rollouts_and_fine_tunes(run):
     for f in files:
         with SessionReader(f) as r:
             assert r.complete and r.has_frames and r.num_episodes == 1
+            assert r.attrs["twin_config"]["camera"]["renderer"] == "gl"          # dagger's default, as record's
             label = r.column("label")
             assert label.shape == (r.num_steps, 3) and np.all(np.isfinite(label))
             src |= set(r.column("source"))

@@ -22,7 +22,7 @@ from teleop.real.mp4_csv import export_mp4_csv, import_mp4_csv
 from teleop.real.real_like import Distortion, LabCamera, make_real_like
 from teleop.real.session import read_real, write_real
 from twin.calibration import ENV
-from twin.config import TwinConfig
+from twin.config import COMPARE_RENDER, RenderMode, TwinConfig
 from twin.sim import Twin
 
 SEARCH = SearchConfig(max_latency_ms=250.0, scales=(0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2), frame_stride=3)
@@ -65,7 +65,7 @@ def test_the_shipped_search_recovers_latency_within_a_step_and_scales_within_002
     # 160-step sessions (`bench search` times 240), the search as compare and calibrate run it
     s = make_real_like("colon", 160, Distortion(latency_ms=latency_ms, axial_scale=axial, bend_scale=bend,
                                                 jitter_ms=5.0, drop_rate=0.05, seed=int(latency_ms)))
-    est = estimate("colon", TwinConfig(), s)
+    est = estimate("colon", COMPARE_RENDER.applied(TwinConfig()), s)
     assert abs(est["latency_ms"] - latency_ms) <= 50.0
     assert abs(est["axial_scale"] - axial) <= 0.025 and abs(est["bend_scale"] - bend) <= 0.025
     assert est["replays"] <= 50
@@ -97,6 +97,20 @@ def test_compare_checks_the_latency_on_the_whole_session(distorted):
     check = latency_on_whole(s, frames, 100.0, row_stride=1)
     assert check["latency_ms"] == 150.0
     assert sorted(check["ssim_by_latency_ms"]) == [0.0, 50.0, 100.0, 150.0, 200.0]
+
+
+def test_a_pipelined_replay_pairs_each_frame_with_the_step_it_shows(distorted):
+    """compare replays with pipelined gl frames: the same motion and the same frames as
+    synchronous gl, each paired with the step it shows (the last one too)."""
+    s, _ = distorted
+    reps = []
+    for late in (0, 1):
+        with Twin("colon", RenderMode(frame_latency_steps=late, renderer="gl").applied(TwinConfig())) as twin:
+            reps.append(replay(twin, s, Drive(150.0, 1.1, 1.0)))
+    a, b = reps
+    assert np.array_equal(a["depth_mm"], b["depth_mm"]) and np.array_equal(a["bend_deg"], b["bend_deg"])
+    assert sorted(a["frames"]) == sorted(b["frames"]) == list(range(len(s.camera_t)))
+    assert all(np.array_equal(a["frames"][r], b["frames"][r]) for r in a["frames"])
 
 
 def test_the_compare_report_in_a_real_browser(distorted, tmp_path, capsys):

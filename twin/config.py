@@ -267,6 +267,10 @@ REALTIME_RENDER = RenderMode(frame_latency_steps=1, renderer="gl")
 # the closed loop and DAgger see them (pipelining only helps with a core to spare, and
 # record's workers already take both)
 RECORD_RENDER = RenderMode(renderer="gl")
+# the frames of a real session's replays (`compare`, `calibrate`): gl and pipelined, so a
+# replay runs at about its physics' rate; `teleop.real.drive.drive_ticks` pairs each frame
+# back with the step it shows, so the frames are those of synchronous gl
+COMPARE_RENDER = RenderMode(frame_latency_steps=1, renderer="gl")
 
 
 def from_locked_dict(klass, values: dict[str, Any]):

@@ -84,6 +84,9 @@ class DaggerConfig(SampleOptions):
                                        "felt, recent progress remembered), so states where the policy is stuck "
                                        "get its back-off")
     workers: int = option(2, "rollout processes")
+    renderer: str = option("gl", "the tip camera's rasteriser in the rollouts, whose frames the next round trains "
+                                 "on: gl, as record's demonstrations, or pybullet (PyBullet's EGL plugin)",
+                           choices=["gl", "pybullet"])
     motion: str = option("none", "physiological motion of the wall in every rollout (gl renderer; "
                                  "docs/twin.md#walls): each label comes from the phase the policy saw",
                          choices=["none", "breathing", "peristalsis", "all"])
@@ -169,12 +172,13 @@ def _roll_out(args) -> dict:
     import torch
 
     from twin.calibration import default_config
-    from twin.config import with_wall
+    from twin.config import RenderMode, with_wall
     from twin.sim import Twin
 
     torch.set_num_threads(1)
-    twin = WORKER.twin((cfg.phantom, r.phantom_seed, cfg.motion),
-                       lambda: Twin(cfg.phantom, with_wall(default_config(), cfg.motion), phantom_seed=r.phantom_seed))
+    twin_cfg = with_wall(RenderMode(renderer=cfg.renderer).applied(default_config()), cfg.motion)
+    twin = WORKER.twin((cfg.phantom, r.phantom_seed, cfg.motion, cfg.renderer),
+                       lambda: Twin(cfg.phantom, twin_cfg, phantom_seed=r.phantom_seed))
     runtime = PolicyRuntime(WORKER.policy(policy_path), replace(cfg.runtime, seed=r.seed % 100000))
     with SessionWriter.create(path, SessionMeta.from_twin(twin, r.phantom_seed),
                               RecorderConfig(frames=True, labels=True)) as writer, \

@@ -18,6 +18,8 @@ from teleop.errors import SessionError
 from teleop.real.drive import Drive, frame_scores, masked, replay, timing
 from teleop.real.search import SearchConfig, estimate, latency_on_whole
 from teleop.real.session import RealSession
+from twin.calibration import default_config
+from twin.config import COMPARE_RENDER
 
 
 class Stopwatch:
@@ -42,7 +44,7 @@ def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, dri
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     clock = Stopwatch()
-    with Twin(name) as twin:
+    with Twin(name, COMPARE_RENDER.applied(default_config())) as twin:
         scope = twin.cfg.scope            # nominal, or calibrated (--calibration)
         rep = replay(twin, s, drive)
         ssim, lumen = frame_scores(s, rep["frames"])

@@ -98,18 +98,25 @@ def drive_ticks(twin, s: RealSession, drive: Drive, render: set[int], steps: int
     n = frame_ticks(s)[1] if steps is None else (steps or max(render) + 1)
     scale = np.array([drive.axial_scale, drive.axial_scale, drive.bend_scale, drive.bend_scale])
     obs = twin.reset(seed=0, options={"depth_mm": s.start_depth_mm, "bend_deg": tuple(s.start_bend_deg)})
-    frames = {-1: obs.rgb} if -1 in render else {}
+    # a pipelined twin's step k + 1 brings the frame of step k (of the start at step 0), so
+    # its last frame takes a step past the session's, whose motion is not reported
+    late = twin.cfg.camera.frame_latency_steps
+    frames = {-1: obs.rgb} if -1 in render and not late else {}
     start = twin.motors.copy()
     eff_t = np.arange(n) / hz - drive.latency_ms / 1e3 + 0.5 / hz        # half a step for timestamp jitter
     idx = np.searchsorted(s.command_t, eff_t, side="right") - 1
     depth, bend, target = np.zeros(n), np.zeros((n, 2)), np.zeros((n, 4))
-    for k in range(n):
-        tgt = start if idx[k] < 0 else s.motors[idx[k]] * scale
-        m = twin.motors
-        obs = twin.step([tgt[0] - m[0], tgt[3] - m[3], tgt[2] - m[2]], render=k in render)
-        depth[k], bend[k], target[k] = obs.depth_mm, obs.bend_deg, tgt
-        if k in render:
-            frames[k] = obs.rgb
+    for k in range(n + int(late and n - 1 in render)):
+        shows = k - late                            # the step whose end this step's frame shows
+        if k == n:
+            obs = twin.step([0, 0, 0], render=True)
+        else:
+            tgt = start if idx[k] < 0 else s.motors[idx[k]] * scale
+            m = twin.motors
+            obs = twin.step([tgt[0] - m[0], tgt[3] - m[3], tgt[2] - m[2]], render=shows in render)
+            depth[k], bend[k], target[k] = obs.depth_mm, obs.bend_deg, tgt
+        if shows in render:
+            frames[shows] = obs.rgb
     return {"depth_mm": depth, "bend_deg": bend, "target": target, "tick_frames": frames, "steps": n}
 
 

@@ -37,6 +37,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import multiprocessing.util
 import os
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -114,7 +115,9 @@ def estimate(phantom: str, twin_cfg, s: RealSession, cfg: SearchConfig = SearchC
         raise SessionError(f"the session is too short to search: {n} control steps, {len(s.camera_t)} frames")
     args = (phantom, twin_cfg, replace(s, frames=s.frames[:0]), ticks, lags, real_by_tick)   # workers need no frames
     workers = cfg.workers or max(1, min(2, os.cpu_count() or 1))
-    pool = mp.get_context("spawn").Pool(workers, initializer=_init, initargs=args) if workers > 1 else None
+    # not mp.Pool: its daemonic workers cannot start a twin's render process (the gl renderer)
+    pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init,
+                               initargs=args) if workers > 1 else None
     if pool is None:
         _init(*args)
     cache: dict[tuple[float, float, int], np.ndarray] = {}
@@ -149,8 +152,7 @@ def estimate(phantom: str, twin_cfg, s: RealSession, cfg: SearchConfig = SearchC
     finally:
         bar.close()
         if pool:
-            pool.close()
-            pool.join()
+            pool.shutdown()
         else:
             _WORKER.pop("twin").close()
         _WORKER.clear()
