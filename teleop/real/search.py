@@ -67,7 +67,10 @@ _WORKER: dict = {}
 def _init(phantom, twin_cfg, s, ticks, lags, real_by_tick) -> None:
     from twin.sim import Twin
 
-    small = replace(twin_cfg, camera=replace(twin_cfg.camera, width_px=SMALL, height_px=SMALL))
+    # synchronous: a frame every `frame_stride`-th step gains nothing from pipelining, whose
+    # render processes then take the cores' share (the 240-step bench session, gl: 39.9 s
+    # synchronous, 45.2 pipelined; PyBullet's 65.5)
+    small = replace(twin_cfg, camera=replace(twin_cfg.camera, width_px=SMALL, height_px=SMALL, frame_latency_steps=0))
     twin = Twin(phantom, small)
     # closed (quietly) as the worker exits: left to the interpreter, EGL says goodbye on
     # stdout, into the middle of `compare --json`
