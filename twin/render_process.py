@@ -2,10 +2,11 @@
 
 PyBullet holds the interpreter lock while it steps and while it renders, so in one
 process the frame and the physics run one after the other. A second PyBullet world
-with the same textured lumen and the same scope (whose capsules the renderer draws:
-the tip camera can see its own shaft when it loops ahead), posed from the twin's joint
-positions, renders exactly the frame the twin's own camera would, and it can do so
-while the twin steps the physics of the next control step.
+with the same textured lumen and the same scope (the tip camera can see its own shaft
+when it loops ahead), posed from the twin's joint positions for PyBullet's renderer, or
+the gl renderer drawing the twin's segment poses as capsules, renders exactly the frame
+the twin's own camera would, and it can do so while the twin steps the physics of the
+next control step.
 
     cam = RenderProcess(phantom, camera_config, scope_placement)
     cam.submit(eye, rot, scope)              # returns at once (scope: see submit)
