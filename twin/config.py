@@ -263,7 +263,7 @@ def with_wall(cfg: TwinConfig, motion: str = "none", yielding: bool = False) -> 
 # planner beside them would otherwise push past the 50 ms step
 REALTIME_RENDER = RenderMode(frame_latency_steps=1, renderer="gl")
 # the frames of headless recording: the gl renderer, the same frames as PyBullet's to a few
-# hundredths of a grey level for 0.6 of its CPU (`bench record --episodes`); synchronous, as
+# hundredths of a grey level for half its CPU (`bench record --episodes`); synchronous, as
 # the closed loop and DAgger see them (pipelining only helps with a core to spare, and
 # record's workers already take both)
 RECORD_RENDER = RenderMode(renderer="gl")
