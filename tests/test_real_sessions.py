@@ -15,7 +15,7 @@ import pytest
 from endolift.cli import main
 from teleop.real.calibrate import calibrate
 from teleop.real.compare import compare
-from teleop.real.drive import Drive, frame_scores, lumen_center, replay, timing
+from teleop.real.drive import Drive, frame_scores, lumen_center, replay, small_grey, timing
 from teleop.real.search import SearchConfig, estimate, first_motion_tick, latency_on_whole
 from teleop.errors import SessionError
 from teleop.real.mp4_csv import export_mp4_csv, import_mp4_csv
@@ -94,7 +94,7 @@ def test_compare_checks_the_latency_on_the_whole_session(distorted):
     s, _ = distorted
     with Twin("colon") as twin:
         frames = replay(twin, s, Drive(100.0, 1.1, 1.0))["frames"]
-    check = latency_on_whole(s, frames, 100.0, row_stride=1)
+    check = latency_on_whole(s, {r: small_grey(f) for r, f in frames.items()}, 100.0, row_stride=1)
     assert check["latency_ms"] == 150.0
     assert sorted(check["ssim_by_latency_ms"]) == [0.0, 50.0, 100.0, 150.0, 200.0]
 

@@ -6,8 +6,11 @@ the axial and bending scale that make the twin look most like the robot."""
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
 import time
-from dataclasses import asdict
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import ExitStack
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import cv2
@@ -15,11 +18,12 @@ import numpy as np
 from tqdm import tqdm
 
 from teleop.errors import SessionError
-from teleop.real.drive import Drive, frame_scores, masked, replay, timing
+from teleop.real.drive import Drive, feature_scores, features, masked, replay, timing
 from teleop.real.search import SearchConfig, estimate, latency_on_whole
 from teleop.real.session import RealSession
 from twin.calibration import default_config
 from twin.config import COMPARE_RENDER
+from twin.processes import silence_stdout
 
 
 class Stopwatch:
@@ -34,6 +38,15 @@ class Stopwatch:
         self.t = now
 
 
+def _fitted_features(phantom: str, twin_cfg, s: RealSession, drive: Drive) -> dict:
+    """The replay at the fitted drive, in a process of its own beside the one at the given
+    drive: only what its scores read of each frame comes back (`features`)."""
+    from twin.sim import Twin
+
+    with Twin(phantom, twin_cfg) as twin:
+        return replay(twin, s, drive, keep=lambda rgb: features(rgb, s.fov_mask))["frames"]
+
+
 def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, drive: Drive = Drive(),
             search: SearchConfig | None = SearchConfig(), video: bool = True, progress: bool = True) -> dict:
     from twin.sim import Twin
@@ -44,23 +57,29 @@ def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, dri
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     clock = Stopwatch()
-    with Twin(name, COMPARE_RENDER.applied(default_config())) as twin:
-        scope = twin.cfg.scope            # nominal, or calibrated (--calibration)
-        rep = replay(twin, s, drive)
-        ssim, lumen = frame_scores(s, rep["frames"])
-        clock.lap("replay")
-        est = estimate(name, twin.cfg, s, search, progress) if search is not None else None
-        clock.lap("search")
+    cfg = COMPARE_RENDER.applied(default_config())     # nominal, or calibrated (--calibration)
+    est = estimate(name, cfg, s, search, progress) if search is not None else None
+    clock.lap("search")
+    with ExitStack() as stack:
         if est is not None:         # how alike the two look at the fitted drive, on every frame
-            fitted = replay(twin, s, Drive(est["latency_ms"], est["axial_scale"], est["bend_scale"]))["frames"]
-            fit_ssim, fit_lumen = frame_scores(s, fitted)
+            fit_drive = Drive(est["latency_ms"], est["axial_scale"], est["bend_scale"])
+            pool = stack.enter_context(ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"),
+                                                           initializer=silence_stdout))
+            fitted = pool.submit(_fitted_features, name, cfg, replace(s, frames=s.frames[:0]), fit_drive)
+        with Twin(name, cfg) as twin:
+            rep = replay(twin, s, drive)
+        real = {r: features(s.frames[r], s.fov_mask) for r in rep["frames"]}
+        ssim, lumen = feature_scores(real, {r: features(f, s.fov_mask) for r, f in rep["frames"].items()},
+                                     s.fov_mask)
+        if est is not None:
+            fit = fitted.result()
+            fit_ssim, fit_lumen = feature_scores(real, fit, s.fov_mask)
             est["fitted"] = {"ssim_mean": float(fit_ssim.mean()), "lumen_center_error_px": float(np.median(fit_lumen))}
             # the search saw a window; the latency, checked on the whole session from the same replay
-            est["whole_session"] = latency_on_whole(s, fitted, est["latency_ms"])
+            est["whole_session"] = latency_on_whole(s, {r: g for r, (g, _) in fit.items()}, est["latency_ms"])
             est["latency_ms_window"] = est["latency_ms"]
             est["latency_ms"] = est["whole_session"]["latency_ms"]
-            del fitted
-            clock.lap("fitted_replay")
+    clock.lap("replays")            # the one at the given drive and the one at the fitted drive, side by side
     report = {"phantom": name, "frames_compared": int(len(ssim)), "drive": asdict(drive),
               "ssim_mean": float(ssim.mean()), "ssim_min": float(ssim.min()),
               "lumen_center_error_px": float(np.median(lumen)), "lumen_center_error_px_p90": float(np.percentile(lumen, 90)),
@@ -68,7 +87,7 @@ def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, dri
               "estimated_latency_ms": est["latency_ms"] if est else None,
               "axial_scale": est["axial_scale"] if est else None,
               "bend_scale": est["bend_scale"] if est else None, "search": est}
-    report["plot"] = str(axis_plot(s, rep, ssim, lumen, scope, out / "axes.png"))
+    report["plot"] = str(axis_plot(s, rep, ssim, lumen, cfg.scope, out / "axes.png"))
     if video:
         report["video"] = str(side_by_side(s, rep["frames"], ssim, out / "compare.mp4", progress))
     clock.lap("plot_and_video")

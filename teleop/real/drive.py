@@ -78,19 +78,20 @@ def frame_ticks(s: RealSession) -> tuple[np.ndarray, int]:
     return k, int(k.max()) + 1
 
 
-def replay(twin, s: RealSession, drive: Drive, frame_rows: np.ndarray | None = None) -> dict:
+def replay(twin, s: RealSession, drive: Drive, frame_rows: np.ndarray | None = None, keep=None) -> dict:
     """Drive the twin through the session; returns per-step achieved depth/bend and
     commanded targets, and the twin frames of `frame_rows` (all real frames if None; given
-    rows, the drive stops at the last of their ticks)."""
+    rows, the drive stops at the last of their ticks); `keep(frame)`: what to keep of each
+    frame instead of the frame (`features`: a five-minute session's frames are 4 GB)."""
     k_of_frame, n = frame_ticks(s)
     rows = np.arange(len(s.camera_t)) if frame_rows is None else frame_rows
-    rep = drive_ticks(twin, s, drive, {int(k_of_frame[r]) for r in rows}, None if frame_rows is None else 0)
+    rep = drive_ticks(twin, s, drive, {int(k_of_frame[r]) for r in rows}, None if frame_rows is None else 0, keep)
     tick_frames = rep.pop("tick_frames")
     rep["frames"] = {int(r): tick_frames[int(k_of_frame[r])] for r in rows}
     return rep
 
 
-def drive_ticks(twin, s: RealSession, drive: Drive, render: set[int], steps: int | None = None) -> dict:
+def drive_ticks(twin, s: RealSession, drive: Drive, render: set[int], steps: int | None = None, keep=None) -> dict:
     """The drive behind `replay`: the twin frames at the end of the steps in `render`
     (-1: the start), as `tick_frames`; `steps` steps (None: the session's; 0: up to the
     last rendered)."""
@@ -101,7 +102,8 @@ def drive_ticks(twin, s: RealSession, drive: Drive, render: set[int], steps: int
     # a pipelined twin's step k + 1 brings the frame of step k (of the start at step 0), so
     # its last frame takes a step past the session's, whose motion is not reported
     late = twin.cfg.camera.frame_latency_steps
-    frames = {-1: obs.rgb} if -1 in render and not late else {}
+    keep = keep or (lambda rgb: rgb)
+    frames = {-1: keep(obs.rgb)} if -1 in render and not late else {}
     start = twin.motors.copy()
     eff_t = np.arange(n) / hz - drive.latency_ms / 1e3 + 0.5 / hz        # half a step for timestamp jitter
     idx = np.searchsorted(s.command_t, eff_t, side="right") - 1
@@ -116,7 +118,7 @@ def drive_ticks(twin, s: RealSession, drive: Drive, render: set[int], steps: int
             obs = twin.step([tgt[0] - m[0], tgt[3] - m[3], tgt[2] - m[2]], render=shows in render)
             depth[k], bend[k], target[k] = obs.depth_mm, obs.bend_deg, tgt
         if shows in render:
-            frames[shows] = obs.rgb
+            frames[shows] = keep(obs.rgb)
     return {"depth_mm": depth, "bend_deg": bend, "target": target, "tick_frames": frames, "steps": n}
 
 
@@ -148,9 +150,18 @@ def ssim_scores(s: RealSession, twin_frames: dict[int, np.ndarray]) -> np.ndarra
     return np.array([sim(small_grey(s.frames[r]), twin_frames[r]) for r in sorted(twin_frames)])
 
 
+def features(rgb: np.ndarray, fov_mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """What the scores read of a frame: its small grey image and its lumen centre."""
+    return small_grey(rgb), lumen_center(rgb, fov_mask)
+
+
+def feature_scores(real: dict, twin: dict, fov_mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """SSIM and lumen centre error per paired row (row -> `features`), in row order."""
+    sim, rows = Similarity(fov_mask), sorted(twin)
+    return (np.array([sim.grey(real[r][0], twin[r][0]) for r in rows]),
+            np.array([np.linalg.norm(real[r][1] - twin[r][1]) for r in rows]))
+
+
 def frame_scores(s: RealSession, twin_frames: dict[int, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    rows = sorted(twin_frames)
-    ssim = ssim_scores(s, twin_frames)
-    lumen = np.array([np.linalg.norm(lumen_center(s.frames[r], s.fov_mask) - lumen_center(twin_frames[r], s.fov_mask))
-                      for r in rows])
-    return ssim, lumen
+    real = {r: features(s.frames[r], s.fov_mask) for r in twin_frames}
+    return feature_scores(real, {r: features(f, s.fov_mask) for r, f in twin_frames.items()}, s.fov_mask)

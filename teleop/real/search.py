@@ -164,19 +164,19 @@ def estimate(phantom: str, twin_cfg, s: RealSession, cfg: SearchConfig = SearchC
             "score_ssim": float(scores.max()), "replays": len(cache), "window_steps": n}
 
 
-def latency_on_whole(s: RealSession, twin_frames: dict[int, np.ndarray], latency_ms: float, span: int = 2,
+def latency_on_whole(s: RealSession, twin_grey: dict[int, np.ndarray], latency_ms: float, span: int = 2,
                      row_stride: int = 3) -> dict:
     """The search's latency checked on the whole session, with no replay of its own:
-    `twin_frames` (real row -> twin frame) are a replay of the whole session at `latency_ms`;
-    since a replay at latency l + d steps is that one d steps late (above), pairing the real
-    frame of step t with its twin frame of step t - d scores latency l + d, for d within
-    `span` steps either side, on every `row_stride`-th real frame. Returns the latency with
+    `twin_grey` (real row -> twin frame, as `small_grey`) are a replay of the whole session
+    at `latency_ms`; since a replay at latency l + d steps is that one d steps late (above),
+    pairing the real frame of step t with its twin frame of step t - d scores latency l + d,
+    for d within `span` steps either side, on every `row_stride`-th real frame. Returns the latency with
     the best mean SSIM and each candidate's score."""
     k_of_frame, _ = frame_ticks(s)
     step_ms = 1e3 / s.control_hz
-    by_tick = {int(k_of_frame[r]): small_grey(f) for r, f in twin_frames.items()}
+    by_tick = {int(k_of_frame[r]): g for r, g in twin_grey.items()}
     sim = Similarity(s.fov_mask)
-    rows = sorted(twin_frames)[::row_stride]
+    rows = sorted(twin_grey)[::row_stride]
     real = {r: small_grey(s.frames[r]) for r in rows}
     scores = {}
     for d in range(-span, span + 1):
