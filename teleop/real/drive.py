@@ -45,11 +45,12 @@ def small_mask(fov_mask: np.ndarray | None) -> np.ndarray | None:
     return cv2.resize(fov_mask.astype(np.float32), (SMALL, SMALL), interpolation=cv2.INTER_AREA) > 0.99
 
 
-def lumen_center(rgb: np.ndarray, fov_mask: np.ndarray | None = None) -> np.ndarray:
+def lumen_center(rgb: np.ndarray, fov_mask: np.ndarray | None = None, grey: np.ndarray | None = None) -> np.ndarray:
     """[x, y] in pixels of the full frame: the centroid of the dark region (the lumen),
     the blurred pixels below 30 % of the way from the darkest to the median, inside the
-    endoscope's field of view (the black outside it is no lumen)."""
-    g = cv2.GaussianBlur(small_grey(rgb).astype(np.float32), (9, 9), 0)
+    endoscope's field of view (the black outside it is no lumen). `grey`: the frame's
+    `small_grey`, when the caller has it already."""
+    g = cv2.GaussianBlur((small_grey(rgb) if grey is None else grey).astype(np.float32), (9, 9), 0)
     inside = np.ones_like(g, bool) if fov_mask is None else small_mask(fov_mask)
     lo = g[inside].min()
     ys, xs = np.nonzero(inside & (g <= lo + 0.3 * (np.median(g[inside]) - lo)))
@@ -152,7 +153,8 @@ def ssim_scores(s: RealSession, twin_frames: dict[int, np.ndarray]) -> np.ndarra
 
 def features(rgb: np.ndarray, fov_mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """What the scores read of a frame: its small grey image and its lumen centre."""
-    return small_grey(rgb), lumen_center(rgb, fov_mask)
+    g = small_grey(rgb)
+    return g, lumen_center(rgb, fov_mask, g)
 
 
 def feature_scores(real: dict, twin: dict, fov_mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
