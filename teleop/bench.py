@@ -90,7 +90,7 @@ def bench_search(phantom: str = "colon", ticks: int = 240, latency_ms: float = 1
     from twin.config import COMPARE_RENDER, TwinConfig
 
     if session:
-        s = read_real(session)
+        s = read_real(session, frames_in_memory=False)
         phantom = s.phantom or phantom
     else:
         s = make_real_like(phantom, ticks, Distortion(latency_ms=latency_ms, axial_scale=axial_scale,

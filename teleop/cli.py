@@ -122,7 +122,7 @@ def _compare_one(path, out, args) -> dict:
 
     calib = active_calibration()
     drive = Drive(latency_ms=calib["latency_ms"]) if calib else Drive()
-    s = read_real(path)
+    s = read_real(path, frames_in_memory=False)     # a long session's frames are GBs
     for note in s.notes:
         print(f"note: {path}: {note}", file=sys.stderr)
     rep = compare(s, out, args.phantom, drive, None if args.no_search else SearchConfig(), video=not args.no_video,

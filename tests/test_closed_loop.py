@@ -79,15 +79,19 @@ def test_graph_figure_draws_entries(tmp_path):
     assert img is not None and img.shape[1] > 2 * img.shape[0] * 0.9
 
 
-def test_trials_drawn_by_gl_record_it(tmp_path):
-    """`--renderer gl`: the trials' sessions say how their frames were made, and the report."""
+@pytest.mark.parametrize("renderer", [None, "pybullet"])
+def test_trials_record_their_renderer(tmp_path, renderer):
+    """gl by default, PyBullet's with `--renderer pybullet`: the trials' sessions say how their
+    frames were made, and so does the report."""
     from teleop.sessions.reader import SessionReader
 
-    cfg = ClosedLoopConfig(phantoms=("lung",), trials=1, workers=1, renderer="gl",
+    chosen = {} if renderer is None else {"renderer": renderer}
+    cfg = ClosedLoopConfig(phantoms=("lung",), trials=1, workers=1, **chosen,
                            limits=EpisodeLimits(nav_max_s=1.0, trigger_max_s=1.0, retract_max_s=1.0))
     rep = run_closed_loop(cfg, {"a": str(SHIPPED)}, tmp_path, progress=False)
-    assert rep["config"]["renderer"] == "gl" and "frames: gl renderer" in format_tables(rep)
+    drawn = renderer or "gl"
+    assert rep["config"]["renderer"] == drawn and f"frames: {drawn} renderer" in format_tables(rep)
     with SessionReader(rep["trials"][0]["session"]) as s:
         camera = s.attrs["twin_config"]["camera"]
-        assert (camera["renderer"], camera["frame_latency_steps"], camera["width_px"]) == ("gl", 0, 128)
+        assert (camera["renderer"], camera["frame_latency_steps"], camera["width_px"]) == (drawn, 0, 128)
         assert s.num_steps == 20

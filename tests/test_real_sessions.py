@@ -286,6 +286,36 @@ def test_a_truncated_session_imports_up_to_where_it_breaks(distorted, tmp_path):
     assert "imported up to there" in r.notes[0]
 
 
+def test_frames_read_from_the_file_as_they_are_indexed(distorted, tmp_path):
+    import pickle
+
+    _, path = distorted
+    mem, lazy = read_real(path), read_real(path, frames_in_memory=False)
+    n = len(mem.frames)
+    assert lazy.frames.shape == mem.frames.shape and len(lazy.frames) == n
+    assert np.array_equal(lazy.frames[3], mem.frames[3]) and np.array_equal(lazy.frames[-1], mem.frames[-1])
+    assert np.array_equal(lazy.frames[2:9:3], mem.frames[2:9:3]) and lazy.frames[:0].shape == (0, 480, 480, 3)
+    assert np.array_equal(np.asarray(lazy.frames), mem.frames)
+    assert np.array_equal(pickle.loads(pickle.dumps(lazy.frames))[5], mem.frames[5])
+    with pytest.raises(IndexError):
+        lazy.frames[n]
+    # compare scores and draws the file's frames as it would the same frames in memory
+    a = compare(mem, tmp_path / "a", search=None, video=True, progress=False)
+    b = compare(lazy, tmp_path / "b", search=None, video=True, progress=False)
+    assert (a["ssim_mean"], a["lumen_center_error_px"]) == (b["ssim_mean"], b["lumen_center_error_px"])
+    assert cv2_size(a["video"]) == cv2_size(b["video"]) == (960, 540)
+    assert np.array_equal(video_frames(a["video"]), video_frames(b["video"]))
+
+
+def video_frames(mp4) -> np.ndarray:
+    import cv2
+    cap, frames = cv2.VideoCapture(str(mp4)), []
+    while (got := cap.read())[0]:
+        frames.append(got[1])
+    cap.release()
+    return np.array(frames)
+
+
 def test_compare_cli_on_a_folder_and_its_json(distorted, tmp_path, capsys):
     _, path = distorted
     folder = tmp_path / "sessions"

@@ -61,8 +61,10 @@ class ClosedLoopConfig:
     yielding_wall: bool = option(False, "the drawn wall yields where the scope presses it (docs/twin.md#walls)")
     # the policy's frames are drawn when it plans (`Twin.render_frame`, of the current pose),
     # so pipelining, which overlaps a step's frame with the next step's physics, has no part here
-    renderer: str = option("pybullet", "the tip camera's rasteriser: PyBullet's (the shipped checkpoints' figures) or "
-                                       "gl (a moving or yielding wall takes gl)", choices=["pybullet", "gl"])
+    # gl by default, as `record` and `dagger` draw: the same frames as PyBullet's to a few
+    # hundredths of a grey level for two thirds of the trial's time (docs/handoff.md)
+    renderer: str = option("gl", "the tip camera's rasteriser: gl, or PyBullet's (the README's still-wall "
+                                 "tables; a moving or yielding wall takes gl)", choices=["gl", "pybullet"])
     # each entry an arm per policy: () the intact inputs, ("frames",) grey frames, ...
     ablate: tuple[tuple[str, ...], ...] = ((),)
 
@@ -109,7 +111,7 @@ def plan_trials(cfg: ClosedLoopConfig, policies: dict[str, str]) -> list[Trial]:
             for label, spec in policies.items() for ablate in cfg.ablate for b in base]
 
 
-def twin_config(render_px: int | None, motion: str = "none", yielding_wall: bool = False, renderer: str = "pybullet"):
+def twin_config(render_px: int | None, motion: str = "none", yielding_wall: bool = False, renderer: str = "gl"):
     """The twin of the trials: the nominal one, its camera at `render_px` when given, drawn
     by `renderer`, its wall moving under `motion` (which PyBullet's renderer cannot draw: gl
     draws it) and drawn yielding under the scope with `yielding_wall`."""
@@ -310,8 +312,8 @@ def format_tables(report: dict) -> str:
     motion, yielding = conf.get("motion", "none"), conf.get("yielding_wall", False)
     if motion != "none" or yielding:
         lines.append(f"wall: motion {motion}" + (", drawn yielding" if yielding else ""))
-    if conf.get("renderer", "pybullet") != "pybullet":
-        lines.append(f"frames: {conf['renderer']} renderer")
+    # a report from before gl was the default has no renderer and was drawn by PyBullet
+    lines.append(f"frames: {conf.get('renderer', 'pybullet')} renderer")
     if "fisher" in report:
         f = report["fisher"]
         lines.append(f"two-sided Fisher exact, {f['a']} vs {f['b']}: " + ", ".join(

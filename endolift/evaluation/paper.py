@@ -66,6 +66,7 @@ class PaperConfig:
     seed: int = option(0, "closed-loop starts and triggers")
     phantoms: tuple[str, ...] = ("colon", "lung", "stomach")
     workers: int = option(2, "closed-loop trial processes")
+    renderer: str = option("gl", "the closed loop's rasteriser (pybullet: the README's table)", choices=["gl", "pybullet"])
     ablate_frames: tuple[str, ...] = ()           # methods also run in closed loop with grey frames
     handoff: str | None = None                    # the method of the hand-off table (None: none)
     eval: EvalConfig = EvalConfig()
@@ -148,7 +149,8 @@ def run_paper(cfg: PaperConfig, out_dir: str | Path, progress: bool = True) -> P
 
     t0 = time.perf_counter()
     acting = {label: spec for label, spec in cfg.methods if label not in NOT_IN_CLOSED_LOOP}
-    cl = ClosedLoopConfig(phantoms=cfg.phantoms, trials=cfg.trials, seed=cfg.seed, workers=cfg.workers)
+    cl = ClosedLoopConfig(phantoms=cfg.phantoms, trials=cfg.trials, seed=cfg.seed, workers=cfg.workers,
+                          renderer=cfg.renderer)
     if acting:
         res.closed_loop = run_closed_loop(cl, acting, out / "closed_loop", progress=progress)
         if P.ENDOLIFT in acting and P.NO_VTL in acting:

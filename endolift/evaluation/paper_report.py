@@ -144,7 +144,7 @@ def closed_loop_tables(res) -> list[str]:
         return ["No method in closed loop."]
     cells = P.CLOSED_LOOP_CELLS
     phantoms = res.config.phantoms
-    lines = []
+    lines = [f"Frames drawn by the {res.config.renderer} renderer.", ""]
     for title, group in (("Seen colon phantom", [c for c in cells if c[0] == "colon"]),
                          ("Unseen lung and stomach phantoms", [c for c in cells if c[0] != "colon"])):
         group = [c for c in group if c[0] in phantoms]

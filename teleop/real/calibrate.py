@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop.real.drive import Drive, replay, ssim_scores
+from teleop.real.drive import Drive, replay, small_grey, ssim_scores
 from teleop.real.search import SearchConfig, estimate
 from teleop.errors import SessionError
 from teleop.real.session import read_real
@@ -25,13 +25,13 @@ def calibrate(paths: list[str | Path], phantom: str | None, out: str | Path,
     out = Path(out)
     fits = []
     for p in paths:
-        s = read_real(p)
+        s = read_real(p, frames_in_memory=False)
         name = phantom or s.phantom
         if not name:
             raise SessionError(f"{p} names no phantom; pass --phantom NAME")
         with Twin(name, COMPARE_RENDER.applied(default_config())) as twin:
             base = twin.cfg.scope
-            before = float(ssim_scores(s, replay(twin, s, Drive())["frames"]).mean())
+            before = float(ssim_scores(s, replay(twin, s, Drive(), keep=small_grey)["frames"]).mean())
             est = estimate(name, twin.cfg, s, search, progress)
         fits.append({"session": str(p), "phantom": name, "latency_ms": est["latency_ms"],
                      "mm_per_unit": base.mm_per_unit * est["axial_scale"],

@@ -67,10 +67,10 @@ def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, dri
                                                            initializer=silence_stdout))
             fitted = pool.submit(_fitted_features, name, cfg, replace(s, frames=s.frames[:0]), fit_drive)
         with Twin(name, cfg) as twin:
-            rep = replay(twin, s, drive)
+            rep = replay(twin, s, drive, keep=lambda rgb: (features(rgb, s.fov_mask),
+                                                           _video_frame(rgb, s.fov_mask) if video else None))
         real = {r: features(s.frames[r], s.fov_mask) for r in rep["frames"]}
-        ssim, lumen = feature_scores(real, {r: features(f, s.fov_mask) for r, f in rep["frames"].items()},
-                                     s.fov_mask)
+        ssim, lumen = feature_scores(real, {r: f for r, (f, _) in rep["frames"].items()}, s.fov_mask)
         if est is not None:
             fit = fitted.result()
             fit_ssim, fit_lumen = feature_scores(real, fit, s.fov_mask)
@@ -89,7 +89,8 @@ def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, dri
               "bend_scale": est["bend_scale"] if est else None, "search": est}
     report["plot"] = str(axis_plot(s, rep, ssim, lumen, cfg.scope, out / "axes.png"))
     if video:
-        report["video"] = str(side_by_side(s, rep["frames"], ssim, out / "compare.mp4", progress))
+        report["video"] = str(side_by_side(s, {r: jpeg for r, (_, jpeg) in rep["frames"].items()}, ssim,
+                                           out / "compare.mp4", progress))
     clock.lap("plot_and_video")
     report["wall_s"] = clock.laps
     (out / "compare.json").write_text(json.dumps(report, indent=2))
@@ -129,8 +130,16 @@ def axis_plot(s: RealSession, rep: dict, ssim: np.ndarray, lumen: np.ndarray, sc
     return out
 
 
-def side_by_side(s: RealSession, twin_frames: dict, ssim: np.ndarray, out: Path, progress: bool) -> Path:
-    rows = sorted(twin_frames)
+def _video_frame(rgb: np.ndarray, fov_mask: np.ndarray | None) -> np.ndarray:
+    """The twin's frame for the video, masked as the real one, as a JPEG (quality 95, under
+    the video's own mp4v loss): a five-minute session's twin frames are 4 GB raw."""
+    return cv2.imencode(".jpg", cv2.cvtColor(masked(rgb, fov_mask), cv2.COLOR_RGB2BGR),
+                        [cv2.IMWRITE_JPEG_QUALITY, 95])[1]
+
+
+def side_by_side(s: RealSession, twin_jpegs: dict, ssim: np.ndarray, out: Path, progress: bool) -> Path:
+    """twin_jpegs: row -> `_video_frame`."""
+    rows = sorted(twin_jpegs)
     h, w = s.frames.shape[1:3]
     vw = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), s.control_hz, (2 * w, h + 60))
     idx = np.searchsorted(s.command_t, s.camera_t, side="right") - 1
@@ -138,7 +147,7 @@ def side_by_side(s: RealSession, twin_frames: dict, ssim: np.ndarray, out: Path,
         for j, r in enumerate(tqdm(rows, desc="compare video", unit="frame", disable=not progress)):
             canvas = np.zeros((h + 60, 2 * w, 3), np.uint8)
             canvas[:h, :w] = cv2.cvtColor(np.asarray(s.frames[r]), cv2.COLOR_RGB2BGR)
-            canvas[:h, w:] = cv2.cvtColor(masked(twin_frames[r], s.fov_mask), cv2.COLOR_RGB2BGR)
+            canvas[:h, w:] = cv2.imdecode(twin_jpegs[r], cv2.IMREAD_COLOR)
             c = max(idx[r], 0)
             m = s.motors[c]
             cv2.putText(canvas, "REAL", (10, 26), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (255, 255, 255), 2, cv2.LINE_AA)

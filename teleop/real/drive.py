@@ -146,9 +146,10 @@ class Similarity:
 
 
 def ssim_scores(s: RealSession, twin_frames: dict[int, np.ndarray]) -> np.ndarray:
-    """Per paired frame (real row -> twin frame), in row order."""
+    """Per paired frame (real row -> twin frame, RGB or already `small_grey`), in row order."""
     sim = Similarity(s.fov_mask)
-    return np.array([sim(small_grey(s.frames[r]), twin_frames[r]) for r in sorted(twin_frames)])
+    score = lambda real, twin: sim.grey(real, twin) if twin.ndim == 2 else sim(real, twin)    # noqa: E731
+    return np.array([score(small_grey(s.frames[r]), twin_frames[r]) for r in sorted(twin_frames)])
 
 
 def features(rgb: np.ndarray, fov_mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:

@@ -39,7 +39,7 @@ class RealReplay:
 
 
 def replay_real(path: str | Path) -> RealReplay:
-    from teleop.real.drive import Drive, replay, ssim_scores
+    from teleop.real.drive import Drive, replay, small_grey, ssim_scores
     from teleop.real.session import read_real
     from twin.config import TwinConfig
     from twin.sim import Twin
@@ -47,7 +47,7 @@ def replay_real(path: str | Path) -> RealReplay:
     with h5py.File(path, "r") as f:
         floor = float(f.attrs.get("regression_ssim_min", 0.0))
         drive = Drive(**json.loads(f.attrs.get("regression_drive", "{}")))
-    s = read_real(path)
+    s = read_real(path, frames_in_memory=False)
     with Twin(s.phantom, TwinConfig()) as twin:      # the drive carries the scales, not a calibration
-        scores = ssim_scores(s, replay(twin, s, drive)["frames"])
+        scores = ssim_scores(s, replay(twin, s, drive, keep=small_grey)["frames"])
     return RealReplay(float(scores.mean()), floor, len(scores))

@@ -41,10 +41,50 @@ COMMANDS = ("commands/timestamp", "commands/motors", "commands/action_norm", "co
             "commands/source", "commands/human_takeover")
 
 
+class FrameFile:
+    """A session file's first `n` frames, each read from the file when indexed: a
+    five-minute session's frames are 4 GB, and `compare` needs only one at a time.
+    Indexes and slices as the in-memory array would; pickles as its path."""
+
+    def __init__(self, path: Path, n: int):
+        self.path, self.shape, self.dtype = Path(path), (int(n), 480, 480, 3), np.dtype(np.uint8)
+        self._file = None
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, k):
+        n = len(self)
+        if isinstance(k, slice):
+            lo, hi, step = k.indices(n)
+            return self._read(slice(lo, max(lo, hi), step)) if step > 0 else np.asarray(self)[k]
+        k = int(k)
+        if not -n <= k < n:
+            raise IndexError(f"frame {k} of a session with {n}")
+        return self._read(k % n)
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+    def __array__(self, dtype=None, copy=None):
+        return np.asarray(self[:], dtype=dtype)
+
+    def __getstate__(self):
+        return {"path": self.path, "shape": self.shape, "dtype": self.dtype, "_file": None}
+
+    def _read(self, k) -> np.ndarray:
+        try:
+            if self._file is None:
+                self._file = h5py.File(self.path, "r")
+            return self._file["camera/rgb"][k]
+        except (OSError, KeyError) as e:
+            raise SessionError(f"{self.path}: camera/rgb frame {k} cannot be read ({e})") from None
+
+
 @dataclass
 class RealSession:
     camera_t: np.ndarray                  # (N,) s
-    frames: np.ndarray                    # (N, H, W, 3) uint8, in memory
+    frames: np.ndarray | FrameFile        # (N, H, W, 3) uint8: in memory, or read when indexed (`read_real`)
     command_t: np.ndarray                 # (M,) s
     motors: np.ndarray                    # (M, 4) motor units
     instruction: np.ndarray               # (M,) str
@@ -122,9 +162,10 @@ def _increasing_prefix(t: np.ndarray) -> int:
     return int(bad[0]) if bad.size else len(t)
 
 
-def read_real(path: str | Path) -> RealSession:
-    """The whole session in memory (frames included: sessions are short clips); see the
-    module doc for the checks."""
+def read_real(path: str | Path, frames_in_memory: bool = True) -> RealSession:
+    """The session; its frames in memory, or with `frames_in_memory=False` read from the
+    file as they are indexed (`FrameFile`, for long sessions); see the module doc for the
+    checks."""
     path = Path(path)
     if not path.is_file():
         raise SessionError(f"{path} does not exist")
@@ -164,7 +205,8 @@ def read_real(path: str | Path) -> RealSession:
                    "data": json.loads(d)} for t, k, d in zip(ev_t, f["events/kind"][:], f["events/data"][:])] \
             if "events/kind" in f else []
         a = f.attrs
-        return RealSession(cam_t, f["camera/rgb"][:n], cmd_t, f["commands/motors"][:m].astype(float),
+        frames = f["camera/rgb"][:n] if frames_in_memory else FrameFile(path, n)
+        return RealSession(cam_t, frames, cmd_t, f["commands/motors"][:m].astype(float),
                            dec(f["commands/instruction"]), dec(f["commands/source"]),
                            f["commands/human_takeover"][:m].astype(bool), f["commands/action_norm"][:m], events,
                            float(a.get("control_hz", 20.0)), str(a.get("phantom", "")),
