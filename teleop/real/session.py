@@ -46,8 +46,8 @@ class FrameFile:
     five-minute session's frames are 4 GB, and `compare` needs only one at a time.
     Indexes and slices as the in-memory array would; pickles as its path."""
 
-    def __init__(self, path: Path, n: int):
-        self.path, self.shape, self.dtype = Path(path), (int(n), 480, 480, 3), np.dtype(np.uint8)
+    def __init__(self, path: Path, n: int, frame_shape: tuple[int, ...]):
+        self.path, self.shape, self.dtype = Path(path), (int(n), *frame_shape), np.dtype(np.uint8)
         self._file = None
 
     def __len__(self) -> int:
@@ -205,7 +205,7 @@ def read_real(path: str | Path, frames_in_memory: bool = True) -> RealSession:
                    "data": json.loads(d)} for t, k, d in zip(ev_t, f["events/kind"][:], f["events/data"][:])] \
             if "events/kind" in f else []
         a = f.attrs
-        frames = f["camera/rgb"][:n] if frames_in_memory else FrameFile(path, n)
+        frames = f["camera/rgb"][:n] if frames_in_memory else FrameFile(path, n, f["camera/rgb"].shape[1:])
         return RealSession(cam_t, frames, cmd_t, f["commands/motors"][:m].astype(float),
                            dec(f["commands/instruction"]), dec(f["commands/source"]),
                            f["commands/human_takeover"][:m].astype(bool), f["commands/action_norm"][:m], events,
