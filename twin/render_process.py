@@ -48,6 +48,11 @@ def _serve(conn, phantom, camera: dict, tissue: TissueConfig, scope: ScopePlacem
     # Mesa reads its rasteriser thread count when the context is made: set it first
     os.environ.setdefault("LP_NUM_THREADS", str(threads))
     silence_stdout()
+    import cv2
+    # the shading's OpenCV kernels on one thread: split over two they cost the frame about
+    # 9 % more CPU for 0.6 ms less wall time, and where frames are many (`record`) both
+    # cores are busy already; the frames are the same bit for bit
+    cv2.setNumThreads(1)
     from twin.camera import TipCamera
     from twin.quiet import c_output_silenced, pybullet as pb
     from twin.gl_renderer import GLScene
