@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import label
 from twin.quiet import pybullet as pb
+from twin.scope import STATIC
 
-STATIC = 2      # btBroadphaseProxy::StaticFilter, the collision group of mass-0 bodies
 
 
 @dataclass(frozen=True)

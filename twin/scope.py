@@ -24,6 +24,10 @@ from twin.quiet import pybullet as pb
 from twin.config import ScopeConfig
 from twin.errors import TwinError
 
+# Bullet's collision groups (btBroadphaseProxy): DefaultFilter, a moving body's; StaticFilter,
+# that of mass-0 bodies such as the walls
+DYNAMIC, STATIC = 1, 2
+
 
 @dataclass(frozen=True)
 class ScopeLayout:
@@ -155,12 +159,13 @@ def build_scope(client: int, cfg: ScopeConfig, base_pos: np.ndarray, base_quat: 
         linkPositions=pos, linkOrientations=[[0, 0, 0, 1]] * len(masses),
         linkInertialFramePositions=com, linkInertialFrameOrientations=[[0, 0, 0, 1]] * len(masses),
         linkParentIndices=parents, linkJointTypes=types, linkJointAxis=axes, physicsClientId=client)
-    # the links collide with the walls (static bodies, Bullet's StaticFilter group) only:
+    # the links collide with the walls (static bodies) only:
     # PyBullet keeps a multibody's links from colliding with each other, but only after
     # their broadphase pairs are made, sorted and visited every substep (about 5 % of a
     # step); kept out of the pair cache, every contact and every step is bit for bit the same
     for j in segs:
-        pb.setCollisionFilterGroupMask(body, j, collisionFilterGroup=1, collisionFilterMask=2, physicsClientId=client)
+        pb.setCollisionFilterGroupMask(body, j, collisionFilterGroup=DYNAMIC, collisionFilterMask=STATIC,
+                                       physicsClientId=client)
     lim = math.radians(cfg.passive_joint_limit_deg)
     for j in passive:
         pb.changeDynamics(body, j, jointLowerLimit=-lim, jointUpperLimit=lim, physicsClientId=client)
