@@ -11,7 +11,7 @@ from pathlib import Path
 
 import h5py
 
-from teleop.real.drive import Drive, replay, ssim_scores
+from teleop.real.drive import Drive, replay, small_grey, ssim_scores
 from teleop.real.mp4_csv import export_mp4_csv
 from teleop.real.real_like import Distortion, make_real_like
 from teleop.real.session import read_real
@@ -29,7 +29,7 @@ with tempfile.TemporaryDirectory() as tmp:
 drive = Drive(latency_ms=d.latency_ms, axial_scale=d.axial_scale, bend_scale=d.bend_scale)
 real = read_real(out)
 with Twin("colon") as twin:
-    ssim = float(ssim_scores(real, replay(twin, real, drive)["frames"]).mean())
+    ssim = float(ssim_scores(real, replay(twin, real, drive, keep=small_grey)["frames"]).mean())
 with h5py.File(out, "a") as f:
     f.attrs["regression_drive"] = json.dumps(drive.__dict__)
     f.attrs["regression_ssim_min"] = round(ssim - 0.02, 4)

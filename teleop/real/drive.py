@@ -145,11 +145,11 @@ class Similarity:
         return float(full[self.inside].mean())
 
 
-def ssim_scores(s: RealSession, twin_frames: dict[int, np.ndarray]) -> np.ndarray:
-    """Per paired frame (real row -> twin frame, RGB or already `small_grey`), in row order."""
+def ssim_scores(s: RealSession, twin_grey: dict[int, np.ndarray]) -> np.ndarray:
+    """Per paired frame (real row -> twin frame as `small_grey`, e.g. `replay(keep=small_grey)`),
+    in row order."""
     sim = Similarity(s.fov_mask)
-    score = lambda real, twin: sim.grey(real, twin) if twin.ndim == 2 else sim(real, twin)    # noqa: E731
-    return np.array([score(small_grey(s.frames[r]), twin_frames[r]) for r in sorted(twin_frames)])
+    return np.array([sim.grey(small_grey(s.frames[r]), twin_grey[r]) for r in sorted(twin_grey)])
 
 
 def features(rgb: np.ndarray, fov_mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
