@@ -15,7 +15,7 @@ import pytest
 from endolift.cli import main
 from teleop.real.calibrate import calibrate
 from teleop.real.compare import compare
-from teleop.real.drive import Drive, frame_scores, lumen_center, replay, small_grey, timing
+from teleop.real.drive import Drive, feature_scores, features, lumen_center, replay, small_grey, timing
 from teleop.real.search import SearchConfig, estimate, first_motion_tick, latency_on_whole
 from teleop.errors import SessionError
 from teleop.real.mp4_csv import export_mp4_csv, import_mp4_csv
@@ -34,6 +34,12 @@ def distorted(tmp_path_factory):
     s = make_real_like("colon", 60, TRUE)
     path = write_real(tmp_path_factory.mktemp("real") / "colon_real.h5", s)
     return s, path
+
+
+def frame_scores(s, twin_frames):
+    """SSIM and lumen centre error of RGB twin frames (real row -> frame) against the session's."""
+    real = {r: features(s.frames[r], s.fov_mask) for r in twin_frames}
+    return feature_scores(real, {r: features(f, s.fov_mask) for r, f in twin_frames.items()}, s.fov_mask)
 
 
 def test_round_trip_and_what_the_log_holds(distorted):

@@ -163,8 +163,3 @@ def feature_scores(real: dict, twin: dict, fov_mask: np.ndarray | None) -> tuple
     sim, rows = Similarity(fov_mask), sorted(twin)
     return (np.array([sim.grey(real[r][0], twin[r][0]) for r in rows]),
             np.array([np.linalg.norm(real[r][1] - twin[r][1]) for r in rows]))
-
-
-def frame_scores(s: RealSession, twin_frames: dict[int, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    real = {r: features(s.frames[r], s.fov_mask) for r in twin_frames}
-    return feature_scores(real, {r: features(f, s.fov_mask) for r, f in twin_frames.items()}, s.fov_mask)
