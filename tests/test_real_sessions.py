@@ -106,7 +106,7 @@ def test_compare_checks_the_latency_on_the_whole_session(distorted):
 
 
 def test_a_pipelined_replay_pairs_each_frame_with_the_step_it_shows(distorted):
-    """compare replays with pipelined gl frames: the same motion and the same frames as
+    """calibrate replays with pipelined gl frames: the same motion and the same frames as
     synchronous gl, each paired with the step it shows (the last one too)."""
     s, _ = distorted
     reps = []

@@ -15,7 +15,7 @@ from teleop.real.search import SearchConfig, estimate
 from teleop.errors import SessionError
 from teleop.real.session import read_real
 from twin.calibration import FORMAT, default_config
-from twin.config import COMPARE_RENDER
+from twin.config import REPLAY_RENDER
 
 
 def calibrate(paths: list[str | Path], phantom: str | None, out: str | Path,
@@ -29,7 +29,7 @@ def calibrate(paths: list[str | Path], phantom: str | None, out: str | Path,
         name = phantom or s.phantom
         if not name:
             raise SessionError(f"{p} names no phantom; pass --phantom NAME")
-        with Twin(name, COMPARE_RENDER.applied(default_config())) as twin:
+        with Twin(name, REPLAY_RENDER.applied(default_config())) as twin:
             base = twin.cfg.scope
             before = float(ssim_scores(s, replay(twin, s, Drive(), keep=small_grey)["frames"]).mean())
             est = estimate(name, twin.cfg, s, search, progress)
