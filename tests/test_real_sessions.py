@@ -100,7 +100,8 @@ def test_compare_checks_the_latency_on_the_whole_session(distorted):
     s, _ = distorted
     with Twin("colon") as twin:
         frames = replay(twin, s, Drive(100.0, 1.1, 1.0))["frames"]
-    check = latency_on_whole(s, {r: small_grey(f) for r, f in frames.items()}, 100.0, row_stride=1)
+    check = latency_on_whole(s, {r: small_grey(s.frames[r]) for r in frames},
+                             {r: small_grey(f) for r, f in frames.items()}, 100.0, row_stride=1)
     assert check["latency_ms"] == 150.0
     assert sorted(check["ssim_by_latency_ms"]) == [0.0, 50.0, 100.0, 150.0, 200.0]
 

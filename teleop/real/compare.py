@@ -76,7 +76,8 @@ def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, dri
             fit_ssim, fit_lumen = feature_scores(real, fit, s.fov_mask)
             est["fitted"] = {"ssim_mean": float(fit_ssim.mean()), "lumen_center_error_px": float(np.median(fit_lumen))}
             # the search saw a window; the latency, checked on the whole session from the same replay
-            est["whole_session"] = latency_on_whole(s, {r: g for r, (g, _) in fit.items()}, est["latency_ms"])
+            est["whole_session"] = latency_on_whole(s, {r: g for r, (g, _) in real.items()},
+                                                   {r: g for r, (g, _) in fit.items()}, est["latency_ms"])
             est["latency_ms_window"] = est["latency_ms"]
             est["latency_ms"] = est["whole_session"]["latency_ms"]
     clock.lap("replays")            # the one at the given drive and the one at the fitted drive, side by side

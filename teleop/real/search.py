@@ -164,11 +164,11 @@ def estimate(phantom: str, twin_cfg, s: RealSession, cfg: SearchConfig = SearchC
             "score_ssim": float(scores.max()), "replays": len(cache), "window_steps": n}
 
 
-def latency_on_whole(s: RealSession, twin_grey: dict[int, np.ndarray], latency_ms: float, span: int = 2,
-                     row_stride: int = 3) -> dict:
+def latency_on_whole(s: RealSession, real_grey: dict[int, np.ndarray], twin_grey: dict[int, np.ndarray],
+                     latency_ms: float, span: int = 2, row_stride: int = 3) -> dict:
     """The search's latency checked on the whole session, with no replay of its own:
     `twin_grey` (real row -> twin frame, as `small_grey`) are a replay of the whole session
-    at `latency_ms`; since a replay at latency l + d steps is that one d steps late (above),
+    at `latency_ms`, `real_grey` the real frames alike; since a replay at latency l + d steps is that one d steps late (above),
     pairing the real frame of step t with its twin frame of step t - d scores latency l + d,
     for d within `span` steps either side, on every `row_stride`-th real frame. Returns the latency with
     the best mean SSIM and each candidate's score."""
@@ -177,12 +177,11 @@ def latency_on_whole(s: RealSession, twin_grey: dict[int, np.ndarray], latency_m
     by_tick = {int(k_of_frame[r]): g for r, g in twin_grey.items()}
     sim = Similarity(s.fov_mask)
     rows = sorted(twin_grey)[::row_stride]
-    real = {r: small_grey(s.frames[r]) for r in rows}
     scores = {}
     for d in range(-span, span + 1):
         lat = latency_ms + d * step_ms
         pairs = [(r, int(k_of_frame[r]) - d) for r in rows if int(k_of_frame[r]) - d in by_tick]
         if lat >= -1e-9 and pairs:
-            scores[round(lat, 3)] = float(np.mean([sim.grey(real[r], by_tick[k]) for r, k in pairs]))
+            scores[round(lat, 3)] = float(np.mean([sim.grey(real_grey[r], by_tick[k]) for r, k in pairs]))
     best = max(scores, key=scores.get)
     return {"latency_ms": best, "ssim_by_latency_ms": scores, "frames": len(rows)}
