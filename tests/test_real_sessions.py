@@ -107,7 +107,7 @@ def test_compare_checks_the_latency_on_the_whole_session(distorted):
 
 
 def test_a_pipelined_replay_pairs_each_frame_with_the_step_it_shows(distorted):
-    """calibrate replays with pipelined gl frames: the same motion and the same frames as
+    """A replay on a pipelined twin (`--pipelined`): the same motion and the same frames as
     synchronous gl, each paired with the step it shows (the last one too)."""
     s, _ = distorted
     reps = []
@@ -152,6 +152,8 @@ def test_calibration_brings_the_disagreement_down(distorted, tmp_path, monkeypat
     calib = calibrate([path], None, tmp_path / "calib.json", SEARCH, progress=False)
     assert abs(calib["latency_ms"] - 150.0) <= 50.0
     assert calib["mm_per_unit"] == pytest.approx(0.05 * 1.1, rel=0.05)
+    fit = calib["fitted_on"][0]                 # both over the search window
+    assert fit["ssim_after"] > fit["ssim_before"] + 0.1
     monkeypatch.setenv(ENV, str(tmp_path / "calib.json"))
     with Twin("colon") as twin:                                     # every twin now uses the calibration
         assert twin.cfg.scope.mm_per_unit == pytest.approx(calib["mm_per_unit"])

@@ -267,13 +267,10 @@ REALTIME_RENDER = RenderMode(frame_latency_steps=1, renderer="gl")
 # the closed loop and DAgger see them (pipelining only helps with a core to spare, and
 # record's workers already take both)
 RECORD_RENDER = RenderMode(renderer="gl")
-# the frames of a real session's replay on its own (`calibrate`): gl and pipelined, so it
-# runs at about its physics' rate; `teleop.real.drive.drive_ticks` pairs each frame back
-# with the step it shows, so the frames are those of synchronous gl
-REPLAY_RENDER = RenderMode(frame_latency_steps=1, renderer="gl")
-# `compare`'s two replays run side by side, one per core, where a pipelined twin's render
-# process only takes the other replay's core: synchronous gl (the five-minute session, runs
-# interleaved: both replays 200 and 184 s, pipelined 234 and 212)
+# the frames of a real session's replays (`compare`, `calibrate`): gl, synchronously, since
+# compare's two replays run side by side, one per core, where a pipelined twin's render
+# process only takes the other's core (the five-minute session, runs interleaved: both
+# replays 200 and 184 s, pipelined 234 and 212); the search's twins draw at 120 px
 COMPARE_RENDER = RenderMode(renderer="gl")
 
 

@@ -10,18 +10,15 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop.real.drive import Drive, replay, small_grey, ssim_scores
 from teleop.real.search import SearchConfig, estimate
 from teleop.errors import SessionError
 from teleop.real.session import read_real
 from twin.calibration import FORMAT, default_config
-from twin.config import REPLAY_RENDER
+from twin.config import COMPARE_RENDER
 
 
 def calibrate(paths: list[str | Path], phantom: str | None, out: str | Path,
               search: SearchConfig = SearchConfig(), progress: bool = True) -> dict:
-    from twin.sim import Twin
-
     out = Path(out)
     fits = []
     for p in paths:
@@ -29,14 +26,13 @@ def calibrate(paths: list[str | Path], phantom: str | None, out: str | Path,
         name = phantom or s.phantom
         if not name:
             raise SessionError(f"{p} names no phantom; pass --phantom NAME")
-        with Twin(name, REPLAY_RENDER.applied(default_config())) as twin:
-            base = twin.cfg.scope
-            before = float(ssim_scores(s, replay(twin, s, Drive(), keep=small_grey)["frames"]).mean())
-            est = estimate(name, twin.cfg, s, search, progress)
+        cfg = COMPARE_RENDER.applied(default_config())
+        est = estimate(name, cfg, s, search, progress)
+        # before and after alike: the search window's score at the twin's own drive and at the fit
         fits.append({"session": str(p), "phantom": name, "latency_ms": est["latency_ms"],
-                     "mm_per_unit": base.mm_per_unit * est["axial_scale"],
-                     "deg_per_unit": base.deg_per_unit * est["bend_scale"],
-                     "ssim_before": before, "ssim_after": est["score_ssim"]})
+                     "mm_per_unit": cfg.scope.mm_per_unit * est["axial_scale"],
+                     "deg_per_unit": cfg.scope.deg_per_unit * est["bend_scale"],
+                     "ssim_before": est["score_ssim_nominal"], "ssim_after": est["score_ssim"]})
     calib = {"format": FORMAT,
              "mm_per_unit": float(np.median([f["mm_per_unit"] for f in fits])),
              "deg_per_unit": float(np.median([f["deg_per_unit"] for f in fits])),

@@ -103,7 +103,8 @@ def first_motion_tick(s: RealSession) -> int:
 def estimate(phantom: str, twin_cfg, s: RealSession, cfg: SearchConfig = SearchConfig(),
              progress: bool = False) -> dict:
     """The drive (latency_ms, axial_scale, bend_scale) with the highest mean SSIM, its
-    score, and the number of replays it took. `twin_cfg`: the twin to replay in (nominal,
+    score, the score of the twin's own drive (no latency, scales 1; `score_ssim_nominal`),
+    both over the window, and the number of replays it took. `twin_cfg`: the twin to replay in (nominal,
     or calibrated)."""
     k_of_frame, n = frame_ticks(s)
     n = min(n, first_motion_tick(s) + cfg.window_steps)
@@ -152,6 +153,7 @@ def estimate(phantom: str, twin_cfg, s: RealSession, cfg: SearchConfig = SearchC
         best = run([(a, b, prefix) for a in coarse for b in coarse])          # both scales at once, coarsely
         best = coordinate(tuple(around(mid, v, 2) for v in best), best, prefix)
         best = coordinate(tuple(around(fine, v, cfg.refine_span) for v in best), best, n)
+        run([(1.0, 1.0, n)])        # the twin's own drive, to say how much the fit gained
     finally:
         bar.close()
         if pool:
@@ -161,7 +163,8 @@ def estimate(phantom: str, twin_cfg, s: RealSession, cfg: SearchConfig = SearchC
         _WORKER.clear()
     scores = cache[(*best, n)]
     return {"latency_ms": float(lags[int(scores.argmax())] * step_ms), "axial_scale": best[0], "bend_scale": best[1],
-            "score_ssim": float(scores.max()), "replays": len(cache), "window_steps": n}
+            "score_ssim": float(scores.max()), "score_ssim_nominal": float(cache[(1.0, 1.0, n)][0]),
+            "replays": len(cache), "window_steps": n}
 
 
 def latency_on_whole(s: RealSession, real_grey: dict[int, np.ndarray], twin_grey: dict[int, np.ndarray],
