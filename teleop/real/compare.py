@@ -67,8 +67,10 @@ def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, dri
                                                            initializer=silence_stdout))
             fitted = pool.submit(_fitted_features, name, cfg, replace(s, frames=s.frames[:0]), fit_drive)
         with Twin(name, cfg) as twin:
+            # one bar for both replays: the fitted one keeps pace in its process
             rep = replay(twin, s, drive, keep=lambda rgb: (features(rgb, s.fov_mask),
-                                                           _video_frame(rgb, s.fov_mask) if video else None))
+                                                           _video_frame(rgb, s.fov_mask) if video else None),
+                         progress="compare replays" if progress else None)
         real = {r: features(s.frames[r], s.fov_mask) for r in rep["frames"]}
         ssim, lumen = feature_scores(real, {r: f for r, (f, _) in rep["frames"].items()}, s.fov_mask)
         if est is not None:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from skimage.metrics import structural_similarity
+from tqdm import tqdm
 
 from teleop.real.session import RealSession
 
@@ -79,20 +80,24 @@ def frame_ticks(s: RealSession) -> tuple[np.ndarray, int]:
     return k, int(k.max()) + 1
 
 
-def replay(twin, s: RealSession, drive: Drive, frame_rows: np.ndarray | None = None, keep=None) -> dict:
+def replay(twin, s: RealSession, drive: Drive, frame_rows: np.ndarray | None = None, keep=None,
+           progress: str | None = None) -> dict:
     """Drive the twin through the session; returns per-step achieved depth/bend and
     commanded targets, and the twin frames of `frame_rows` (all real frames if None; given
     rows, the drive stops at the last of their ticks); `keep(frame)`: what to keep of each
-    frame instead of the frame (`features`: a five-minute session's frames are 4 GB)."""
+    frame instead of the frame (`features`: a five-minute session's frames are 4 GB);
+    `progress`: a bar of the steps, with this caption."""
     k_of_frame, n = frame_ticks(s)
     rows = np.arange(len(s.camera_t)) if frame_rows is None else frame_rows
-    rep = drive_ticks(twin, s, drive, {int(k_of_frame[r]) for r in rows}, None if frame_rows is None else 0, keep)
+    rep = drive_ticks(twin, s, drive, {int(k_of_frame[r]) for r in rows}, None if frame_rows is None else 0, keep,
+                      progress)
     tick_frames = rep.pop("tick_frames")
     rep["frames"] = {int(r): tick_frames[int(k_of_frame[r])] for r in rows}
     return rep
 
 
-def drive_ticks(twin, s: RealSession, drive: Drive, render: set[int], steps: int | None = None, keep=None) -> dict:
+def drive_ticks(twin, s: RealSession, drive: Drive, render: set[int], steps: int | None = None, keep=None,
+                progress: str | None = None) -> dict:
     """The drive behind `replay`: the twin frames at the end of the steps in `render`
     (-1: the start), as `tick_frames`; `steps` steps (None: the session's; 0: up to the
     last rendered)."""
@@ -109,7 +114,7 @@ def drive_ticks(twin, s: RealSession, drive: Drive, render: set[int], steps: int
     eff_t = np.arange(n) / hz - drive.latency_ms / 1e3 + 0.5 / hz        # half a step for timestamp jitter
     idx = np.searchsorted(s.command_t, eff_t, side="right") - 1
     depth, bend, target = np.zeros(n), np.zeros((n, 2)), np.zeros((n, 4))
-    for k in range(n + int(late and n - 1 in render)):
+    for k in tqdm(range(n + int(late and n - 1 in render)), desc=progress, unit="step", disable=progress is None):
         shows = k - late                            # the step whose end this step's frame shows
         if k == n:
             obs = twin.step([0, 0, 0], render=True)
