@@ -18,7 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from teleop.errors import SessionError
-from teleop.real.drive import Drive, feature_scores, features, masked, replay, timing
+from teleop.real.drive import Drive, Similarity, feature_scores, features, masked, pair_scores, replay, timing
 from teleop.real.search import SearchConfig, estimate, latency_on_whole
 from teleop.real.session import RealSession
 from twin.calibration import default_config
@@ -71,8 +71,11 @@ def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, dri
             rep = replay(twin, s, drive, keep=lambda rgb: (features(rgb, s.fov_mask),
                                                            _video_frame(rgb, s.fov_mask) if video else None),
                          progress="compare replays" if progress else None)
-        real = {r: features(s.frames[r], s.fov_mask) for r in rep["frames"]}
-        ssim, lumen = feature_scores(real, {r: f for r, (f, _) in rep["frames"].items()}, s.fov_mask)
+        clock.lap("replay")         # the one at the given drive; the fitted one runs on beside
+        real, ssim, lumen = score_and_draw(s, {r: f for r, (f, _) in rep["frames"].items()},
+                                           {r: jpeg for r, (_, jpeg) in rep["frames"].items()} if video else None,
+                                           out / "compare.mp4", progress)
+        clock.lap("scores_and_video")
         if est is not None:
             fit = fitted.result()
             fit_ssim, fit_lumen = feature_scores(real, fit, s.fov_mask)
@@ -82,7 +85,7 @@ def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, dri
                                                    {r: g for r, (g, _) in fit.items()}, est["latency_ms"])
             est["latency_ms_window"] = est["latency_ms"]
             est["latency_ms"] = est["whole_session"]["latency_ms"]
-    clock.lap("replays")            # the one at the given drive and the one at the fitted drive, side by side
+    clock.lap("fitted")             # what the fitted drive's replay took beyond the given drive's, and its scores
     report = {"phantom": name, "frames_compared": int(len(ssim)), "drive": asdict(drive),
               "ssim_mean": float(ssim.mean()), "ssim_min": float(ssim.min()),
               "lumen_center_error_px": float(np.median(lumen)), "lumen_center_error_px_p90": float(np.percentile(lumen, 90)),
@@ -92,9 +95,8 @@ def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, dri
               "bend_scale": est["bend_scale"] if est else None, "search": est}
     report["plot"] = str(axis_plot(s, rep, ssim, lumen, cfg.scope, out / "axes.png"))
     if video:
-        report["video"] = str(side_by_side(s, {r: jpeg for r, (_, jpeg) in rep["frames"].items()}, ssim,
-                                           out / "compare.mp4", progress))
-    clock.lap("plot_and_video")
+        report["video"] = str(out / "compare.mp4")
+    clock.lap("plot")
     report["wall_s"] = clock.laps
     (out / "compare.json").write_text(json.dumps(report, indent=2))
     report["html"] = str(html_report(report, out / "compare.html"))
@@ -140,16 +142,29 @@ def _video_frame(rgb: np.ndarray, fov_mask: np.ndarray | None) -> np.ndarray:
                         [cv2.IMWRITE_JPEG_QUALITY, 95])[1]
 
 
-def side_by_side(s: RealSession, twin_jpegs: dict, ssim: np.ndarray, out: Path, progress: bool) -> Path:
-    """twin_jpegs: row -> `_video_frame`."""
-    rows = sorted(twin_jpegs)
+def score_and_draw(s: RealSession, twin: dict, twin_jpegs: dict | None, out: Path,
+                   progress: bool) -> tuple[dict, np.ndarray, np.ndarray]:
+    """One pass over the real frames, each read from the file once (a five-minute
+    session's gzip frames take about 4 ms each to read): their `features`, the SSIM and
+    lumen centre error against the twin's (`twin`: row -> `features`) in row order, and,
+    given the twin's frames (`twin_jpegs`: row -> `_video_frame`), the side-by-side video."""
+    rows = sorted(twin)
+    sim = Similarity(s.fov_mask)
+    real, ssim, lumen = {}, np.zeros(len(rows)), np.zeros(len(rows))
     h, w = s.frames.shape[1:3]
-    vw = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), s.control_hz, (2 * w, h + 60))
+    vw = None if twin_jpegs is None else cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), s.control_hz,
+                                                         (2 * w, h + 60))
     idx = np.searchsorted(s.command_t, s.camera_t, side="right") - 1
     try:
-        for j, r in enumerate(tqdm(rows, desc="compare video", unit="frame", disable=not progress)):
+        for j, r in enumerate(tqdm(rows, desc="compare scores" + (" and video" if vw else ""), unit="frame",
+                                   disable=not progress)):
+            rgb = np.asarray(s.frames[r])
+            real[r] = features(rgb, s.fov_mask)
+            ssim[j], lumen[j] = pair_scores(sim, real[r], twin[r])
+            if vw is None:
+                continue
             canvas = np.zeros((h + 60, 2 * w, 3), np.uint8)
-            canvas[:h, :w] = cv2.cvtColor(np.asarray(s.frames[r]), cv2.COLOR_RGB2BGR)
+            canvas[:h, :w] = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
             canvas[:h, w:] = cv2.imdecode(twin_jpegs[r], cv2.IMREAD_COLOR)
             c = max(idx[r], 0)
             m = s.motors[c]
@@ -162,8 +177,9 @@ def side_by_side(s: RealSession, twin_jpegs: dict, ssim: np.ndarray, out: Path, 
                             cv2.LINE_AA)
             vw.write(canvas)
     finally:
-        vw.release()
-    return out
+        if vw is not None:
+            vw.release()
+    return real, ssim, lumen
 
 
 def html_report(report: dict, out: Path) -> Path:
