@@ -171,10 +171,11 @@ def latency_on_whole(s: RealSession, real_grey: dict[int, np.ndarray], twin_grey
                      latency_ms: float, span: int = 2, row_stride: int = 3) -> dict:
     """The search's latency checked on the whole session, with no replay of its own:
     `twin_grey` (real row -> twin frame, as `small_grey`) are a replay of the whole session
-    at `latency_ms`, `real_grey` the real frames alike; since a replay at latency l + d steps is that one d steps late (above),
-    pairing the real frame of step t with its twin frame of step t - d scores latency l + d,
-    for d within `span` steps either side, on every `row_stride`-th real frame. Returns the latency with
-    the best mean SSIM and each candidate's score."""
+    at `latency_ms`, `real_grey` the real frames alike; since a replay at latency l + d steps
+    is that one d steps late (above), pairing the real frame of step t with its twin frame of
+    step t - d scores latency l + d, for d within `span` steps either side, on every
+    `row_stride`-th real frame. Returns the latency with the best mean SSIM and each
+    candidate's score."""
     k_of_frame, _ = frame_ticks(s)
     step_ms = 1e3 / s.control_hz
     by_tick = {int(k_of_frame[r]): g for r, g in twin_grey.items()}
