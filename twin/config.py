@@ -187,7 +187,9 @@ class CameraConfig:
 @dataclass(frozen=True)
 class PhysicsConfig:
     control_hz: float = 20.0
-    substeps: int = 8                       # 160 Hz physics: 0.375 mm per substep at top speed
+    # 160 Hz physics: 0.375 mm per substep at top speed; fewer substeps fling the tube unless
+    # the guide's explicit springs are softened, and then the twin changes (docs/experiments.md)
+    substeps: int = 8
     solver_iterations: int = 10
 
     @property
