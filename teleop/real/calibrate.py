@@ -20,13 +20,13 @@ from twin.config import COMPARE_RENDER
 def calibrate(paths: list[str | Path], phantom: str | None, out: str | Path,
               search: SearchConfig = SearchConfig(), progress: bool = True) -> dict:
     out = Path(out)
+    cfg = COMPARE_RENDER.applied(default_config())      # the twin every session is fitted in
     fits = []
     for p in paths:
         s = read_real(p, frames_in_memory=False)
         name = phantom or s.phantom
         if not name:
             raise SessionError(f"{p} names no phantom; pass --phantom NAME")
-        cfg = COMPARE_RENDER.applied(default_config())
         est = estimate(name, cfg, s, search, progress)
         # before and after alike: the search window's score at the twin's own drive and at the fit
         fits.append({"session": str(p), "phantom": name, "latency_ms": est["latency_ms"],

@@ -104,8 +104,8 @@ def estimate(phantom: str, twin_cfg, s: RealSession, cfg: SearchConfig = SearchC
              progress: bool = False) -> dict:
     """The drive (latency_ms, axial_scale, bend_scale) with the highest mean SSIM, its
     score, the score of the twin's own drive (no latency, scales 1; `score_ssim_nominal`),
-    both over the window, and the number of replays it took. `twin_cfg`: the twin to replay in (nominal,
-    or calibrated)."""
+    both over the window, and the number of replays it took. `twin_cfg`: the twin to replay
+    in (nominal, or calibrated)."""
     k_of_frame, n = frame_ticks(s)
     n = min(n, first_motion_tick(s) + cfg.window_steps)
     step_ms = 1e3 / s.control_hz
