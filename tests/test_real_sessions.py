@@ -7,6 +7,7 @@ import csv as csv_mod
 import json
 import re
 from dataclasses import replace
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -15,7 +16,7 @@ import pytest
 from endolift.cli import main
 from teleop.real.calibrate import calibrate
 from teleop.real.compare import compare
-from teleop.real.drive import Drive, feature_scores, features, lumen_center, replay, small_grey, timing
+from teleop.real.drive import Drive, Similarity, features, lumen_center, pair_scores, replay, small_grey, timing
 from teleop.real.search import SearchConfig, estimate, first_motion_tick, latency_on_whole
 from teleop.errors import SessionError
 from teleop.real.mp4_csv import export_mp4_csv, import_mp4_csv
@@ -24,6 +25,7 @@ from teleop.real.session import read_real, write_real
 from twin.calibration import ENV
 from twin.config import COMPARE_RENDER, RenderMode, TwinConfig
 from twin.sim import Twin
+from twin.errors import UnknownPhantomError
 
 SEARCH = SearchConfig(max_latency_ms=250.0, scales=(0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2), frame_stride=3)
 TRUE = Distortion(latency_ms=150.0, axial_scale=1.1, jitter_ms=5.0, drop_rate=0.1, seed=4)
@@ -38,8 +40,10 @@ def distorted(tmp_path_factory):
 
 def frame_scores(s, twin_frames):
     """SSIM and lumen centre error of RGB twin frames (real row -> frame) against the session's."""
-    real = {r: features(s.frames[r], s.fov_mask) for r in twin_frames}
-    return feature_scores(real, {r: features(f, s.fov_mask) for r, f in twin_frames.items()}, s.fov_mask)
+    sim = Similarity(s.fov_mask)
+    scores = np.array([pair_scores(sim, features(s.frames[r], s.fov_mask), features(f, s.fov_mask))
+                       for r, f in sorted(twin_frames.items())])
+    return scores[:, 0], scores[:, 1]
 
 
 def test_round_trip_and_what_the_log_holds(distorted):
@@ -59,7 +63,10 @@ def test_compare_recovers_latency_and_scale(distorted, tmp_path):
     assert abs(rep["estimated_latency_ms"] - 150.0) <= 50.0
     assert abs(rep["axial_scale"] - 1.1) <= 0.05 * 1.1
     assert rep["frames_compared"] == len(s.camera_t)
-    assert rep["search"]["score_ssim"] > rep["ssim_mean"]          # the fitted twin looks more like the robot
+    est = rep["search"]                 # the one replay is the fitted drive's, the given drive scored on the window
+    assert rep["drive"] == {"latency_ms": est["latency_ms_window"], "axial_scale": est["axial_scale"],
+                            "bend_scale": est["bend_scale"]}
+    assert rep["ssim_mean"] > est["score_ssim_nominal"] and est["score_ssim"] > est["score_ssim_nominal"]
     for key in ("video", "plot", "html"):
         assert (tmp_path / rep[key].split("/")[-1]).stat().st_size > 500
     assert json.loads((tmp_path / "compare.json").read_text())["axial_scale"] == rep["axial_scale"]
@@ -232,9 +239,9 @@ def test_a_lab_recording_from_a_640x480_30fps_camera_imports_and_compares(tmp_pa
     rep = compare(back, tmp_path / "cmp", search=SEARCH, video=False, progress=False)
     assert abs(rep["estimated_latency_ms"] - 200.0) <= 50.0
     assert abs(rep["axial_scale"] - 1.1) <= 0.025
-    fitted = rep["search"]["fitted"]                        # inside the endoscope's image only:
-    assert fitted["ssim_mean"] > 0.9 > rep["ssim_mean"]      # the fitted twin looks like the lab's video
-    assert fitted["lumen_center_error_px"] < 5              # and the black corners are taken for no lumen
+    # inside the endoscope's image only: the fitted twin looks like the lab's video, the twin's own drive does not
+    assert rep["ssim_mean"] > 0.9 > rep["search"]["score_ssim_nominal"]
+    assert rep["lumen_center_error_px"] < 5                 # and the black corners are taken for no lumen
 
 
 def cv2_size(mp4):
@@ -314,6 +321,21 @@ def test_frames_read_from_the_file_as_they_are_indexed(distorted, tmp_path):
     assert (a["ssim_mean"], a["lumen_center_error_px"]) == (b["ssim_mean"], b["lumen_center_error_px"])
     assert cv2_size(a["video"]) == cv2_size(b["video"]) == (960, 540)
     assert np.array_equal(video_frames(a["video"]), video_frames(b["video"]))
+
+
+def test_compare_stops_with_the_error_when_its_replay_or_its_pass_fails(distorted, tmp_path):
+    """The replay and the pass over the real frames run in two processes: either one failing
+    ends compare with its error, the other one not left waiting."""
+    import shutil
+
+    s, path = distorted
+    with pytest.raises(UnknownPhantomError, match="no_such_phantom"):  # the replay's twin cannot be built
+        compare(s, tmp_path / "a", phantom="no_such_phantom", search=None, progress=False)
+    gone = shutil.copy(path, tmp_path / "gone.h5")
+    lazy = read_real(gone, frames_in_memory=False)
+    Path(gone).unlink()                                              # the pass cannot read the frames
+    with pytest.raises(SessionError, match="gone.h5: camera/rgb frame 0 cannot be read"):
+        compare(lazy, tmp_path / "b", search=None, progress=False)
 
 
 def video_frames(mp4) -> np.ndarray:

@@ -9,16 +9,15 @@ import json
 import multiprocessing as mp
 import time
 from concurrent.futures import ProcessPoolExecutor
-from contextlib import ExitStack
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from pathlib import Path
+from queue import Full
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from teleop.errors import SessionError
-from teleop.real.drive import Drive, Similarity, feature_scores, features, masked, pair_scores, replay, timing
+from teleop.real.drive import Drive, Similarity, features, frame_ticks, masked, pair_scores, replay, timing
 from teleop.real.search import SearchConfig, estimate, latency_on_whole
 from teleop.real.session import RealSession
 from twin.calibration import default_config
@@ -38,17 +37,12 @@ class Stopwatch:
         self.t = now
 
 
-def _fitted_features(phantom: str, twin_cfg, s: RealSession, drive: Drive) -> dict:
-    """The replay at the fitted drive, in a process of its own beside the one at the given
-    drive: only what its scores read of each frame comes back (`features`)."""
-    from twin.sim import Twin
-
-    with Twin(phantom, twin_cfg) as twin:
-        return replay(twin, s, drive, keep=lambda rgb: features(rgb, s.fov_mask))["frames"]
-
-
 def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, drive: Drive = Drive(),
             search: SearchConfig | None = SearchConfig(), video: bool = True, progress: bool = True) -> dict:
+    """One replay of the whole session: at `drive` without a search, at the drive the search
+    fits with one (the robot's latency and scales accounted for, what is left is the twin's);
+    then the given drive's similarity is the search window's (`search.score_ssim_nominal`),
+    as `calibrate` reports it, since a second replay of a five-minute session costs minutes."""
     from twin.sim import Twin
 
     name = phantom or s.phantom
@@ -60,33 +54,29 @@ def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, dri
     cfg = COMPARE_RENDER.applied(default_config())     # nominal, or calibrated (--calibration)
     est = estimate(name, cfg, s, search, progress) if search is not None else None
     clock.lap("search")
-    with ExitStack() as stack:
-        if est is not None:         # how alike the two look at the fitted drive, on every frame
-            fit_drive = Drive(est["latency_ms"], est["axial_scale"], est["bend_scale"])
-            pool = stack.enter_context(ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"),
-                                                           initializer=silence_stdout))
-            fitted = pool.submit(_fitted_features, name, cfg, replace(s, frames=s.frames[:0]), fit_drive)
-        with Twin(name, cfg) as twin:
-            # one bar for both replays: the fitted one keeps pace in its process
-            rep = replay(twin, s, drive, keep=lambda rgb: (features(rgb, s.fov_mask),
-                                                           _video_frame(rgb, s.fov_mask) if video else None),
-                         progress="compare replays" if progress else None)
-        clock.lap("replay")         # the one at the given drive; the fitted one runs on beside
-        real, ssim, lumen = score_and_draw(s, {r: f for r, (f, _) in rep["frames"].items()},
-                                           {r: jpeg for r, (_, jpeg) in rep["frames"].items()} if video else None,
-                                           out / "compare.mp4", progress)
-        clock.lap("scores_and_video")
-        if est is not None:
-            fit = fitted.result()
-            fit_ssim, fit_lumen = feature_scores(real, fit, s.fov_mask)
-            est["fitted"] = {"ssim_mean": float(fit_ssim.mean()), "lumen_center_error_px": float(np.median(fit_lumen))}
-            # the search saw a window; the latency, checked on the whole session from the same replay
-            est["whole_session"] = latency_on_whole(s, {r: g for r, (g, _) in real.items()},
-                                                   {r: g for r, (g, _) in fit.items()}, est["latency_ms"])
-            est["latency_ms_window"] = est["latency_ms"]
-            est["latency_ms"] = est["whole_session"]["latency_ms"]
-    clock.lap("fitted")             # what the fitted drive's replay took beyond the given drive's, and its scores
-    report = {"phantom": name, "frames_compared": int(len(ssim)), "drive": asdict(drive),
+    shown = drive if est is None else Drive(est["latency_ms"], est["axial_scale"], est["bend_scale"])
+    # the pass over the real frames (scores and video) in a process of its own, fed the twin's
+    # frames as the replay makes them: it is about a third of the CPU a five-minute session costs
+    ctx = mp.get_context("spawn")
+    twin_frames = ctx.Queue(maxsize=32)     # 480x480 RGB frames, 0.7 MB each: the replay waits for the pass
+    with ProcessPoolExecutor(1, mp_context=ctx, initializer=_drawer, initargs=(twin_frames,)) as pool:
+        drawn = pool.submit(score_and_draw, s, out / "compare.mp4" if video else None)
+        try:
+            with Twin(name, cfg) as twin:
+                rep = replay(twin, s, shown, keep=lambda rgb: _feed(twin_frames, rgb, drawn),
+                             progress="compare replay" if progress else None)
+        finally:
+            _feed(twin_frames, None, drawn)     # the end, also of a replay that failed
+        clock.lap("replay")
+        real, twin_features, ssim, lumen = drawn.result()
+    clock.lap("scores_and_video")           # what the pass took beyond the replay
+    if est is not None:
+        # the search saw a window; the latency, checked on the whole session from the same replay
+        est["whole_session"] = latency_on_whole(s, {r: g for r, (g, _) in real.items()},
+                                               {r: g for r, (g, _) in twin_features.items()}, est["latency_ms"])
+        est["latency_ms_window"] = est["latency_ms"]
+        est["latency_ms"] = est["whole_session"]["latency_ms"]
+    report = {"phantom": name, "frames_compared": int(len(ssim)), "drive": asdict(shown),
               "ssim_mean": float(ssim.mean()), "ssim_min": float(ssim.min()),
               "lumen_center_error_px": float(np.median(lumen)), "lumen_center_error_px_p90": float(np.percentile(lumen, 90)),
               "timing": timing(s), "notes": s.notes,
@@ -135,42 +125,65 @@ def axis_plot(s: RealSession, rep: dict, ssim: np.ndarray, lumen: np.ndarray, sc
     return out
 
 
-def _video_frame(rgb: np.ndarray, fov_mask: np.ndarray | None) -> np.ndarray:
-    """The twin's frame for the video, masked as the real one, as a JPEG (quality 95, under
-    the video's own mp4v loss): a five-minute session's twin frames are 4 GB raw."""
-    return cv2.imencode(".jpg", cv2.cvtColor(masked(rgb, fov_mask), cv2.COLOR_RGB2BGR),
-                        [cv2.IMWRITE_JPEG_QUALITY, 95])[1]
+_TWIN_FRAMES: list = []      # the pass's process: the queue the replay sends the twin's frames on
 
 
-def score_and_draw(s: RealSession, twin: dict, twin_jpegs: dict | None, out: Path,
-                   progress: bool) -> tuple[dict, np.ndarray, np.ndarray]:
+def _drawer(queue) -> None:
+    silence_stdout()
+    _TWIN_FRAMES.append(queue)
+
+
+def _feed(queue, frame: np.ndarray | None, drawn) -> None:
+    """`frame` on to the pass (`drawn`: its future) once the queue has room, unless the pass has
+    stopped (then its error is raised, or, at the end, nothing is sent)."""
+    while not drawn.done():
+        try:
+            return queue.put(frame, timeout=1.0)
+        except Full:
+            pass
+    if frame is not None:
+        drawn.result()
+        raise SessionError("the pass over the real frames ended before the replay")
+
+
+def score_and_draw(s: RealSession, video: Path | None) -> tuple[dict, dict, np.ndarray, np.ndarray]:
     """One pass over the real frames, each read from the file once (a five-minute
-    session's gzip frames take about 4 ms each to read): their `features`, the SSIM and
-    lumen centre error against the twin's (`twin`: row -> `features`) in row order, and,
-    given the twin's frames (`twin_jpegs`: row -> `_video_frame`), the side-by-side video."""
-    rows = sorted(twin)
+    session's gzip frames take about 4 ms each to read): the `features` of each and of the
+    twin frame of its tick (row -> features, both), their SSIM and lumen centre error in row
+    order, and, given a path, the side-by-side video, the twin's frame masked as the
+    endoscope's. Runs in `_drawer`'s process: the twin's RGB frames come on its queue as the
+    replay makes them, one per tick a real frame shows, in step order (`frame_ticks`), then
+    None."""
+    queue = _TWIN_FRAMES[0]
+    k_of_frame, _ = frame_ticks(s)
     sim = Similarity(s.fov_mask)
-    real, ssim, lumen = {}, np.zeros(len(rows)), np.zeros(len(rows))
+    n = len(s.camera_t)
+    real, twin, ssim, lumen = {}, {}, np.zeros(n), np.zeros(n)
     h, w = s.frames.shape[1:3]
-    vw = None if twin_jpegs is None else cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), s.control_hz,
-                                                         (2 * w, h + 60))
+    vw = None if video is None else cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), s.control_hz,
+                                                    (2 * w, h + 60))
     idx = np.searchsorted(s.command_t, s.camera_t, side="right") - 1
+    tick, twin_rgb, twin_f = None, None, None
     try:
-        for j, r in enumerate(tqdm(rows, desc="compare scores" + (" and video" if vw else ""), unit="frame",
-                                   disable=not progress)):
+        for r in range(n):
+            if k_of_frame[r] != tick:       # the next rendered tick's frame
+                tick, twin_rgb = k_of_frame[r], queue.get()
+                if twin_rgb is None:
+                    raise SessionError(f"the replay ended before the tick of real frame {r}")
+                twin_f = features(twin_rgb, s.fov_mask)
             rgb = np.asarray(s.frames[r])
-            real[r] = features(rgb, s.fov_mask)
-            ssim[j], lumen[j] = pair_scores(sim, real[r], twin[r])
+            real[r], twin[r] = features(rgb, s.fov_mask), twin_f
+            ssim[r], lumen[r] = pair_scores(sim, real[r], twin_f)
             if vw is None:
                 continue
             canvas = np.zeros((h + 60, 2 * w, 3), np.uint8)
             canvas[:h, :w] = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
-            canvas[:h, w:] = cv2.imdecode(twin_jpegs[r], cv2.IMREAD_COLOR)
+            canvas[:h, w:] = cv2.cvtColor(masked(twin_rgb, s.fov_mask), cv2.COLOR_RGB2BGR)
             c = max(idx[r], 0)
             m = s.motors[c]
             cv2.putText(canvas, "REAL", (10, 26), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (255, 255, 255), 2, cv2.LINE_AA)
             cv2.putText(canvas, "TWIN", (w + 10, 26), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (255, 255, 255), 2, cv2.LINE_AA)
-            lines = [f"t {s.camera_t[r]:6.2f} s  {s.instruction[c] or '-'}  SSIM {ssim[j]:.2f}",
+            lines = [f"t {s.camera_t[r]:6.2f} s  {s.instruction[c] or '-'}  SSIM {ssim[r]:.2f}",
                      f"M1 {m[0]:+8.0f}  M2 {m[1]:+8.0f}  M3 {m[2]:+8.0f}  M4 {m[3]:+8.0f}"]
             for k, text in enumerate(lines):
                 cv2.putText(canvas, text, (10, h + 22 + 24 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (230, 230, 230), 1,
@@ -179,7 +192,7 @@ def score_and_draw(s: RealSession, twin: dict, twin_jpegs: dict | None, out: Pat
     finally:
         if vw is not None:
             vw.release()
-    return real, ssim, lumen
+    return real, twin, ssim, lumen
 
 
 def html_report(report: dict, out: Path) -> Path:
@@ -188,12 +201,13 @@ def html_report(report: dict, out: Path) -> Path:
             ("SSIM mean / min", f"{report['ssim_mean']:.3f} / {report['ssim_min']:.3f}"),
             ("lumen centre error (median / p90)",
              f"{report['lumen_center_error_px']:.1f} / {report['lumen_center_error_px_p90']:.1f} px"),
+            ("replayed at", ", ".join(f"{k} {v:g}" for k, v in report["drive"].items())),
             ("estimated latency", report["estimated_latency_ms"]), ("axial scale", report["axial_scale"]),
             ("bending scale", report["bend_scale"])]
     if report["search"]:
-        fit = report["search"]["fitted"]
-        rows.append(("at the fitted drive: SSIM mean / lumen centre error (median)",
-                     f"{fit['ssim_mean']:.3f} / {fit['lumen_center_error_px']:.1f} px"))
+        est = report["search"]
+        rows.append(("over the search window: SSIM at the twin's own drive / at the fitted one",
+                     f"{est['score_ssim_nominal']:.3f} / {est['score_ssim']:.3f}"))
     rows += [("command jitter", f"{t['command_jitter_ms']:.1f} ms"), ("dropped frames", t["dropped_frames"])]
     rows += [("note", n) for n in report["notes"]]
     table = "".join(f"<tr><td>{k}</td><td>{v}</td></tr>" for k, v in rows)

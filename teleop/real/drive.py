@@ -166,10 +166,3 @@ def features(rgb: np.ndarray, fov_mask: np.ndarray | None) -> tuple[np.ndarray, 
 def pair_scores(sim: Similarity, real: tuple, twin: tuple) -> tuple[float, float]:
     """SSIM and lumen centre error (px) of one real frame's `features` against a twin frame's."""
     return sim.grey(real[0], twin[0]), float(np.linalg.norm(real[1] - twin[1]))
-
-
-def feature_scores(real: dict, twin: dict, fov_mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """SSIM and lumen centre error per paired row (row -> `features`), in row order."""
-    sim, rows = Similarity(fov_mask), sorted(twin)
-    scores = np.array([pair_scores(sim, real[r], twin[r]) for r in rows]).reshape(-1, 2)
-    return scores[:, 0], scores[:, 1]
