@@ -67,6 +67,7 @@ def test_compare_recovers_latency_and_scale(distorted, tmp_path):
     assert rep["drive"] == {"latency_ms": est["latency_ms_window"], "axial_scale": est["axial_scale"],
                             "bend_scale": est["bend_scale"]}
     assert rep["ssim_mean"] > est["score_ssim_nominal"] and est["score_ssim"] > est["score_ssim_nominal"]
+    assert list(rep["wall_s"]) == ["search", "replay", "scores_and_video", "whole_session", "plot"]
     for key in ("video", "plot", "html"):
         assert (tmp_path / rep[key].split("/")[-1]).stat().st_size > 500
     assert json.loads((tmp_path / "compare.json").read_text())["axial_scale"] == rep["axial_scale"]

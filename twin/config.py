@@ -269,11 +269,11 @@ REALTIME_RENDER = RenderMode(frame_latency_steps=1, renderer="gl")
 # the closed loop and DAgger see them (pipelining only helps with a core to spare, and
 # record's workers already take both)
 RECORD_RENDER = RenderMode(renderer="gl")
-# the frames of a real session's replays (`compare`, `calibrate`): gl, synchronously, since
-# compare's two replays run side by side, one per core, where a pipelined twin's render
-# process only takes the other's core (the five-minute session, runs interleaved: both
-# replays 200 and 184 s, pipelined 234 and 212); the search's twins draw at 120 px
-COMPARE_RENDER = RenderMode(renderer="gl")
+# the frames of a real session's replay (`compare`): gl, pipelined, since the replay runs
+# beside the process that scores it and its render process shares that core (the
+# five-minute session, runs interleaved: the replay 188 and 155 s, synchronously 204 and
+# 206); the search's twins draw at 120 px, synchronously (`teleop.real.search`)
+COMPARE_RENDER = RenderMode(frame_latency_steps=1, renderer="gl")
 
 
 def from_locked_dict(klass, values: dict[str, Any]):

@@ -76,6 +76,7 @@ def compare(s: RealSession, out_dir: str | Path, phantom: str | None = None, dri
                                                {r: g for r, (g, _) in twin_features.items()}, est["latency_ms"])
         est["latency_ms_window"] = est["latency_ms"]
         est["latency_ms"] = est["whole_session"]["latency_ms"]
+    clock.lap("whole_session")
     report = {"phantom": name, "frames_compared": int(len(ssim)), "drive": asdict(shown),
               "ssim_mean": float(ssim.mean()), "ssim_min": float(ssim.min()),
               "lumen_center_error_px": float(np.median(lumen)), "lumen_center_error_px_p90": float(np.percentile(lumen, 90)),
