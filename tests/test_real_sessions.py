@@ -24,8 +24,8 @@ from teleop.real.real_like import Distortion, LabCamera, make_real_like
 from teleop.real.session import read_real, write_real
 from twin.calibration import ENV
 from twin.config import COMPARE_RENDER, RenderMode, TwinConfig
-from twin.sim import Twin
 from twin.errors import UnknownPhantomError
+from twin.sim import Twin
 
 SEARCH = SearchConfig(max_latency_ms=250.0, scales=(0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2), frame_stride=3)
 TRUE = Distortion(latency_ms=150.0, axial_scale=1.1, jitter_ms=5.0, drop_rate=0.1, seed=4)
